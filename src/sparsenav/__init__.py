@@ -1,0 +1,13 @@
+"""sparsenav: trainable visual navigation for compact drones.
+
+Implements "The Model and Training Algorithm of Compact Drone Autonomous Visual
+Navigation System": a 4-layer convolutional sparse-coding feature extractor whose
+filters are learned by growing sparse-coding neural gas, an orthogonal incremental
+ELM for the displacement (dx, dz, yaw), a boosted information-extreme classifier
+for 5 turn classes, simulated-annealing fine-tuning of the complex criterion J,
+and a geometric ORB odometry as baseline and as partner in corrector mode.
+"""
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

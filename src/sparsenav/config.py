@@ -1,0 +1,117 @@
+"""Root configuration: one pydantic model per component, nested; loads YAML.
+
+``RootConfig`` is saved beside every output and printed by ``sparsenav dump-config``.
+Overrides use dotted keys (``--set extractor.gscng.nu=0.8``); the value is parsed
+as YAML (so ``[5,3,1]``, ``true`` and ``1e-3`` work) and validated by the model.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sparsenav.baseline.config import BaselineConfig
+from sparsenav.data.config import AugmentConfig, PreprocessConfig
+from sparsenav.errors import UsageError
+from sparsenav.evaluation.config import EvalConfig
+from sparsenav.features.config import ExtractorConfig, GSCNGConfig
+from sparsenav.models.config import ClassifierConfig, ELMConfig, LabelConfig
+from sparsenav.runtime.config import RuntimeConfig
+from sparsenav.training.config import AnnealingConfig, CriterionConfig, SweepConfig, TrainingConfig
+
+__all__ = [
+    "RootConfig", "load_config", "apply_overrides", "PreprocessConfig", "AugmentConfig",
+    "ExtractorConfig", "GSCNGConfig", "ELMConfig", "ClassifierConfig", "LabelConfig",
+    "AnnealingConfig", "CriterionConfig", "SweepConfig", "TrainingConfig", "BaselineConfig",
+    "EvalConfig", "RuntimeConfig",
+]
+
+
+class RootConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    preprocess: PreprocessConfig = Field(default_factory=PreprocessConfig)
+    augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    extractor: ExtractorConfig = Field(default_factory=ExtractorConfig)
+    elm: ELMConfig = Field(default_factory=ELMConfig)
+    classifier: ClassifierConfig = Field(default_factory=ClassifierConfig)
+    labels: LabelConfig = Field(default_factory=LabelConfig)
+    training: TrainingConfig = Field(default_factory=TrainingConfig)
+    baseline: BaselineConfig = Field(default_factory=BaselineConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+def _format_validation(err: ValidationError, where: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    return f"{where}: {loc}: {msg}."
+
+
+def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Apply ``section.key=value`` strings to a nested dict (values parsed as YAML)."""
+    for item in overrides:
+        if "=" not in item:
+            raise UsageError(f"--set expects section.key=value, got {item!r}.")
+        key, raw = item.split("=", 1)
+        parts = [p for p in key.strip().split(".") if p]
+        if not parts:
+            raise UsageError(f"--set has an empty key in {item!r}.")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        node = data
+        for p in parts[:-1]:
+            nxt = node.get(p)
+            if not isinstance(nxt, dict):
+                raise UsageError(f"--set {key}: unknown configuration section {p!r}.")
+            node = nxt
+        if parts[-1] not in node:
+            raise UsageError(f"--set {key}: unknown configuration key {parts[-1]!r}.")
+        node[parts[-1]] = value
+    return data
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> RootConfig:
+    """Defaults, then the YAML file (if any), then the overrides; validated."""
+    data = RootConfig().model_dump(mode="json")
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise UsageError(f"Configuration file {p} does not exist.")
+        try:
+            loaded = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
+        except yaml.YAMLError as e:
+            raise UsageError(f"Configuration file {p} is not valid YAML ({e.__class__.__name__}).") from None
+        if not isinstance(loaded, dict):
+            raise UsageError(f"Configuration file {p} must hold a mapping of sections.")
+        try:
+            RootConfig.model_validate(loaded)
+        except ValidationError as e:
+            raise UsageError(_format_validation(e, str(p))) from None
+        data = _deep_merge(data, loaded)
+    data = apply_overrides(data, list(overrides))
+    try:
+        return RootConfig.model_validate(data)
+    except ValidationError as e:
+        raise UsageError(_format_validation(e, "configuration")) from None
+
+
+def _deep_merge(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in new.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out

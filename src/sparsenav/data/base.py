@@ -1,0 +1,187 @@
+"""The ``Sequence`` interface every data source implements, and frame ranges.
+
+Conventions (DESIGN.md section 2, KITTI convention): camera frame x right, y down,
+z forward; ``poses[i]`` is the 4x4 camera-to-world transform of frame i in the
+world frame of the sequence's first ground-truth pose (the KITTI pose-file meaning).
+Frames are returned raw (distorted, full resolution) as 2-D ``uint8`` gray images;
+``sparsenav.data.preprocess`` turns them into the network's input.
+"""
+
+from __future__ import annotations
+
+import re
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from sparsenav.errors import UsageError
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole intrinsics plus distortion.
+
+    ``model`` is ``"pinhole"`` (no distortion), ``"radtan"`` (OpenCV k1 k2 p1 p2 [k3])
+    or ``"equidistant"`` (fisheye k1..k4, TUM-VI). ``width``/``height`` are the raw
+    image size the intrinsics refer to.
+    """
+
+    K: np.ndarray
+    width: int
+    height: int
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    model: str = "pinhole"
+
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.K[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.K[1, 2])
+
+    def scaled(self, width: int, height: int) -> "CameraModel":
+        """Intrinsics for the image resized to ``width`` x ``height`` (distortion dropped)."""
+        sx, sy = width / self.width, height / self.height
+        K = self.K.astype(float).copy()
+        K[0, :] *= sx
+        K[1, :] *= sy
+        return CameraModel(K=K, width=width, height=height, dist=np.zeros(0), model="pinhole")
+
+
+class Sequence(ABC):
+    """A finite, random-access sequence of gray frames with optional ground truth.
+
+    Subclasses set ``name``, ``camera``, ``timestamps`` (seconds, float64, length N)
+    and ``poses`` (``(N, 4, 4)`` float64 or ``None``) and implement ``_read(i)``.
+    ``frame(i)`` returns a 2-D uint8 array and raises ``DataError`` naming the file
+    when a frame cannot be read. ``select(a, b)`` gives a view of frames a..b-1
+    (indices re-based to 0, ``source_index`` keeps the original numbers).
+    """
+
+    name: str
+    camera: CameraModel
+    timestamps: np.ndarray
+    poses: np.ndarray | None
+    #: stable identity for the preprocessing cache (e.g. absolute path + file stats)
+    cache_key: str
+
+    def __init__(self) -> None:
+        self._offset = 0
+        self._length: int | None = None
+
+    # -- to implement -------------------------------------------------------------
+    @abstractmethod
+    def _num_frames(self) -> int: ...
+
+    @abstractmethod
+    def _read(self, i: int) -> np.ndarray:
+        """Raw gray uint8 frame at the *underlying* index i."""
+
+    def frame_path(self, i: int) -> str | None:  # pragma: no cover - informative
+        """The file frame i comes from, when there is one (for messages)."""
+        return None
+
+    # -- provided -------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._length if self._length is not None else self._num_frames()
+
+    def frame(self, i: int) -> np.ndarray:
+        n = len(self)
+        if not 0 <= i < n:
+            raise IndexError(f"frame {i} outside 0..{n - 1} of {self.name}")
+        return self._read(self._offset + i)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for i in range(len(self)):
+            yield self.frame(i)
+
+    @property
+    def source_index(self) -> np.ndarray:
+        """Original frame numbers of this view."""
+        return np.arange(self._offset, self._offset + len(self))
+
+    @property
+    def has_ground_truth(self) -> bool:
+        return self.poses is not None
+
+    @property
+    def rate_hz(self) -> float:
+        t = np.asarray(self.timestamps, float)
+        if len(t) < 2:
+            return float("nan")
+        dt = np.median(np.diff(t))
+        return float(1.0 / dt) if dt > 0 else float("nan")
+
+    def select(self, start: int | None, stop: int | None) -> "Sequence":
+        """A view of frames ``start:stop`` (Python slice semantics, no negative step)."""
+        import copy
+
+        n = len(self)
+        a = 0 if start is None else start
+        b = n if stop is None else stop
+        if a < 0 or b > n or a >= b:
+            raise UsageError(f"Frame range {a}:{b} is outside the {n} frames of {self.name}.")
+        view = copy.copy(self)
+        view._offset = self._offset + a
+        view._length = b - a
+        view.timestamps = np.asarray(self.timestamps)[a:b]
+        view.poses = None if self.poses is None else np.asarray(self.poses)[a:b]
+        view.name = f"{self.name}[{view._offset}:{view._offset + b - a}]" if (a, b) != (0, n) else self.name
+        return view
+
+
+class StreamSource(ABC):
+    """A source of unknown length (live camera, or a video read as a stream).
+
+    ``stream()`` yields ``(index, timestamp_s, frame_or_None)``; ``None`` marks a frame
+    that could not be read/decoded (the consumer skips it with a warning and counts it).
+    """
+
+    name: str
+    camera: CameraModel | None
+    rate_hz: float
+
+    @abstractmethod
+    def stream(self) -> Iterator[tuple[int, float, np.ndarray | None]]: ...
+
+    def close(self) -> None:  # pragma: no cover - optional
+        pass
+
+
+_RANGE = re.compile(r"^\s*(-?\d*)\s*:\s*(-?\d*)\s*$")
+
+
+def parse_frame_range(text: str | None) -> tuple[int | None, int | None]:
+    """Parse ``"A:B"`` (either side may be empty) into ``(A, B)``; ``None`` -> ``(None, None)``."""
+    if text is None or text == "":
+        return None, None
+    m = _RANGE.match(text)
+    if not m:
+        raise UsageError(f"Frame range {text!r} is not of the form A:B (e.g. 0:80).")
+    a = int(m.group(1)) if m.group(1) not in ("", "-") else None
+    b = int(m.group(2)) if m.group(2) not in ("", "-") else None
+    if (a is not None and a < 0) or (b is not None and b < 0):
+        raise UsageError(f"Frame range {text!r} must use non-negative frame numbers.")
+    return a, b
+
+
+_BRACKET = re.compile(r"^(?P<value>.*?)\[(?P<range>[^\[\]]*)\]$")
+
+
+def split_bracket_range(value: str) -> tuple[str, str | None]:
+    """``"07[0:80]"`` -> ``("07", "0:80")``; ``"07"`` -> ``("07", None)``."""
+    m = _BRACKET.match(value.strip())
+    if not m:
+        return value.strip(), None
+    return m.group("value"), m.group("range")

@@ -1,0 +1,27 @@
+"""Configuration of preprocessing and augmentation (owned by ``sparsenav.data``)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class PreprocessConfig(BaseModel):
+    """Paper section 2: gray, undistort, resize to 200x200."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    width: int = Field(200, ge=8, description="output width in pixels")
+    height: int = Field(200, ge=8, description="output height in pixels")
+    undistort: bool = Field(True, description="undistort with the source's calibration before resizing")
+    cache: bool = Field(True, description="cache preprocessed frames on disk (keyed by source + settings)")
+    cache_dir: str | None = Field(None, description="cache folder; default $SPARSENAV_CACHE or ~/.cache/sparsenav")
+
+
+class AugmentConfig(BaseModel):
+    """Training-set augmentation (DESIGN.md 'Evaluation discipline')."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mirror: bool = Field(False, description="add horizontally mirrored copies (dx, yaw negated; left/right turns swapped)")
+    reverse: bool = Field(False, description="add time-reversed copies (motion negated)")
+    skip: list[int] = Field(default_factory=list, description="extra frame-skip factors (e.g. [2]) that scale the speed")

@@ -1,0 +1,1 @@
+"""sparsenav.evaluation"""

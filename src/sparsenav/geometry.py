@@ -1,0 +1,187 @@
+"""SE(3) helpers, planar motion (dx, dz, yaw) <-> SE(3), trajectory integration.
+
+Conventions (DESIGN.md section 2): camera x right, y down, z forward. A pose is the
+4x4 camera-to-world transform T_i. The motion of frame i is the pose of camera i in
+the frame of camera i-1, ``T_{i-1}^{-1} T_i``, reduced to the ground plane as
+``(dx, dz, yaw)``: ``dx``/``dz`` are its translation along x/z of camera i-1 and
+``yaw`` the rotation angle about camera y. With y pointing down, a positive yaw turns
+the forward axis z towards +x, i.e. a **right** turn is positive.
+
+Trajectory reconstruction (paper eq. 21-22) rebuilds the rotation by Rodrigues from
+the rotation vector (0, yaw, 0) and composes ``T_i = T_{i-1} [R | t]``, i.e.
+``R_pos[i] = R_pos[i-1] R`` and ``t_pos[i] = t_pos[i-1] + R_pos[i-1] t``. This is eq.
+21-22 written for column vectors (the paper's ``t · R_pos`` is the row-vector form).
+Motion arrays are frame-aligned: ``motions[i]`` moves frame i-1 to frame i, and
+``motions[0]`` (no previous frame) is ignored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def se3(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Stack rotation(s) ``(...,3,3)`` and translation(s) ``(...,3)`` into ``(...,4,4)``."""
+    R = np.asarray(R, float)
+    t = np.asarray(t, float)
+    out = np.zeros(R.shape[:-2] + (4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def inv_se3(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transform(s) ``(...,4,4)``."""
+    T = np.asarray(T, float)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Rt = np.swapaxes(R, -1, -2)
+    return se3(Rt, -np.einsum("...ij,...j->...i", Rt, t))
+
+
+def rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices from rotation vectors ``(...,3)`` (Rodrigues' formula)."""
+    v = np.asarray(rotvec, float)
+    theta = np.linalg.norm(v, axis=-1, keepdims=True)
+    small = theta < 1e-12
+    k = np.where(small, 0.0, v / np.where(small, 1.0, theta))
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
+    th = theta[..., None]
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors of rotation matrices ``(...,3,3)`` (inverse of ``rodrigues``)."""
+    R = np.asarray(R, float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sin(theta)
+    out = np.empty(R.shape[:-2] + (3,))
+    regular = s > 1e-6
+    out[regular] = (theta[regular] / (2 * s[regular]))[..., None] * w[regular]
+    near0 = (~regular) & (cos > 0)
+    out[near0] = 0.5 * w[near0]
+    nearpi = (~regular) & (cos <= 0)
+    if np.any(nearpi):
+        Rp = R[nearpi]
+        B = (Rp + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diagonal(B, axis1=-2, axis2=-1), 0, None))
+        # fix signs from the off-diagonal terms relative to the largest component
+        idx = np.argmax(axis, axis=-1)
+        for n in range(len(Rp)):
+            j = idx[n]
+            a = B[n, j] / max(axis[n, j], 1e-12)
+            axis[n] = a / np.linalg.norm(a)
+        out[nearpi] = axis * theta[nearpi][..., None]
+    return out
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Angle (rad) of rotation matrix/matrices, robust near 0."""
+    R = np.asarray(R, float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return np.arccos(cos)
+
+
+def yaw_rotation(yaw: np.ndarray) -> np.ndarray:
+    """Rotation(s) about camera y by ``yaw`` (rad): Rodrigues of (0, yaw, 0)."""
+    yaw = np.asarray(yaw, float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.zeros(yaw.shape + (3, 3))
+    R[..., 0, 0] = c
+    R[..., 0, 2] = s
+    R[..., 1, 1] = 1.0
+    R[..., 2, 0] = -s
+    R[..., 2, 2] = c
+    return R
+
+
+def relative_poses(poses: np.ndarray) -> np.ndarray:
+    """``T_{i-1}^{-1} T_i`` for i = 1..N-1: shape ``(N-1, 4, 4)``."""
+    poses = np.asarray(poses, float)
+    return inv_se3(poses[:-1]) @ poses[1:]
+
+
+def planar_from_se3(T: np.ndarray) -> np.ndarray:
+    """Reduce relative transform(s) ``(...,4,4)`` to ``(...,3)`` = (dx, dz, yaw).
+
+    ``yaw = atan2(R[0,2], R[2,2])``: the heading of the new forward axis in the
+    x-z plane of the old camera (exact for rotations about y).
+    """
+    T = np.asarray(T, float)
+    dx = T[..., 0, 3]
+    dz = T[..., 2, 3]
+    yaw = np.arctan2(T[..., 0, 2], T[..., 2, 2])
+    return np.stack([dx, dz, yaw], axis=-1)
+
+
+def se3_from_planar(motion: np.ndarray) -> np.ndarray:
+    """``(...,3)`` (dx, dz, yaw) -> ``(...,4,4)`` with R = Rodrigues(0, yaw, 0), t = (dx, 0, dz)."""
+    m = np.asarray(motion, float)
+    t = np.stack([m[..., 0], np.zeros_like(m[..., 0]), m[..., 1]], axis=-1)
+    return se3(yaw_rotation(m[..., 2]), t)
+
+
+def motions_from_poses(poses: np.ndarray) -> np.ndarray:
+    """Frame-aligned planar motions ``(N,3)`` from poses ``(N,4,4)``; row 0 is NaN."""
+    poses = np.asarray(poses, float)
+    out = np.full((len(poses), 3), np.nan)
+    if len(poses) > 1:
+        out[1:] = planar_from_se3(relative_poses(poses))
+    return out
+
+
+def integrate_motions(motions: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+    """Poses ``(N,4,4)`` from frame-aligned planar motions ``(N,3)`` by eq. 21-22.
+
+    ``poses[0] = start`` (identity by default); ``motions[0]`` is ignored.
+    """
+    m = np.asarray(motions, float)
+    n = len(m)
+    poses = np.empty((n, 4, 4))
+    poses[0] = np.eye(4) if start is None else np.asarray(start, float)
+    if n > 1:
+        steps = se3_from_planar(np.nan_to_num(m[1:]))
+        for i in range(1, n):  # sequential by nature: N matrix products of 4x4
+            poses[i] = poses[i - 1] @ steps[i - 1]
+    return poses
+
+
+def integrate_relative(rel: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+    """Poses ``(N+1,4,4)`` from full relative transforms ``(N,4,4)``."""
+    rel = np.asarray(rel, float)
+    poses = np.empty((len(rel) + 1, 4, 4))
+    poses[0] = np.eye(4) if start is None else np.asarray(start, float)
+    for i, T in enumerate(rel):
+        poses[i + 1] = poses[i] @ T
+    return poses
+
+
+def step_lengths(poses: np.ndarray) -> np.ndarray:
+    """Frame-aligned translation norm between consecutive poses (row 0 is 0)."""
+    poses = np.asarray(poses, float)
+    out = np.zeros(len(poses))
+    if len(poses) > 1:
+        out[1:] = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    return out
+
+
+def path_length(poses: np.ndarray) -> float:
+    return float(step_lengths(poses).sum())
+
+
+MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
+def mirror_poses(poses: np.ndarray) -> np.ndarray:
+    """Poses of the horizontally mirrored camera: ``S T S`` with S = diag(-1,1,1,1).
+
+    Mirroring the image flips x, so dx and yaw change sign and dz is kept.
+    """
+    return MIRROR @ np.asarray(poses, float) @ MIRROR
