@@ -1,0 +1,346 @@
+"""Preprocessing (paper section 2: gray, undistort, resize to 200x200), cached frames,
+K1 stacks, regression targets and augmentation.
+
+``Preprocessor(cfg, camera)`` is the per-frame transform shared by offline sequences
+and live streams: colour -> gray, undistortion with the source's calibration
+(``cv2.initUndistortRectifyMap`` for ``radtan``, ``cv2.fisheye.initUndistortRectifyMap``
+for ``equidistant``; the maps are built once per camera and the new camera matrix is
+the original K, so the intrinsics stay those of the calibration), then
+``cv2.INTER_AREA`` resize to ``cfg.width x cfg.height``. ``output_camera`` is the
+pinhole model of the resized image (``CameraModel.scaled``).
+
+``prepare(seq, cfg)`` reads every frame once (only the current full-resolution frame is
+held), keeps the small images in a ``PreparedSequence`` and caches them on disk
+(``cfg.cache_dir``, else ``$SPARSENAV_CACHE``, else ``~/.cache/sparsenav``) as ``.npz``
+named by the sha1 of the sequence's ``cache_key``, its source frame numbers, the
+preprocessing settings, the raw calibration and ``CACHE_VERSION``. A damaged or
+mismatching cache file is ignored with a warning and rebuilt. An in-process LRU memo
+(``MEMO_SIZE`` entries, independent of ``cfg.cache``) returns the same object for a
+repeated call; its image array is read-only.
+
+Decisions:
+- Only the images are cached; timestamps, poses and names always come from the
+  sequence itself (cheap, and never stale).
+- ``cfg.cache = False`` turns off the disk cache only, not the in-process memo.
+- Frames of 16-bit depth are reduced to 8 bits (``>> 8``); other dtypes are rejected.
+- A frame whose size differs from the calibration's is a ``DataError`` (the
+  undistortion maps and the intrinsics would not fit it).
+- ``mirrored()`` also mirrors the principal point (``cx -> W - 1 - cx``).
+- ``reversed()`` plays the frames backwards; timestamps become ``t0 + (t_end - t)``
+  (increasing again). Each motion becomes the inverse of the original step, i.e.
+  ``(dx, dz, yaw) -> -(R(yaw)^T (dx, dz), yaw)``: negated up to the rotation of the
+  translation by the step's own yaw (exactly negated for straight steps).
+- ``skipped(k)`` keeps every k-th frame (source frames 0, k, 2k, ...): each step
+  becomes the composition of k original steps (about k times the speed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import threading
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from sparsenav.data.base import CameraModel, Sequence
+from sparsenav.data.config import PreprocessConfig
+from sparsenav.errors import DataError, UsageError
+from sparsenav.geometry import mirror_poses, motions_from_poses
+from sparsenav.io.atomic import atomic_save_npz
+
+__all__ = ["Preprocessor", "PreparedSequence", "prepare", "to_gray_uint8", "cache_dir", "cache_path", "clear_memo", "CACHE_VERSION"]
+
+CACHE_VERSION = 1
+MEMO_SIZE = 8
+
+
+def to_gray_uint8(frame: np.ndarray) -> np.ndarray:
+    """2-D uint8 gray image from a gray/BGR/BGRA frame of 8 or 16 bits."""
+    a = np.asarray(frame)
+    if a.dtype == np.uint16:
+        a = (a >> 8).astype(np.uint8)
+    elif a.dtype != np.uint8:
+        raise DataError(f"Frames must be 8- or 16-bit images, got dtype {a.dtype}.")
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
+    elif a.ndim == 3 and a.shape[2] == 4:
+        a = cv2.cvtColor(a, cv2.COLOR_BGRA2GRAY)
+    elif a.ndim != 2:
+        raise DataError(f"Frames must be gray or colour images, got an array of shape {a.shape}.")
+    return a
+
+
+class Preprocessor:
+    """Per-frame transform: gray -> undistort (once-built maps) -> INTER_AREA resize."""
+
+    def __init__(self, cfg: PreprocessConfig, camera: CameraModel) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.maps: tuple[np.ndarray, np.ndarray] | None = None
+        dist = np.asarray(camera.dist, float).ravel()
+        if cfg.undistort and camera.model != "pinhole" and dist.size and np.any(dist != 0):
+            K = np.asarray(camera.K, float)
+            size = (int(camera.width), int(camera.height))
+            if camera.model == "radtan":
+                if dist.size not in (4, 5, 8, 12, 14):
+                    raise DataError(f"radtan distortion needs 4, 5, 8, 12 or 14 coefficients, got {dist.size}.")
+                self.maps = cv2.initUndistortRectifyMap(K, dist, None, K, size, cv2.CV_32FC1)
+            elif camera.model == "equidistant":
+                if dist.size != 4:
+                    raise DataError(f"equidistant (fisheye) distortion needs 4 coefficients, got {dist.size}.")
+                self.maps = cv2.fisheye.initUndistortRectifyMap(K, dist.reshape(4, 1), np.eye(3), K, size, cv2.CV_32FC1)
+            else:
+                raise DataError(f"Unknown camera model {camera.model!r} (expected pinhole, radtan or equidistant).")
+
+    @property
+    def output_camera(self) -> CameraModel:
+        """Pinhole intrinsics of the output image."""
+        return self.camera.scaled(self.cfg.width, self.cfg.height)
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        g = to_gray_uint8(frame)
+        h, w = g.shape
+        if (w, h) != (self.camera.width, self.camera.height):
+            raise DataError(
+                f"A {w}x{h} frame does not match the {self.camera.width}x{self.camera.height} camera calibration."
+            )
+        if self.maps is not None:
+            g = cv2.remap(g, self.maps[0], self.maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        if (w, h) != (self.cfg.width, self.cfg.height):
+            g = cv2.resize(g, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(g)
+
+
+@dataclass
+class PreparedSequence:
+    """Preprocessed frames of a sequence with its ground truth (frame-aligned arrays)."""
+
+    name: str
+    images: np.ndarray  # (N, H, W) uint8
+    timestamps: np.ndarray  # (N,)
+    poses: np.ndarray | None  # (N, 4, 4) camera-to-world or None
+    camera: CameraModel  # intrinsics of the preprocessed images
+    raw_camera: CameraModel
+    source_index: np.ndarray  # (N,) original frame numbers
+
+    def __len__(self) -> int:
+        return int(len(self.images))
+
+    @property
+    def has_ground_truth(self) -> bool:
+        return self.poses is not None
+
+    def targets(self) -> np.ndarray:
+        """Frame-aligned regression targets ``(N, 3)`` = (dx, dz, yaw); row 0 is NaN."""
+        if self.poses is None:
+            raise DataError(f"Sequence {self.name} has no ground-truth poses, so it has no motion targets.")
+        return motions_from_poses(self.poses)
+
+    def valid_indices(self, k1: int) -> np.ndarray:
+        """Frames that have a full stack of ``k1`` frames: ``k1-1 .. N-1``."""
+        if k1 < 1:
+            raise UsageError(f"K1 must be at least 1, got {k1}.")
+        return np.arange(k1 - 1, len(self))
+
+    def stacks(self, k1: int, indices: np.ndarray | None = None, dtype=np.float32) -> np.ndarray:
+        """``(n, k1, H, W)`` stacks in [0, 1]; the stack of frame i is frames i-k1+1 .. i."""
+        if k1 < 1:
+            raise UsageError(f"K1 must be at least 1, got {k1}.")
+        idx = self.valid_indices(k1) if indices is None else np.asarray(indices, dtype=np.int64).ravel()
+        if idx.size and (idx.min() < k1 - 1 or idx.max() >= len(self)):
+            raise UsageError(
+                f"Stack frames must lie in {k1 - 1}..{len(self) - 1} for K1={k1} in {self.name}, "
+                f"got {int(idx.min())}..{int(idx.max())}."
+            )
+        frames = idx[:, None] + np.arange(-(k1 - 1), 1)[None, :]
+        dtype = np.dtype(dtype)
+        lut = np.arange(256, dtype=dtype) / dtype.type(255)  # == uint8.astype(dtype) / 255, one pass
+        out = np.empty((len(idx), k1) + self.images.shape[1:], dtype)
+        for j in range(len(idx)):  # per sample (not per pixel): no (n, k1, H, W) uint8 temporary
+            np.take(lut, self.images[frames[j]], out=out[j])
+        return out
+
+    # -- augmentation -------------------------------------------------------------------
+    def mirrored(self) -> "PreparedSequence":
+        """Left-right mirrored copy: dx and yaw negated, dz kept (``geometry.mirror_poses``)."""
+        K = np.asarray(self.camera.K, float).copy()
+        K[0, 2] = self.camera.width - 1 - K[0, 2]
+        return replace(
+            self,
+            name=self.name + "+mirror",
+            images=_readonly(self.images[:, :, ::-1]),
+            poses=None if self.poses is None else mirror_poses(self.poses),
+            camera=replace(self.camera, K=K),
+        )
+
+    def reversed(self) -> "PreparedSequence":
+        """Time-reversed copy: each step becomes the inverse of the original one (motion negated)."""
+        t = np.asarray(self.timestamps, float)
+        return replace(
+            self,
+            name=self.name + "+reverse",
+            images=_readonly(self.images[::-1]),
+            timestamps=(t[0] + (t[-1] - t))[::-1] if len(t) else t,
+            poses=None if self.poses is None else np.ascontiguousarray(self.poses[::-1]),
+            source_index=np.ascontiguousarray(self.source_index[::-1]),
+        )
+
+    def skipped(self, k: int) -> "PreparedSequence":
+        """Every k-th frame (speed times k)."""
+        if k < 1:
+            raise UsageError(f"Frame skip must be at least 1, got {k}.")
+        if k == 1:
+            return self
+        return replace(
+            self,
+            name=f"{self.name}+skip{k}",
+            images=_readonly(self.images[::k]),
+            timestamps=np.asarray(self.timestamps)[::k],
+            poses=None if self.poses is None else np.ascontiguousarray(self.poses[::k]),
+            source_index=np.asarray(self.source_index)[::k],
+        )
+
+    def select(self, a: int | None, b: int | None) -> "PreparedSequence":
+        """Frames ``a:b`` (slice semantics, non-negative)."""
+        n = len(self)
+        a = 0 if a is None else a
+        b = n if b is None else b
+        if a < 0 or b > n or a >= b:
+            raise UsageError(f"Frame range {a}:{b} is outside the {n} frames of {self.name}.")
+        return replace(
+            self,
+            name=f"{self.name}[{a}:{b}]",
+            images=_readonly(self.images[a:b]),
+            timestamps=np.asarray(self.timestamps)[a:b],
+            poses=None if self.poses is None else self.poses[a:b],
+            source_index=np.asarray(self.source_index)[a:b],
+        )
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+# -- cache ----------------------------------------------------------------------------------
+def cache_dir(cfg: PreprocessConfig) -> Path:
+    """The cache folder: ``cfg.cache_dir``, else ``$SPARSENAV_CACHE``, else ``~/.cache/sparsenav``."""
+    if cfg.cache_dir:
+        return Path(cfg.cache_dir).expanduser()
+    env = os.environ.get("SPARSENAV_CACHE")
+    if env:
+        return Path(env).expanduser()
+    return Path.home() / ".cache" / "sparsenav"
+
+
+def _cache_key(seq: Sequence, cfg: PreprocessConfig) -> str:
+    cam = seq.camera
+    src = np.ascontiguousarray(np.asarray(seq.source_index, dtype=np.int64))
+    ident = {
+        "version": CACHE_VERSION,
+        "seq": str(seq.cache_key),
+        "n": int(len(seq)),
+        "source_index": hashlib.sha1(src.tobytes()).hexdigest(),
+        "width": cfg.width,
+        "height": cfg.height,
+        "undistort": cfg.undistort,
+        "camera": {
+            "K": np.asarray(cam.K, float).round(9).tolist(),
+            "dist": np.asarray(cam.dist, float).round(12).tolist(),
+            "model": cam.model,
+            "size": [int(cam.width), int(cam.height)],
+        },
+    }
+    return hashlib.sha1(json.dumps(ident, sort_keys=True).encode()).hexdigest()
+
+
+def cache_path(seq: Sequence, cfg: PreprocessConfig) -> Path:
+    """Where ``prepare`` caches ``seq`` under ``cfg``."""
+    return cache_dir(cfg) / f"frames-{_cache_key(seq, cfg)}.npz"
+
+
+_MEMO: "OrderedDict[str, PreparedSequence]" = OrderedDict()
+_MEMO_LOCK = threading.Lock()
+
+
+def clear_memo() -> None:
+    """Forget the in-process memo of prepared sequences."""
+    with _MEMO_LOCK:
+        _MEMO.clear()
+
+
+def _load_cached(path: Path, key: str, n: int, cfg: PreprocessConfig) -> np.ndarray | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"][()]))
+            images = z["images"]
+        if meta.get("version") != CACHE_VERSION or meta.get("key") != key:
+            raise ValueError("cache key or version mismatch")
+        if images.dtype != np.uint8 or images.shape != (n, cfg.height, cfg.width):
+            raise ValueError(f"unexpected array {images.dtype} {images.shape}")
+        return images
+    except Exception as e:  # noqa: BLE001 - any damage means: rebuild
+        warnings.warn(f"Ignoring damaged preprocessing cache {path} ({e.__class__.__name__}: {e}); rebuilding it.",
+                      stacklevel=3)
+        return None
+
+
+def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True) -> PreparedSequence:
+    """Read, preprocess and cache every frame of ``seq`` (see module docstring)."""
+    n = len(seq)
+    if n == 0:
+        raise DataError(f"Sequence {seq.name} has no frames.")
+    key = _cache_key(seq, cfg)
+    with _MEMO_LOCK:
+        hit = _MEMO.get(key)
+        if hit is not None:
+            _MEMO.move_to_end(key)
+    if hit is not None:
+        return hit
+    pre = Preprocessor(cfg, seq.camera)
+    path = cache_dir(cfg) / f"frames-{key}.npz"
+    images = _load_cached(path, key, n, cfg) if cfg.cache else None
+    if images is None:
+        images = np.empty((n, cfg.height, cfg.width), np.uint8)
+        for i in tqdm(range(n), desc=f"preprocess {seq.name}", unit="frame", file=sys.stderr,
+                      disable=not progress, leave=False):
+            images[i] = pre(seq.frame(i))
+        if cfg.cache:
+            meta = {"version": CACHE_VERSION, "key": key, "name": seq.name, "cache_key": str(seq.cache_key)}
+            try:
+                atomic_save_npz(path, images=images, meta=np.array(json.dumps(meta)))
+            except OSError as e:
+                warnings.warn(f"Could not write the preprocessing cache {path} ({e}); continuing without it.",
+                              stacklevel=2)
+    images.setflags(write=False)
+    poses = None if seq.poses is None else np.array(seq.poses, dtype=float)
+    if poses is not None and len(poses) != n:
+        raise DataError(f"Sequence {seq.name} has {len(poses)} poses for {n} frames.")
+    out = PreparedSequence(
+        name=seq.name,
+        images=images,
+        timestamps=np.array(seq.timestamps, dtype=float),
+        poses=poses,
+        camera=pre.output_camera,
+        raw_camera=seq.camera,
+        source_index=np.array(seq.source_index, dtype=np.int64),
+    )
+    with _MEMO_LOCK:
+        _MEMO[key] = out
+        _MEMO.move_to_end(key)
+        while len(_MEMO) > MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    return out

@@ -1,0 +1,354 @@
+"""Preprocessing: gray/undistort/resize, prepared sequences, stacks, targets, augmentation, cache."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from sparsenav.data.base import CameraModel, Sequence
+from sparsenav.data.config import PreprocessConfig
+from sparsenav.data.preprocess import PreparedSequence, Preprocessor, cache_path, clear_memo, prepare
+from sparsenav.data.synthetic import SyntheticFlight
+from sparsenav.errors import DataError, UsageError
+from sparsenav.geometry import integrate_motions, se3_from_planar
+
+EUROC_K = np.array([[458.654, 0, 367.215], [0, 457.296, 248.375], [0, 0, 1.0]])
+EUROC_D = np.array([-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05])
+FISHEYE_D = np.array([0.0034823894022493434, 0.0007150348452162257, -0.0020532361418706202, 0.00020293673591811182])
+
+
+class CountingSequence(Sequence):
+    """Wraps a sequence and counts raw frame reads."""
+
+    def __init__(self, inner: Sequence, tag: str = "") -> None:
+        super().__init__()
+        self.inner = inner
+        self.name = inner.name
+        self.camera = inner.camera
+        self.timestamps = inner.timestamps
+        self.poses = inner.poses
+        self.cache_key = f"{inner.cache_key}:counting{tag}"
+        self.reads = 0
+
+    def _num_frames(self) -> int:
+        return len(self.inner)
+
+    def _read(self, i: int) -> np.ndarray:
+        self.reads += 1
+        return self.inner._read(i)
+
+
+def _small_flight(n=40, seed=5):
+    return SyntheticFlight(length=n, seed=seed, width=96, height=72)
+
+
+def _cfg(tmp_path=None, **kw):
+    base = dict(width=48, height=40)
+    if tmp_path is not None:
+        base["cache_dir"] = str(tmp_path)
+    base.update(kw)
+    return PreprocessConfig(**base)
+
+
+# -- Preprocessor ---------------------------------------------------------------------------
+def test_preprocessor_gray_colour_sizes_and_errors():
+    cam = CameraModel(K=np.array([[100.0, 0, 63.5], [0, 100.0, 47.5], [0, 0, 1]]), width=128, height=96)
+    pre = Preprocessor(PreprocessConfig(width=64, height=32), cam)
+    rng = np.random.default_rng(0)
+    gray = rng.integers(0, 256, (96, 128), dtype=np.uint8)
+    out = pre(gray)
+    assert out.dtype == np.uint8 and out.shape == (32, 64)
+    np.testing.assert_array_equal(out, cv2.resize(gray, (64, 32), interpolation=cv2.INTER_AREA))
+    bgr = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(pre(bgr), pre(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)))
+    np.testing.assert_array_equal(pre(gray.astype(np.uint16) * 257), out)
+    assert pre.maps is None  # pinhole: no undistortion
+    oc = pre.output_camera
+    assert (oc.width, oc.height) == (64, 32)
+    np.testing.assert_allclose(oc.K, [[50.0, 0, 31.75], [0, 100.0 / 3, 47.5 / 3], [0, 0, 1]])
+    with pytest.raises(DataError, match="does not match"):
+        pre(np.zeros((95, 128), np.uint8))
+    with pytest.raises(DataError):
+        pre(np.zeros((96, 128), np.float32))
+    with pytest.raises(DataError):
+        Preprocessor(PreprocessConfig(), CameraModel(K=cam.K, width=128, height=96, dist=np.ones(3), model="radtan"))
+
+
+def _radtan_distort(x, y, d):
+    k1, k2, p1, p2 = d
+    r2 = x * x + y * y
+    rad = 1 + k1 * r2 + k2 * r2 * r2
+    return x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+
+
+def test_radtan_map_follows_the_distortion_equations():
+    cam = CameraModel(K=EUROC_K, width=752, height=480, dist=EUROC_D, model="radtan")
+    pre = Preprocessor(PreprocessConfig(width=200, height=200), cam)
+    mx, my = pre.maps
+    v, u = np.mgrid[0:480:37, 0:752:41].astype(float)
+    x, y = (u - EUROC_K[0, 2]) / EUROC_K[0, 0], (v - EUROC_K[1, 2]) / EUROC_K[1, 1]
+    xd, yd = _radtan_distort(x, y, EUROC_D)
+    np.testing.assert_allclose(mx[0:480:37, 0:752:41], EUROC_K[0, 0] * xd + EUROC_K[0, 2], atol=0.02)
+    np.testing.assert_allclose(my[0:480:37, 0:752:41], EUROC_K[1, 1] * yd + EUROC_K[1, 2], atol=0.02)
+    # far from identity at the corners (strong barrel distortion)
+    assert np.hypot(mx[0, 0] - 0, my[0, 0] - 0) > 20
+
+
+@pytest.mark.parametrize("model", ["radtan", "equidistant"])
+def test_undistort_inverts_distortion(model):
+    """Distort a sharp synthetic pinhole frame with the model, undistort it: the original comes back."""
+    fl = SyntheticFlight(length=3, seed=2, width=752, height=480, noise=0.0)
+    img = fl.frame(1)
+    K = EUROC_K
+    vv, uu = np.mgrid[0:480, 0:752].astype(np.float32)
+    pts = np.stack([uu.ravel(), vv.ravel()], 1)[:, None, :]
+    if model == "radtan":
+        dist = EUROC_D
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-6)
+        und = cv2.undistortPoints(pts, K, dist, R=None, P=K, criteria=crit)
+    else:
+        dist = FISHEYE_D
+        und = cv2.fisheye.undistortPoints(pts, K, dist.reshape(4, 1), P=K)
+    und = und.reshape(480, 752, 2).astype(np.float32)
+    distorted = cv2.remap(img, und[..., 0], und[..., 1], cv2.INTER_LINEAR)
+    cam = CameraModel(K=K, width=752, height=480, dist=dist, model=model)
+    restored = Preprocessor(PreprocessConfig(width=752, height=480), cam)(distorted)
+    c = (slice(120, 360), slice(180, 572))
+    err = np.abs(restored[c].astype(float) - img[c]).mean()
+    base = np.abs(distorted[c].astype(float) - img[c]).mean()
+    assert err < 0.25 * base, (err, base)
+    assert err < 8.0
+
+
+def _euroc_camera(euroc_dir: Path) -> CameraModel:
+    text = (euroc_dir / "mav0" / "cam0" / "sensor.yaml").read_text()
+    meta = yaml.safe_load("\n".join(line for line in text.splitlines() if not line.startswith("%")))
+    fu, fv, cu, cv = meta["intrinsics"]
+    w, h = meta["resolution"]
+    K = np.array([[fu, 0, cu], [0, fv, cv], [0, 0, 1.0]])
+    return CameraModel(K=K, width=w, height=h, dist=np.array(meta["distortion_coefficients"]), model="radtan")
+
+
+@pytest.mark.realdata
+def test_undistort_real_euroc_frame(euroc_dir):
+    cam = _euroc_camera(euroc_dir)
+    np.testing.assert_allclose(cam.K, EUROC_K)
+    first = sorted((euroc_dir / "mav0" / "cam0" / "data").glob("*.png"))[0]
+    raw = cv2.imread(str(first), cv2.IMREAD_UNCHANGED)
+    full = Preprocessor(PreprocessConfig(width=752, height=480), cam)(raw)
+    assert full.shape == (480, 752) and full.dtype == np.uint8
+    assert not np.array_equal(full, cv2.cvtColor(raw, cv2.COLOR_BGR2GRAY) if raw.ndim == 3 else raw)
+    assert full.std() > 20 and (full[100:380, 150:600] == 0).mean() < 0.01
+    # undistortion moves the image content outwards: the centre is nearly unchanged, the border not
+    gray = raw if raw.ndim == 2 else cv2.cvtColor(raw, cv2.COLOR_BGR2GRAY)
+    centre = (slice(230, 270), slice(345, 390))
+    assert np.abs(full[centre].astype(float) - gray[centre]).mean() < 12
+    small = Preprocessor(PreprocessConfig(), cam)(raw)
+    assert small.shape == (200, 200) and small.std() > 20
+
+
+# -- PreparedSequence -----------------------------------------------------------------------
+def test_prepare_shapes_and_stacks(tmp_path):
+    fl = _small_flight()
+    ps = prepare(fl, _cfg(tmp_path), progress=False)
+    assert len(ps) == 40 and ps.images.shape == (40, 40, 48) and ps.images.dtype == np.uint8
+    np.testing.assert_array_equal(ps.images[7], Preprocessor(_cfg(), fl.camera)(fl.frame(7)))
+    assert (ps.camera.width, ps.camera.height) == (48, 40) and ps.raw_camera is fl.camera
+    np.testing.assert_array_equal(ps.source_index, np.arange(40))
+    np.testing.assert_allclose(ps.poses, fl.poses)
+    k1 = 5
+    np.testing.assert_array_equal(ps.valid_indices(k1), np.arange(4, 40))
+    st = ps.stacks(k1)
+    assert st.shape == (36, 5, 40, 48) and st.dtype == np.float32
+    for j, i in enumerate(ps.valid_indices(k1)[::7]):
+        for c in range(k1):
+            np.testing.assert_array_equal(st[j * 7, c], ps.images[i - k1 + 1 + c].astype(np.float32) / 255)
+    sel = ps.stacks(3, indices=np.array([2, 39, 10]), dtype=np.float64)
+    assert sel.dtype == np.float64 and sel.shape == (3, 3, 40, 48)
+    np.testing.assert_array_equal(sel[2, 0], ps.images[8] / 255.0)
+    assert 0.0 <= st.min() and st.max() <= 1.0
+    with pytest.raises(UsageError):
+        ps.stacks(5, indices=np.array([3]))
+    with pytest.raises(UsageError):
+        ps.stacks(5, indices=np.array([40]))
+
+
+def test_targets_and_mirror(tmp_path):
+    fl = _small_flight(n=60, seed=1)
+    ps = prepare(fl, _cfg(tmp_path), progress=False)
+    t = ps.targets()
+    assert t.shape == (60, 3) and np.isnan(t[0]).all()
+    np.testing.assert_allclose(t[1:], fl.motions[1:], atol=1e-9)
+    m = ps.mirrored()
+    assert m.name.endswith("+mirror")
+    np.testing.assert_allclose(m.targets()[1:], t[1:] * [-1, 1, -1], atol=1e-12)
+    np.testing.assert_array_equal(m.images, ps.images[:, :, ::-1])
+    assert m.camera.cx == pytest.approx(47 - ps.camera.cx)
+    np.testing.assert_allclose(m.mirrored().targets()[1:], t[1:], atol=1e-12)
+    nogt = PreparedSequence("x", ps.images, ps.timestamps, None, ps.camera, ps.raw_camera, ps.source_index)
+    with pytest.raises(DataError, match="no ground-truth"):
+        nogt.targets()
+
+
+def test_reversed_negates_motion(tmp_path):
+    fl = _small_flight(n=60, seed=1)
+    ps = prepare(fl, _cfg(tmp_path), progress=False)
+    t = ps.targets()
+    r = ps.reversed()
+    rt = r.targets()
+    n = len(ps)
+    np.testing.assert_array_equal(r.images, ps.images[::-1])
+    np.testing.assert_array_equal(r.source_index, np.arange(n)[::-1])
+    assert np.all(np.diff(r.timestamps) > 0)
+    for j in range(1, n):
+        # step j of the reversed sequence undoes step n-j of the original
+        np.testing.assert_allclose(se3_from_planar(rt[j]) @ se3_from_planar(t[n - j]), np.eye(4), atol=1e-9)
+    straight = np.abs(t[1:, 2]) < 1e-12
+    assert straight.sum() > 5
+    np.testing.assert_allclose(rt[1:][straight[::-1]], -t[1:][::-1][straight[::-1]], atol=1e-12)
+    np.testing.assert_allclose(rt[1:, 2], -t[1:][::-1, 2], atol=1e-12)  # yaw always exactly negated
+
+
+def test_skipped_scales_the_step():
+    n = 21
+    motion = np.tile([0.0, 0.5, 0.0], (n, 1))
+    poses = integrate_motions(motion)
+    cam = CameraModel(K=np.eye(3), width=4, height=4)
+    ps = PreparedSequence("c", np.zeros((n, 4, 4), np.uint8), np.arange(n) * 0.1, poses, cam, cam, np.arange(n))
+    s2 = ps.skipped(2)
+    assert len(s2) == 11 and s2.name == "c+skip2"
+    np.testing.assert_allclose(s2.targets()[1:], np.tile([0.0, 1.0, 0.0], (10, 1)), atol=1e-12)
+    np.testing.assert_array_equal(s2.source_index, np.arange(0, n, 2))
+    np.testing.assert_allclose(s2.timestamps, np.arange(0, n, 2) * 0.1)
+    # with a turn, a skipped step is the composition of the k original steps
+    curve = integrate_motions(np.tile([0.02, 0.6, 0.05], (n, 1)))
+    ps = PreparedSequence("c", np.zeros((n, 4, 4), np.uint8), np.arange(n) * 0.1, curve, cam, cam, np.arange(n))
+    step = se3_from_planar(np.array([0.02, 0.6, 0.05]))
+    np.testing.assert_allclose(se3_from_planar(ps.skipped(3).targets()[1]), step @ step @ step, atol=1e-12)
+    assert ps.skipped(1) is ps
+    with pytest.raises(UsageError):
+        ps.skipped(0)
+    sub = ps.select(5, 9)
+    assert len(sub) == 4 and sub.name == "c[5:9]"
+    np.testing.assert_array_equal(sub.source_index, [5, 6, 7, 8])
+    with pytest.raises(UsageError):
+        ps.select(5, 30)
+
+
+# -- cache ----------------------------------------------------------------------------------
+def test_cache_round_trip_reads_frames_once(tmp_path):
+    clear_memo()
+    seq = CountingSequence(_small_flight(n=30, seed=9), tag="rt")
+    cfg = _cfg(tmp_path)
+    a = prepare(seq, cfg, progress=False)
+    assert seq.reads == 30
+    path = cache_path(seq, cfg)
+    assert path.is_file() and path.parent == tmp_path
+    b = prepare(seq, cfg, progress=False)  # in-process memo
+    assert seq.reads == 30 and b is a
+    assert not a.images.flags.writeable
+    clear_memo()
+    c = prepare(seq, cfg, progress=False)  # disk cache
+    assert seq.reads == 30 and c is not a
+    np.testing.assert_array_equal(c.images, a.images)
+    np.testing.assert_array_equal(c.timestamps, a.timestamps)
+    np.testing.assert_array_equal(c.poses, a.poses)
+    # another frame range or other settings are other cache entries
+    view = CountingSequence(_small_flight(n=30, seed=9), tag="rt").select(5, 25)
+    assert cache_path(view, cfg) != path
+    assert cache_path(seq, _cfg(tmp_path, width=40)) != path
+    assert cache_path(seq, _cfg(tmp_path, undistort=False)) != path
+
+
+def test_damaged_cache_is_rebuilt(tmp_path):
+    clear_memo()
+    seq = CountingSequence(_small_flight(n=12, seed=4), tag="dmg")
+    cfg = _cfg(tmp_path)
+    a = prepare(seq, cfg, progress=False)
+    path = cache_path(seq, cfg)
+    path.write_bytes(b"not an npz file")
+    clear_memo()
+    with pytest.warns(UserWarning, match="damaged preprocessing cache"):
+        b = prepare(seq, cfg, progress=False)
+    assert seq.reads == 24
+    np.testing.assert_array_equal(a.images, b.images)
+    clear_memo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        prepare(seq, cfg, progress=False)  # the rebuilt file is valid
+    assert seq.reads == 24
+
+
+def test_cache_disabled_writes_nothing(tmp_path):
+    clear_memo()
+    seq = CountingSequence(_small_flight(n=6, seed=11), tag="off")
+    cfg = _cfg(tmp_path, cache=False)
+    prepare(seq, cfg, progress=False)
+    assert not any(tmp_path.iterdir())
+
+
+def test_cache_dir_from_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPARSENAV_CACHE", str(tmp_path / "envcache"))
+    seq = _small_flight(n=4, seed=12)
+    assert cache_path(seq, PreprocessConfig()).parent == tmp_path / "envcache"
+    assert cache_path(seq, PreprocessConfig(cache_dir=str(tmp_path / "x"))).parent == tmp_path / "x"
+
+
+# -- real KITTI frames ------------------------------------------------------------------------
+class _MiniKitti(Sequence):
+    """Minimal reader of a KITTI odometry sequence (left gray camera), for this test only."""
+
+    def __init__(self, root: Path, seq: str) -> None:
+        super().__init__()
+        d = root / "sequences" / seq
+        self.files = sorted((d / "image_0").glob("*.png"))
+        P0 = next(line for line in (d / "calib.txt").read_text().splitlines() if line.startswith("P0"))
+        P = np.array(P0.split()[1:], float).reshape(3, 4)
+        h, w = cv2.imread(str(self.files[0]), cv2.IMREAD_GRAYSCALE).shape
+        self.camera = CameraModel(K=P[:, :3], width=w, height=h)
+        self.timestamps = np.loadtxt(d / "times.txt")[: len(self.files)]
+        rows = np.loadtxt(root / "poses" / f"{seq}.txt")[: len(self.files)]
+        self.poses = np.tile(np.eye(4), (len(rows), 1, 1))
+        self.poses[:, :3, :] = rows.reshape(-1, 3, 4)
+        self.name = f"kitti/{seq}"
+        self.cache_key = f"minikitti:{d.resolve()}:{len(self.files)}"
+
+    def _num_frames(self) -> int:
+        return len(self.files)
+
+    def _read(self, i: int) -> np.ndarray:
+        return cv2.imread(str(self.files[i]), cv2.IMREAD_GRAYSCALE)
+
+
+@pytest.mark.realdata
+def test_prepare_real_kitti_frames(kitti_root, tmp_path):
+    seq = _MiniKitti(kitti_root, "07").select(0, 21)
+    ps = prepare(seq, PreprocessConfig(cache_dir=str(tmp_path)), progress=False)
+    assert ps.images.shape == (21, 200, 200) and ps.images.std() > 20
+    np.testing.assert_array_equal(ps.source_index, np.arange(21))
+    assert ps.camera.fx == pytest.approx(seq.camera.fx * 200 / seq.camera.width)
+    t = ps.targets()
+    assert np.all((t[1:, 1] > 0.05) & (t[1:, 1] < 1.5))  # the car pulls away: 0.09 .. 0.23 m/frame
+    assert np.all(np.abs(t[1:, 0]) < 0.05)
+    st = ps.stacks(5)
+    assert st.shape == (17, 5, 200, 200)
+    assert np.abs(np.diff(st, axis=1)).mean() > 0.01  # consecutive frames differ
+
+
+@pytest.mark.realdata
+def test_prepare_with_the_project_kitti_loader(kitti_root, tmp_path):
+    sources = pytest.importorskip("sparsenav.data.sources")
+    from sparsenav.cli.common import SourceSpec
+
+    seq = sources.open_source(SourceSpec("kitti", path=str(kitti_root), sequence="07", frames=(0, 21)))
+    if len(seq) != 21:
+        seq = seq.select(0, 21)
+    ps = prepare(seq, PreprocessConfig(cache_dir=str(tmp_path)), progress=False)
+    ref = prepare(_MiniKitti(kitti_root, "07").select(0, 21), PreprocessConfig(cache_dir=str(tmp_path)), progress=False)
+    np.testing.assert_array_equal(ps.images, ref.images)
+    np.testing.assert_allclose(ps.targets()[1:], ref.targets()[1:], atol=1e-6)
