@@ -66,7 +66,8 @@ class Sequence(ABC):
     and ``poses`` (``(N, 4, 4)`` float64 or ``None``) and implement ``_read(i)``.
     ``frame(i)`` returns a 2-D uint8 array and raises ``DataError`` naming the file
     when a frame cannot be read. ``select(a, b)`` gives a view of frames a..b-1
-    (indices re-based to 0, ``source_index`` keeps the original numbers).
+    (indices re-based to 0, ``source_index`` keeps the original numbers; poses re-based
+    so that the view's first pose is the identity, as a trajectory of its own).
     """
 
     name: str
@@ -136,7 +137,13 @@ class Sequence(ABC):
         view._offset = self._offset + a
         view._length = b - a
         view.timestamps = np.asarray(self.timestamps)[a:b]
-        view.poses = None if self.poses is None else np.asarray(self.poses)[a:b]
+        if self.poses is None:
+            view.poses = None
+        else:
+            from sparsenav.geometry import inv_se3
+
+            P = np.asarray(self.poses)[a:b]
+            view.poses = inv_se3(P[0]) @ P  # re-based: the view's first pose is identity
         view.name = f"{self.name}[{view._offset}:{view._offset + b - a}]" if (a, b) != (0, n) else self.name
         return view
 

@@ -33,5 +33,7 @@ class ExtractorConfig(BaseModel):
     strides: list[int] = Field(default_factory=lambda: [3, 2, 2], description="strides of layers 2-4")
     n_nonzero: int = Field(2, ge=1, description="OMP non-zeros per pixel")
     sign_split: bool = Field(False, description="double maps as {max(0,x), max(0,-x)} instead of ReLU")
+    omp_tol: float | None = Field(None, ge=0.0, lt=1.0, description="optional OMP stop: squared residual <= omp_tol x squared patch norm")
+    normalize_codes: bool = Field(False, description="codes of the unit-norm patch (contrast-invariant) instead of OMP codes of the raw patch (= unit-patch codes x patch norm)")
     gscng: GSCNGConfig = Field(default_factory=GSCNGConfig)
     random_state: int = 0

@@ -16,15 +16,25 @@ class AnnealingConfig(BaseModel):
     epochs_max: int = Field(3000, ge=0, description="iterations")
     step_size: float = Field(0.001, gt=0.0, description="eq. 19 step size")
     random_state: int = 0
+    layers: list[int] = Field(
+        default_factory=lambda: [4],
+        description="network layers (1-4) whose filters are perturbed; lower layers' maps are cached",
+    )
+    elm_hidden: int = Field(
+        60, ge=1, description="ELM hidden nodes used for epsilon during annealing (the final ELM uses elm.max_hidden)"
+    )
+    checkpoint_every: int = Field(100, ge=1, description="iterations between checkpoints (when a checkpoint path is set)")
 
 
 class CriterionConfig(BaseModel):
-    """Complex criterion J of eq. 6."""
+    """Complex criterion J of eq. 6 (definitions in ``sparsenav.training.criterion``)."""
 
     model_config = ConfigDict(extra="forbid")
 
     e_max: float = Field(1.0, gt=0.0, description="E_max: the maximum of the normed criterion (eq. 15) is 1")
-    eps_min: float = Field(1e-3, gt=0.0, description="epsilon_min: documented floor of the regression MSE")
+    eps_min: float = Field(
+        0.01, gt=0.0, description="epsilon_min: floor of the standardised held-out regression MSE (eps_min/eps capped at 1)"
+    )
 
 
 class SweepConfig(BaseModel):
