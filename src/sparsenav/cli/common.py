@@ -68,13 +68,13 @@ def make_config(config: Path | None, sets: list[str] | None) -> RootConfig:
 KittiOpt = Annotated[Optional[Path], typer.Option("--kitti", help="KITTI odometry root (holds sequences/ and poses/).")]
 SequenceOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--sequence", help="KITTI sequence number, optionally with a range: 07 or '07[0:80]' (repeatable)."),
+    typer.Option("--sequence", help="KITTI sequence number, optionally with a range: 07 or '07\\[0:80]' (repeatable)."),
 ]
-AslOpt = Annotated[Optional[list[str]], typer.Option("--asl", help="EuRoC / TUM-VI folder (holds mav0/), optionally 'DIR[a:b]'.")]
+AslOpt = Annotated[Optional[list[str]], typer.Option("--asl", help="EuRoC / TUM-VI folder (holds mav0/), optionally 'DIR\\[a:b]'.")]
 TumOpt = Annotated[Optional[list[str]], typer.Option("--tum", help="TUM RGB-D folder (rgb.txt, groundtruth.txt).")]
 ImagesOpt = Annotated[Optional[list[str]], typer.Option("--images", help="Folder of images (sorted by name).")]
 PosesOpt = Annotated[Optional[Path], typer.Option("--poses", help="Pose file for --images (KITTI or TUM format).")]
-CalibOpt = Annotated[Optional[Path], typer.Option("--calib", help="Calibration for --images/--video (KITTI calib.txt or YAML).")]
+CalibOpt = Annotated[Optional[Path], typer.Option("--calib", help="Calibration for --images/--tum/--video (KITTI calib.txt or YAML).")]
 VideoOpt = Annotated[Optional[Path], typer.Option("--video", help="Video file (no ground truth).")]
 CameraOpt = Annotated[Optional[int], typer.Option("--camera", help="Live camera index (OpenCV).")]
 SyntheticOpt = Annotated[bool, typer.Option("--synthetic", help="Built-in synthetic flight with exact ground truth.")]
@@ -150,7 +150,7 @@ def parse_sources(
             v, fr = _with_range(s, frames)
             specs.append(SourceSpec(kind, path=v, frames=fr,
                                     poses=str(poses) if (kind == "images" and poses) else None,
-                                    calib=str(calib) if (kind == "images" and calib) else None))
+                                    calib=str(calib) if (kind in ("images", "tum") and calib) else None))
     if video is not None:
         specs.append(SourceSpec("video", path=str(video), frames=parse_frame_range(frames),
                                 calib=str(calib) if calib else None))

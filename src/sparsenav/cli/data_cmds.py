@@ -1,0 +1,112 @@
+"""``sparsenav info`` (what a data source holds) and ``sparsenav dump-config``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+
+from sparsenav.cli.common import (
+    AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt,
+    SeedOpt, SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, friendly_errors,
+    make_config, parse_sources,
+)
+from sparsenav.data.base import CameraModel, Sequence, StreamSource
+from sparsenav.data.sources import open_source
+from sparsenav.geometry import path_length
+from sparsenav.io.atomic import atomic_write_text
+
+__all__ = ["info", "dump_config", "describe_source"]
+
+
+def _camera_rows(cam: CameraModel | None, source: str | None) -> list[tuple[str, str]]:
+    if cam is None:
+        return [("intrinsics", "unknown until the first frame")]
+    src = f" ({'assumed' if source == 'assumed' else 'from ' + source})" if source else ""
+    rows = [
+        ("resolution", f"{cam.width} x {cam.height}"),
+        ("intrinsics", f"fx={cam.fx:.3f} fy={cam.fy:.3f} cx={cam.cx:.3f} cy={cam.cy:.3f}{src}"),
+    ]
+    if cam.model == "pinhole" or cam.dist.size == 0:
+        rows.append(("distortion", "none (pinhole)"))
+    else:
+        rows.append(("distortion", f"{cam.model} [{' '.join(f'{d:.6g}' for d in cam.dist)}]"))
+    return rows
+
+
+def describe_source(src: Sequence | StreamSource) -> list[tuple[str, str]]:
+    """The rows ``info`` prints for one opened source."""
+    if isinstance(src, StreamSource):
+        rate = "unknown" if not np.isfinite(src.rate_hz) else f"{src.rate_hz:.3f} Hz"
+        return [("frames", "live stream (unknown length)"), ("rate", rate),
+                *_camera_rows(src.camera, getattr(src, "camera_source", None)), ("ground truth", "none")]
+    t = np.asarray(src.timestamps, float)
+    rows = [("frames", str(len(src)))]
+    rate = src.rate_hz
+    rows.append(("rate", f"{rate:.3f} Hz" if np.isfinite(rate) else "unknown (one frame)"))
+    rows.append(("time span", f"{t[0]:.6f} .. {t[-1]:.6f} s ({t[-1] - t[0]:.3f} s)"))
+    rows += _camera_rows(src.camera, getattr(src, "camera_source", None))
+    if src.poses is not None:
+        gt_path = getattr(src, "ground_truth_path", None)
+        rows.append(("ground truth", f"yes, {len(src.poses)} poses" + (f" from {gt_path}" if gt_path else "")))
+        rows.append(("gt span", f"{t[0]:.6f} .. {t[-1]:.6f} s"))
+        rows.append(("path length", f"{path_length(src.poses):.3f} m"))
+    else:
+        note = getattr(src, "ground_truth_note", None)
+        rows.append(("ground truth", "no" + (f" ({note})" if note else "")))
+    return rows
+
+
+@app.command(
+    "info",
+    help="Show what a data source holds: frames, resolution, rate, intrinsics, distortion and ground truth.\n\n"
+    "Example: sparsenav info --kitti ../shared/data/kitti --sequence 07",
+)
+@friendly_errors
+def info(
+    kitti: KittiOpt = None,
+    sequence: SequenceOpt = None,
+    asl: AslOpt = None,
+    tum: TumOpt = None,
+    images: ImagesOpt = None,
+    poses: PosesOpt = None,
+    calib: CalibOpt = None,
+    video: VideoOpt = None,
+    camera: CameraOpt = None,
+    synthetic: SyntheticOpt = False,
+    length: LengthOpt = 300,
+    seed: SeedOpt = 0,
+    frames: FramesOpt = None,
+) -> None:
+    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
+                          calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
+                          seed=seed, frames=frames, allow_many=True, allow_stream=True)
+    for spec in specs:
+        src = open_source(spec)
+        try:
+            typer.echo(src.name)
+            echo_table(describe_source(src))
+        finally:
+            if isinstance(src, StreamSource):
+                src.close()
+
+
+@app.command(
+    "dump-config",
+    help="Print the full configuration (defaults, then --config FILE, then --set overrides) as YAML.\n\n"
+    "Example: sparsenav dump-config --set extractor.gscng.nu=0.8 > my.yaml",
+)
+@friendly_errors
+def dump_config(
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write the YAML to this file (atomically).")] = None,
+) -> None:
+    text = make_config(config, sets).to_yaml()
+    if out is not None:
+        atomic_write_text(out, text)
+        typer.echo(f"wrote {out}", err=True)
+    else:
+        typer.echo(text, nl=False)

@@ -1,0 +1,139 @@
+"""Open the data sources named on the command line (``SourceSpec``) as sequences or streams.
+
+``open_source(spec)`` returns a ``Sequence`` for kitti, asl, tum, images, video and
+synthetic, and a ``StreamSource`` for camera (and for video with ``stream=True``). A
+spec's frame range is applied with ``Sequence.select`` (out of range -> ``UsageError``);
+for a video stream the range skips the frames before A and stops at B.
+
+``require_ground_truth(seq)`` returns the poses or raises a ``DataError`` that says why
+there are none (e.g. which frames the ground truth misses and which ``--frames`` range
+is covered).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Iterable, Iterator
+
+import numpy as np
+
+from sparsenav.data.base import CameraModel, Sequence, StreamSource
+from sparsenav.errors import DataError, UsageError
+
+if TYPE_CHECKING:  # the CLI module is not imported at run time by this data module
+    from sparsenav.cli.common import SourceSpec
+
+__all__ = ["open_source", "open_sequences", "require_ground_truth", "RangeStream"]
+
+
+class RangeStream(StreamSource):
+    """Frames ``start:stop`` of another stream (indices kept as in the source)."""
+
+    def __init__(self, inner: StreamSource, start: int | None, stop: int | None) -> None:
+        self.inner = inner
+        self.start = start or 0
+        self.stop = stop
+        self.name = inner.name + f"[{self.start}:{'' if stop is None else stop}]"
+        self.camera: CameraModel | None = inner.camera
+        self.rate_hz = inner.rate_hz
+
+    def stream(self) -> Iterator[tuple[int, float, np.ndarray | None]]:
+        gen = self.inner.stream()
+        try:
+            for i, t, f in gen:
+                if self.stop is not None and i >= self.stop:
+                    break
+                if i >= self.start:
+                    yield i, t, f
+        finally:
+            gen.close()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _apply_range(seq: Sequence, frames: tuple[int | None, int | None]) -> Sequence:
+    a, b = frames
+    if (a, b) == (None, None):
+        return seq
+    return seq.select(a, b)
+
+
+def open_source(spec: "SourceSpec", stream: bool = False) -> Sequence | StreamSource:
+    """Open one source; see the module docstring."""
+    kind = spec.kind
+    calib = getattr(spec, "calib", None)
+    frames = tuple(getattr(spec, "frames", None) or (None, None))
+    if kind == "kitti":
+        from sparsenav.data.kitti import KittiSequence
+
+        if spec.path is None or spec.sequence is None:
+            raise UsageError("A KITTI source needs a root folder and a sequence number.")
+        seq: Sequence = KittiSequence(spec.path, spec.sequence)
+    elif kind == "asl":
+        from sparsenav.data.asl import AslSequence
+
+        seq = AslSequence(_need_path(spec))
+    elif kind == "tum":
+        from sparsenav.data.tum_rgbd import TumRgbdSequence
+
+        seq = TumRgbdSequence(_need_path(spec), calib=calib)
+    elif kind == "images":
+        from sparsenav.data.folder import ImageFolderSequence
+
+        seq = ImageFolderSequence(_need_path(spec), poses=getattr(spec, "poses", None), calib=calib)
+    elif kind == "video":
+        from sparsenav.data.video import VideoSequence, VideoStream
+
+        if stream:
+            vs = VideoStream(_need_path(spec), calib=calib)
+            a, b = frames
+            if a is not None and b is not None and a >= b:
+                raise UsageError(f"Frame range {a}:{b} is empty.")
+            return vs if (a, b) == (None, None) else RangeStream(vs, a, b)
+        seq = VideoSequence(_need_path(spec), calib=calib)
+    elif kind == "camera":
+        from sparsenav.data.video import CameraStream
+
+        if frames != (None, None):
+            raise UsageError("--frames does not apply to a live camera.")
+        index = getattr(spec, "index", None)
+        if index is None:
+            raise UsageError("A camera source needs a device index.")
+        return CameraStream(index, calib=calib)
+    elif kind == "synthetic":
+        try:
+            from sparsenav.data.synthetic import SyntheticFlight
+        except ModuleNotFoundError as e:  # pragma: no cover - only while the module is missing
+            if e.name != "sparsenav.data.synthetic":
+                raise
+            raise UsageError("The synthetic flight is not available in this installation.") from None
+        seq = SyntheticFlight(length=getattr(spec, "length", 300), seed=getattr(spec, "seed", 0))
+    else:
+        raise UsageError(f"Unknown source kind {kind!r}.")
+    return _apply_range(seq, frames)
+
+
+def _need_path(spec: "SourceSpec") -> str:
+    if not spec.path:
+        raise UsageError(f"A {spec.kind} source needs a path.")
+    return spec.path
+
+
+def open_sequences(specs: Iterable["SourceSpec"]) -> list[Sequence]:
+    """Open finite sequences (frame ranges applied); a live camera is a ``UsageError``."""
+    out = []
+    for spec in specs:
+        if spec.kind == "camera":
+            raise UsageError("A live camera (--camera) is not a finite sequence; this command needs one.")
+        src = open_source(spec)
+        assert isinstance(src, Sequence)
+        out.append(src)
+    return out
+
+
+def require_ground_truth(seq: Sequence) -> np.ndarray:
+    """``seq.poses``, or a ``DataError`` explaining why the sequence has none."""
+    if seq.poses is not None:
+        return np.asarray(seq.poses)
+    note = getattr(seq, "ground_truth_note", None)
+    raise DataError(f"{seq.name} has no ground truth" + (f": {note}." if note else "."))
