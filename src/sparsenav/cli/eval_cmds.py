@@ -1,0 +1,242 @@
+"""Commands ``baseline`` (monocular ORB odometry) and ``eval`` (metrics of pose files).
+
+Decisions:
+
+- ``baseline`` writes everything that does not need the metric first (poses, plot,
+  config). When ground truth exists but the path is shorter than every segment length
+  (the devkit's 100-800 m by default), it prints a one-line notice suggesting
+  ``--lengths`` and exits with code 1 without writing ``metrics.json``: the lengths
+  are the caller's choice, never picked silently.
+- The estimate starts at the identity; the ground truth of a frame range is re-based
+  onto its first frame (``inv(gt[0]) gt``) for plots and metrics.
+- The baseline trajectory is integrated from the planar (dx, dz, yaw) stream by eq.
+  21-22, the same stream the learned model produces; ``--integrate se3`` integrates the
+  full 3-D relative motions instead.
+- ``eval``: a TUM estimate against a TUM ground truth is associated by timestamp
+  (nearest, at most ``--max-dt`` seconds apart, each ground-truth pose used once, as
+  TUM's ``associate.py``); any other pairing is by index and must have equal lengths.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+
+from sparsenav.cli.common import (
+    AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
+    SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
+)
+from sparsenav.data.base import parse_frame_range
+from sparsenav.errors import DataError, InsufficientLengthError, UsageError
+
+_BASELINE_HELP = (
+    "Monocular frame-to-frame ORB odometry (keypoint cap, default 100) on full-resolution frames: "
+    "poses, trajectory plot and, with ground truth, KITTI metrics.\n\n"
+    "Example: sparsenav baseline --kitti ../shared/data/kitti --sequence 07 --lengths 10,20,30,40,50,60,70,80 "
+    "--out runs/orb07"
+)
+
+_EVAL_HELP = (
+    "KITTI t_err / r_err, ATE and RPE of an estimated pose file against ground truth (KITTI or TUM format).\n\n"
+    "Example: sparsenav eval --gt ../shared/data/kitti/poses/07.txt --est runs/orb07/poses_kitti.txt "
+    "--gt-frames 0:160 --lengths 10,20,40,80"
+)
+
+
+def _metric_rows(m: dict) -> list[tuple[str, str]]:
+    rows = [
+        ("frames", str(m["frames"])),
+        ("path length", f"{m['path_length_m']:.1f} m"),
+        ("lengths", ", ".join(f"{v:g}" for v in m["lengths_m"]) + f" m ({m['n_segments']} segments)"),
+        ("t_err", f"{m['t_err_pct']:.2f} %"),
+        ("r_err", f"{m['r_err_deg_per_100m']:.2f} deg/100 m"),
+        (f"ATE ({m['ate_align']})", f"{m['ate_m']:.3f} m"),
+        ("RPE", f"{m['rpe_trans_m']:.3f} m, {m['rpe_rot_deg']:.3f} deg per frame"),
+    ]
+    return rows
+
+
+def _rebase(poses: np.ndarray) -> np.ndarray:
+    from sparsenav.geometry import inv_se3
+
+    p = np.asarray(poses, float)
+    return inv_se3(p[0]) @ p
+
+
+@app.command("baseline", help=_BASELINE_HELP)
+@friendly_errors
+def baseline_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, metrics.json, trajectory.png, config.yaml.")],
+    kitti: KittiOpt = None,
+    sequence: SequenceOpt = None,
+    asl: AslOpt = None,
+    tum: TumOpt = None,
+    images: ImagesOpt = None,
+    poses: PosesOpt = None,
+    calib: CalibOpt = None,
+    video: VideoOpt = None,
+    synthetic: SyntheticOpt = False,
+    length: LengthOpt = 300,
+    seed: SeedOpt = 0,
+    frames: FramesOpt = None,
+    nfeatures: Annotated[Optional[int], typer.Option("--nfeatures", help="ORB keypoint cap (default 100, the paper's).")] = None,
+    scale: Annotated[Optional[str], typer.Option("--scale", help="Monocular scale: gt (ground-truth step length) or constant (--speed).")] = None,
+    speed: Annotated[Optional[float], typer.Option("--speed", help="Metres per frame for --scale constant.")] = None,
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres for t_err/r_err, e.g. 10,20,40,80 (default 100..800).")] = None,
+    integrate: Annotated[str, typer.Option("--integrate", help="planar: eq. 21-22 on (dx, dz, yaw) (default); se3: full 3-D motions.")] = "planar",
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    from sparsenav.baseline.orb import constant_scale, run_orb, scale_from_gt
+    from sparsenav.data.sources import open_sequences
+    from sparsenav.evaluation.metrics import evaluate_trajectory, parse_lengths
+    from sparsenav.io.atomic import atomic_write_json, atomic_write_text
+    from sparsenav.io.posefiles import write_kitti_poses, write_tum_poses
+    from sparsenav.plots import plot_trajectories
+
+    sets = list(set_ or [])
+    if nfeatures is not None:
+        sets.append(f"baseline.nfeatures={nfeatures}")
+    if scale is not None:
+        sets.append(f"baseline.scale={scale}")
+    if speed is not None:
+        sets.append(f"baseline.speed={speed}")
+    if lengths is not None:  # recorded in config.yaml with the rest of the effective settings
+        sets.append("evaluation.lengths=[" + ",".join(f"{v:g}" for v in parse_lengths(lengths)) + "]")
+    cfg = make_config(config, sets)
+    if integrate not in ("planar", "se3"):
+        raise UsageError(f"--integrate must be planar or se3, not {integrate!r}.")
+    seg = cfg.evaluation.lengths
+    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
+                          calib=calib, video=video, synthetic=synthetic, length=length, seed=seed, frames=frames)
+    seq = open_sequences(specs)[0]
+    bcfg = cfg.baseline
+    gt = None if seq.poses is None else _rebase(seq.poses)
+    if bcfg.scale == "gt" and gt is None:
+        raise UsageError(
+            f"{seq.name} has no ground truth, so --scale gt is impossible; use --scale constant --speed M (metres per frame)."
+        )
+    res = run_orb(seq, bcfg, progress=progress)
+    if bcfg.scale == "gt":
+        sc = scale_from_gt(gt)
+        scale_desc = "ground-truth step length"
+    else:
+        sc = constant_scale(len(seq), bcfg.speed)
+        scale_desc = f"constant speed {bcfg.speed:g} m/frame"
+    est = res.poses(sc) if integrate == "planar" else res.poses_se3(sc)
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_kitti_poses(out / "poses_kitti.txt", est)
+    write_tum_poses(out / "poses_tum.txt", np.asarray(seq.timestamps, float), est)
+    title = f"ORB-{bcfg.nfeatures} odometry, {seq.name} (scale: {scale_desc})"
+    plot_trajectories(out / "trajectory.png", gt, {f"ORB-{bcfg.nfeatures}": est}, title=title)
+    atomic_write_text(out / "config.yaml", cfg.to_yaml())
+
+    typer.echo(f"ORB-{bcfg.nfeatures} baseline on {seq.name}: {len(seq)} frames, scale = {scale_desc}")
+    rows = [("ms/frame", f"{res.ms_per_frame:.1f}"), ("failed frames", f"{res.n_failed} of {len(seq) - 1}")]
+    if gt is None:
+        echo_table(rows)
+        typer.echo(f"no ground truth: no metrics; poses and plot in {out}")
+        return
+    try:
+        m = evaluate_trajectory(gt, est, lengths=seg, step=cfg.evaluation.step, align=cfg.evaluation.align)
+    except InsufficientLengthError:
+        echo_table(rows)
+        eprint(f"notice: poses and plot are written to {out}, but no metrics.json: the lengths do not fit this path.")
+        raise
+    m.update({
+        "ms_per_frame": res.ms_per_frame,
+        "n_failed": res.n_failed,
+        "scale": scale_desc,
+        "integrate": integrate,
+        "nfeatures": bcfg.nfeatures,
+        "sequence": seq.name,
+        "source": specs[0].label,
+    })
+    atomic_write_json(out / "metrics.json", m)
+    echo_table(_metric_rows(m) + rows)
+    typer.echo(f"written to {out}")
+
+
+def associate_timestamps(t_gt: np.ndarray, t_est: np.ndarray, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(i_gt, i_est)`` of nearest timestamps at most ``max_dt`` apart, one-to-one."""
+    t_gt = np.asarray(t_gt, float)
+    t_est = np.asarray(t_est, float)
+    j = np.clip(np.searchsorted(t_gt, t_est), 1, max(len(t_gt) - 1, 1))
+    if len(t_gt) == 1:
+        near = np.zeros(len(t_est), int)
+    else:
+        near = np.where(np.abs(t_gt[j - 1] - t_est) <= np.abs(t_gt[j] - t_est), j - 1, j)
+    dt = np.abs(t_gt[near] - t_est)
+    keep = dt <= max_dt
+    ie = np.nonzero(keep)[0]
+    ig = near[keep]
+    # one-to-one: for a ground-truth pose matched twice keep the closest estimate
+    order = np.lexsort((dt[ie], ig))
+    ig, ie = ig[order], ie[order]
+    first = np.ones(len(ig), bool)
+    first[1:] = ig[1:] != ig[:-1]
+    ig, ie = ig[first], ie[first]
+    o = np.argsort(ie)
+    return ig[o], ie[o]
+
+
+@app.command("eval", help=_EVAL_HELP)
+@friendly_errors
+def eval_cmd(
+    gt: Annotated[Path, typer.Option("--gt", help="Ground-truth pose file (KITTI or TUM format).")],
+    est: Annotated[Path, typer.Option("--est", help="Estimated pose file (KITTI or TUM format).")],
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres, e.g. 10,20,40,80 (default 100..800).")] = None,
+    align: Annotated[str, typer.Option("--align", help="ATE alignment: none, se3 or sim3.")] = "se3",
+    step: Annotated[int, typer.Option("--step", help="Segment start every STEP frames (devkit: 10).")] = 10,
+    gt_frames: Annotated[Optional[str], typer.Option("--gt-frames", help="Use frames A:B of the ground-truth file (a KITTI pose file covers the whole sequence).")] = None,
+    max_dt: Annotated[float, typer.Option("--max-dt", help="TUM vs TUM: largest timestamp difference (s) to associate.")] = 0.02,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the metrics to this JSON file.")] = None,
+) -> None:
+    from sparsenav.evaluation.metrics import evaluate_trajectory, parse_lengths
+    from sparsenav.io.atomic import atomic_write_json
+    from sparsenav.io.posefiles import read_poses_any
+
+    if align not in ("none", "se3", "sim3"):
+        raise UsageError(f"--align must be none, se3 or sim3, not {align!r}.")
+    if step < 1:
+        raise UsageError(f"--step must be at least 1, got {step}.")
+    if max_dt <= 0:
+        raise UsageError(f"--max-dt must be positive, got {max_dt}.")
+    seg = parse_lengths(lengths)
+    t_gt, p_gt = read_poses_any(gt)
+    t_est, p_est = read_poses_any(est)
+    if gt_frames is not None:
+        a, b = parse_frame_range(gt_frames)
+        a = 0 if a is None else a
+        b = len(p_gt) if b is None else b
+        if not 0 <= a < b <= len(p_gt):
+            raise UsageError(f"--gt-frames {gt_frames} is outside the {len(p_gt)} poses of {gt}.")
+        p_gt = p_gt[a:b]
+        t_gt = None if t_gt is None else t_gt[a:b]
+    how = "by index"
+    if t_gt is not None and t_est is not None:
+        ig, ie = associate_timestamps(t_gt, t_est, max_dt)
+        if len(ig) < 2:
+            raise DataError(
+                f"Only {len(ig)} timestamps of {est} lie within {max_dt:g} s of one in {gt}; "
+                "the files do not cover the same time span (or use --max-dt)."
+            )
+        p_gt, p_est = p_gt[ig], p_est[ie]
+        how = f"by timestamp ({len(ig)} of {len(t_est)} estimated poses matched)"
+    elif len(p_gt) != len(p_est):
+        raise DataError(
+            f"{gt} has {len(p_gt)} poses but {est} has {len(p_est)}; poses are paired by index, "
+            "so the counts must match (cut the ground truth to the estimated frames)."
+        )
+    m = evaluate_trajectory(p_gt, p_est, lengths=seg, step=step, align=align)
+    m["association"] = how
+    if json_out is not None:
+        atomic_write_json(json_out, m)
+    typer.echo(f"{est} against {gt}, paired {how}")
+    echo_table(_metric_rows(m))

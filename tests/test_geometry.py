@@ -1,0 +1,134 @@
+"""Tests of sparsenav.geometry: SE(3) algebra, Rodrigues/log, planar motions, eq. 21-22."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sparsenav import geometry as g
+
+finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
+vec3 = st.tuples(finite, finite, finite).map(np.array)
+# rotation vectors with angle below pi - 1e-3 (log is unique there)
+rotvec = st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.floats(0.0, np.pi - 1e-3)).map(
+    lambda a: (np.array(a[:3]) / max(np.linalg.norm(a[:3]), 1e-9)) * a[3] if np.linalg.norm(a[:3]) > 1e-3 else np.zeros(3)
+)
+pose = st.tuples(rotvec, vec3).map(lambda rt: g.se3(g.rodrigues(rt[0]), rt[1]))
+planar = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-np.pi + 1e-6, np.pi - 1e-6)).map(np.array)
+
+SET = settings(max_examples=60, deadline=None)
+
+
+@SET
+@given(pose)
+def test_inverse_is_inverse(T):
+    assert np.allclose(g.inv_se3(T) @ T, np.eye(4), atol=1e-9)
+    assert np.allclose(T @ g.inv_se3(T), np.eye(4), atol=1e-9)
+
+
+@SET
+@given(pose, pose, pose)
+def test_composition_associative_and_inverse_of_product(A, B, C):
+    assert np.allclose((A @ B) @ C, A @ (B @ C), atol=1e-9)
+    assert np.allclose(g.inv_se3(A @ B), g.inv_se3(B) @ g.inv_se3(A), atol=1e-9)
+    # composition stays in SE(3): orthonormal rotation, det +1, last row (0,0,0,1)
+    P = A @ B @ C
+    R = P[:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    assert np.isclose(np.linalg.det(R), 1.0, atol=1e-9)
+    assert np.allclose(P[3], [0, 0, 0, 1])
+
+
+@SET
+@given(rotvec)
+def test_rodrigues_log_round_trip(v):
+    R = g.rodrigues(v)
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R), 1.0)
+    assert np.allclose(g.log_so3(R), v, atol=1e-6)
+    assert np.isclose(g.rotation_angle(R), np.linalg.norm(v), atol=1e-6)
+    assert np.allclose(g.rodrigues(g.log_so3(R)), R, atol=1e-9)
+
+
+def test_rodrigues_known_values():
+    # 90 degrees about z maps x to y
+    R = g.rodrigues(np.array([0, 0, np.pi / 2]))
+    assert np.allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    assert np.allclose(g.rodrigues(np.zeros(3)), np.eye(3))
+    # batched
+    vs = np.array([[0, 0, 0.3], [0.1, -0.2, 0.4]])
+    assert np.allclose(g.rodrigues(vs)[1], g.rodrigues(vs[1]))
+
+
+def test_log_near_pi():
+    for axis in (np.array([1.0, 0, 0]), np.array([0, 1.0, 1.0]) / np.sqrt(2), np.array([0.2, -0.5, 0.84])):
+        axis = axis / np.linalg.norm(axis)
+        R = g.rodrigues(axis * np.pi)
+        v = g.log_so3(R)
+        assert np.isclose(np.linalg.norm(v), np.pi, atol=1e-6)
+        assert np.allclose(g.rodrigues(v), R, atol=1e-6)
+
+
+@SET
+@given(planar)
+def test_planar_round_trip(m):
+    T = g.se3_from_planar(m)
+    assert np.allclose(g.planar_from_se3(T), m, atol=1e-9)
+    # the rotation is Rodrigues of (0, yaw, 0)
+    assert np.allclose(T[:3, :3], g.rodrigues(np.array([0.0, m[2], 0.0])), atol=1e-12)
+
+
+def test_positive_yaw_is_right_turn():
+    R = g.yaw_rotation(np.array(0.3))
+    fwd = R @ [0, 0, 1]
+    assert fwd[0] > 0 and fwd[2] > 0  # forward axis turned towards +x (right)
+
+
+@SET
+@given(st.lists(planar, min_size=2, max_size=12))
+def test_integrate_motions_inverts_motions_from_poses(ms):
+    m = np.array(ms)
+    m[0] = np.nan
+    P = g.integrate_motions(m)
+    assert np.allclose(P[0], np.eye(4))
+    back = g.motions_from_poses(P)
+    assert np.all(np.isnan(back[0]))
+    assert np.allclose(back[1:], m[1:], atol=1e-8)
+
+
+def test_integrate_motions_eq21_22_by_hand():
+    # forward 1 m, then turn right 90 deg while moving 1 m forward, then 1 m forward
+    m = np.array([[np.nan] * 3, [0, 1, 0], [0, 1, np.pi / 2], [0, 1, 0]])
+    P = g.integrate_motions(m)
+    assert np.allclose(P[1][:3, 3], [0, 0, 1])
+    assert np.allclose(P[2][:3, 3], [0, 0, 2])  # translation in the frame of i-1 (before turning)
+    assert np.allclose(P[3][:3, 3], [1, 0, 2], atol=1e-12)  # now facing +x
+
+
+@SET
+@given(st.lists(pose, min_size=2, max_size=8))
+def test_relative_and_integrate_relative_round_trip(ps):
+    P = np.array(ps)
+    rel = g.relative_poses(P)
+    Q = g.integrate_relative(rel, start=P[0])
+    assert np.allclose(Q, P, atol=1e-8)
+
+
+def test_step_lengths_and_path_length():
+    P = np.tile(np.eye(4), (4, 1, 1))
+    P[:, :3, 3] = [[0, 0, 0], [3, 4, 0], [3, 4, 1], [3, 4, 1]]
+    assert np.allclose(g.step_lengths(P), [0, 5, 1, 0])
+    assert g.path_length(P) == pytest.approx(6.0)
+
+
+@SET
+@given(st.lists(planar, min_size=2, max_size=8))
+def test_mirror_negates_dx_and_yaw(ms):
+    m = np.array(ms)
+    P = g.integrate_motions(m)
+    mm = g.motions_from_poses(g.mirror_poses(P))
+    assert np.allclose(mm[1:, 0], -m[1:, 0], atol=1e-8)
+    assert np.allclose(mm[1:, 1], m[1:, 1], atol=1e-8)
+    assert np.allclose(mm[1:, 2], -m[1:, 2], atol=1e-8)
