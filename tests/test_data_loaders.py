@@ -86,7 +86,9 @@ def test_kitti_07_times_and_sequence_number(kitti_root):
     v = s.select(80, 160)
     assert len(v) == 80 and v.name == "kitti/07[80:160]"
     np.testing.assert_array_equal(v.frame(0), s.frame(80))
-    np.testing.assert_array_equal(v.poses, s.poses[80:])
+    # a view is a trajectory of its own: re-based so that its first pose is the identity
+    np.testing.assert_allclose(v.poses, np.linalg.inv(s.poses[80]) @ s.poses[80:], atol=1e-4)  # KITTI R is orthonormal to ~1e-5
+    np.testing.assert_allclose(v.poses[0], np.eye(4), atol=1e-9)
 
 
 def _fake_kitti(root: Path, n: int = 4, n_poses: int | None = 6, camera: str = "image_0", color=False) -> Path:

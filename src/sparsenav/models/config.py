@@ -13,7 +13,7 @@ class ELMConfig(BaseModel):
     max_hidden: int = Field(1000, ge=1, description="L_max: maximum number of hidden nodes")
     e0: float = Field(1e-3, ge=0.0, description="E0: stop when the residual norm falls to E0 or below")
     eps: float = Field(1e-6, gt=0.0, description="drop a node whose orthogonal part has norm < eps")
-    activation: str = Field("sigmoid", description="sigmoid | tanh | sin | hardlim-free bounded activations")
+    activation: str = Field("sigmoid", description="bounded, non-constant hidden activation: sigmoid | tanh | sin | gaussian")
     select_on_holdout: bool = Field(True, description="choose the node count on held-out training frames")
     holdout_fraction: float = Field(0.25, gt=0.0, lt=0.9)
     random_state: int = 0

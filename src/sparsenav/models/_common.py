@@ -1,0 +1,59 @@
+"""Input validation and model-state helpers shared by the decision rules.
+
+Errors raised on bad input are ``InputError``: a ``sparsenav.errors.DataError`` (the CLI
+prints its one sentence) that is also a ``ValueError`` (what scikit-learn's estimator
+checks and scikit-learn users expect).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sklearn.utils.validation import validate_data
+
+from sparsenav.errors import DataError, ModelFileError
+
+FORMAT_VERSION = 1
+
+
+class InputError(DataError, ValueError):
+    """Bad input to a decision rule (a ``DataError`` and a ``ValueError``)."""
+
+
+class InputTypeError(DataError, TypeError):
+    """Input of a non-numeric type (a ``DataError`` and a ``TypeError``)."""
+
+
+def _sentence(msg: str) -> str:
+    msg = " ".join(str(msg).split())
+    return msg if msg.endswith((".", "!", "?")) else msg + "."
+
+
+def check_input(estimator: Any, X: Any, y: Any = "no_validation", *, reset: bool, **kwargs: Any) -> Any:
+    """``sklearn.utils.validation.validate_data`` with its errors re-raised as ``InputError``."""
+    try:
+        return validate_data(estimator, X, y, reset=reset, **kwargs)
+    except InputError:
+        raise
+    except (ValueError, TypeError) as e:
+        if isinstance(e, TypeError):
+            raise InputTypeError(_sentence(f"{type(estimator).__name__}: {e}")) from None
+        raise InputError(_sentence(f"{type(estimator).__name__}: {e}")) from None
+
+
+def require(arrays: dict[str, np.ndarray], names: list[str], what: str) -> None:
+    """Raise ``ModelFileError`` when a stored model lacks one of ``names``."""
+    missing = [n for n in names if n not in arrays]
+    if missing:
+        raise ModelFileError(f"The stored {what} lacks the array(s) {', '.join(missing)}.")
+
+
+def check_meta(meta: dict[str, Any], cls_name: str) -> None:
+    if not isinstance(meta, dict) or meta.get("estimator") != cls_name:
+        found = meta.get("estimator") if isinstance(meta, dict) else None
+        raise ModelFileError(f"The stored model is a {found!r}, not a {cls_name}.")
+    if meta.get("estimator_version") != FORMAT_VERSION:
+        raise ModelFileError(
+            f"The stored {cls_name} has version {meta.get('estimator_version')!r}; this sparsenav reads version {FORMAT_VERSION}."
+        )
