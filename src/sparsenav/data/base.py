@@ -140,10 +140,10 @@ class Sequence(ABC):
         if self.poses is None:
             view.poses = None
         else:
-            from sparsenav.geometry import inv_se3
-
             P = np.asarray(self.poses)[a:b]
-            view.poses = inv_se3(P[0]) @ P  # re-based: the view's first pose is identity
+            # re-based so the view's first pose is the identity; a general inverse, since
+            # real pose files (KITTI) are orthonormal only to ~1e-5
+            view.poses = np.linalg.inv(P[0]) @ P
         view.name = f"{self.name}[{view._offset}:{view._offset + b - a}]" if (a, b) != (0, n) else self.name
         return view
 
