@@ -36,7 +36,7 @@ class LabelConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    lookahead: int = Field(10, ge=1, description="frames ahead over which the heading change is measured")
+    lookahead: int = Field(30, ge=1, description="frames ahead over which the heading change is measured (30 frames = 3 s at 10 Hz: the shortest window in which KITTI 00/07 show all five classes)")
     thresholds_deg: tuple[float, float] = Field((22.5, 67.5), description="class boundaries in degrees")
     n_per_class: int = Field(30, ge=1, description="n_z: balanced samples per class for training the classifier")
     label_file: str | None = Field(None, description="CSV (frame, class) whose labels override the ground-truth ones")
