@@ -1,0 +1,1 @@
+"""Benchmarks behind ``sparsenav bench`` (speed and memory; figures go to BENCHMARKS.md)."""

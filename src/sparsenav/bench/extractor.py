@@ -1,0 +1,150 @@
+"""``sparsenav bench extractor``: speed, throughput and memory of the feature extractor.
+
+On one BLAS thread, for real KITTI stacks at 200x200: ms/frame per layer and in total,
+frames/s, multiply-adds per frame (``ConvSparseExtractor.complexity``), the GMAC/s
+achieved, the GMAC/s of a float32 matrix product on this machine (the roofline, 1024³,
+best of 5), the peak memory of inference (tracemalloc peak while transforming, plus the
+model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
+called per patch on the same correlations (layer-1 5x5 bank of one frame).
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from sparsenav.errors import DataError
+from sparsenav.features.config import ExtractorConfig, GSCNGConfig
+from sparsenav.features.network import ConvSparseExtractor
+from sparsenav.features.omp import omp_encode
+
+__all__ = ["load_kitti_stacks", "bench_extractor"]
+
+
+def load_kitti_stacks(kitti_root: str | Path, sequence: str, n_stacks: int, k1: int, size=(200, 200)) -> np.ndarray:
+    """K1-frame stacks (n, K1, H, W) float32 in [0, 1] from KITTI gray frames (cv2, INTER_AREA)."""
+    import cv2
+
+    folder = Path(kitti_root) / "sequences" / sequence / "image_0"
+    files = sorted(folder.glob("*.png"))
+    need = n_stacks + k1 - 1
+    if len(files) < need:
+        raise DataError(f"{folder} holds {len(files)} frames; the benchmark needs {need}.")
+    frames = []
+    for f in files[:need]:
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise DataError(f"Cannot read image {f}.")
+        frames.append(cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA))
+    fr = np.stack(frames).astype(np.float32) / 255.0
+    return np.stack([fr[i - k1 + 1:i + 1] for i in range(k1 - 1, need)])
+
+
+def _best(fn, repeat: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def roofline_gmacs(n: int = 1024, repeat: int = 5) -> float:
+    a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+    return n ** 3 / _best(lambda: a @ a, repeat) / 1e9
+
+
+def bench_extractor(
+    kitti_root: str | Path,
+    nu: float = 0.7,
+    k1: int = 5,
+    sequence: str = "07",
+    n_train: int = 40,
+    n_frames: int = 20,
+    n_patches: int = 20000,
+    max_nodes: int = 256,
+    n_nonzero: int = 2,
+    progress: bool = True,
+) -> dict:
+    from threadpoolctl import threadpool_limits
+
+    stacks = load_kitti_stacks(kitti_root, sequence, max(n_train, n_frames), k1)
+    cfg = ExtractorConfig(k1=k1, n_nonzero=n_nonzero,
+                          gscng=GSCNGConfig(nu=nu, n_patches=n_patches, max_nodes=max_nodes))
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ext = ConvSparseExtractor(cfg).fit(stacks[:n_train], progress=progress)
+    fit_s = time.perf_counter() - t0
+    test = stacks[:n_frames]
+    with threadpool_limits(1):
+        per_layer = []
+        m = test[0]
+        for layer in range(4):
+            m_in = m
+            per_layer.append(_best(lambda: ext._run_layer(layer, m_in), 5) * 1e3)
+            m = ext._run_layer(layer, m_in)
+        total = _best(lambda: ext.transform(test), 2) / len(test)
+        roof = roofline_gmacs()
+        # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
+        k = cfg.layer1_kernels[0]
+        pad = max(cfg.layer1_kernels) // 2
+        xp = np.pad(test[0], ((0, 0), (pad, pad), (pad, pad)))
+        o = pad - k // 2
+        H, W = ext.input_shape
+        X = np.empty((k * k * k1, H * W), np.float32)
+        for dy in range(k):
+            for dx in range(k):
+                r = (dy * k + dx) * k1
+                X[r:r + k1].reshape(k1, H, W)[:] = xp[:, o + dy:o + dy + H, o + dx:o + dx + W]
+        corr = ext.filters_[0] @ X
+        G = ext._grams[0]
+        ours = _best(lambda: omp_encode(corr, G, n_nonzero), 5)
+        from sklearn.linear_model import orthogonal_mp_gram
+
+        sel = np.random.default_rng(0).choice(H * W, 400, replace=False)
+        G64, C64 = G.astype(np.float64), corr[:, sel].astype(np.float64)
+
+        def sk():
+            for p in range(len(sel)):
+                orthogonal_mp_gram(G64, C64[:, p], n_nonzero_coefs=min(n_nonzero, len(G64)))
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            sk_per_patch = _best(sk, 1) / len(sel)
+    tracemalloc.start()
+    ext.transform(test[:4])
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    model_bytes = sum(f.nbytes for f in ext.filters_) + sum(g.nbytes for g in ext._grams)
+    import resource
+
+    macs = ext.complexity()
+    return {
+        "device": "CPU, 1 BLAS thread",
+        "sequence": sequence,
+        "nu": nu,
+        "k1": k1,
+        "k2": ext.k2_,
+        "k2_layer1": int(sum(ext.k2_[:len(cfg.layer1_kernels)])),
+        "n_nonzero": n_nonzero,
+        "n_features": ext.n_features_,
+        "fit_s": round(fit_s, 2),
+        "ms_per_layer": [round(x, 3) for x in per_layer],
+        "ms_per_frame": round(total * 1e3, 3),
+        "frames_per_s": round(1.0 / total, 2),
+        "macs_per_frame": int(macs),
+        "gmacs": round(macs / total / 1e9, 3),
+        "roofline_gmacs": round(roof, 2),
+        "fraction_of_roofline": round(macs / total / 1e9 / roof, 4),
+        "omp_ms_per_frame_5x5_bank": round(ours * 1e3, 3),
+        "sklearn_omp_ms_per_frame_5x5_bank": round(sk_per_patch * H * W * 1e3, 1),
+        "omp_speedup_vs_sklearn": round(sk_per_patch * H * W / ours, 1),
+        "peak_mb": round((peak + model_bytes) / 2**20, 2),
+        "process_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }

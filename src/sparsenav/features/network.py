@@ -1,0 +1,486 @@
+"""The 4-layer convolutional sparse-coding feature extractor (paper Fig. 2; DESIGN.md section 3).
+
+Layer 1 correlates the K1-channel stack with three dictionaries (5x5, 3x3 and 1x1 by
+default), zero-padded "same", stride 1, and concatenates their code maps; layers 2-4 use
+one dictionary each with kernels 3, 3, 3 and strides 3, 2, 2 ("valid": no padding, output
+size ``(h - k) // s + 1``; 200 -> 200 -> 66 -> 32 -> 15). Every output pixel is the
+Batch-OMP code (``n_nonzero`` atoms) of its patch over the dictionary, then ReLU or the
+sign split {max(0,x), max(0,-x)} (which doubles the channels a layer passes on). The
+feature vector is the flattened layer-4 map (channel, row, column order).
+
+Decisions (not fixed by the paper or DESIGN.md):
+
+- patch vectors, and so the rows of every filter bank (K, d), are flattened in
+  (kernel row, kernel column, channel) order, d = k·k·C_in;
+- OMP selects atoms for the L2-normalised patch, as GSCNG was trained; the code kept is
+  the code of the *raw* patch, i.e. the unit-patch code times the patch norm (OMP is
+  scale-equivariant, so this is exactly OMP on the raw correlations), so contrast and
+  the all-zero patches of the zero padding (zero codes) carry through.
+  ``normalize_codes=True`` keeps the unit-patch codes instead (divide by norm + 1e-6);
+- ``omp_tol`` (optional) stops a pixel once its squared residual is at most
+  omp_tol × its squared patch norm (relative, so the same for every contrast);
+- dictionaries are learned bottom-up: each bank's GSCNG gets ``gscng.n_patches`` patches
+  cropped at uniformly random output positions of uniformly random training stacks
+  (seeded by ``random_state``; bank b uses seed ``random_state + b``); patches of the zero
+  padding are allowed, zero patches are dropped by GSCNG.
+
+Computation: per frame, layer 1 runs in bands of rows so that its im2col matrix, the
+correlations and the OMP state stay in cache; correlations are one float32 matrix
+product per bank (``D @ X``), OMP is :func:`sparsenav.features.omp.omp_encode`.
+
+Complexity (``complexity_of``), multiply-adds per frame, for a layer with P output pixels,
+patch dimension d = k²·C_in, K atoms and n non-zeros::
+
+    P · (d·K + omp(K, n)),   omp(K, n) = Σ_{j=1..n} [(j-1)(j-2)/2 + (j-1) + j(j-1) + [j<n]·j·K]
+
+summed over the three layer-1 banks and layers 2-4 (with ``omp_tol`` the update term is
+counted for every step and j MACs for the residual energy are added: an upper bound).
+ReLU, padding and patch copies are not multiply-adds. For n = 2: omp = 3 + K.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from sparsenav.errors import DataError, ModelFileError, UsageError
+from sparsenav.features.config import ExtractorConfig
+from sparsenav.features.gscng import GSCNG
+from sparsenav.features.omp import omp_encode, omp_macs_per_pixel
+
+__all__ = ["ConvSparseExtractor"]
+
+FORMAT = "sparsenav.extractor"
+FORMAT_VERSION = 1
+_BAND_PIXELS = 4096  # layer-1 pixels per band: im2col + correlations fit in L2
+
+
+def _geometry(input_shape, layer1_kernels, kernels, strides):
+    """Spatial sizes [(h, w)] of the input and the 4 layer outputs; validates the configuration."""
+    H, W = (int(input_shape[0]), int(input_shape[1]))
+    if len(kernels) != 3 or len(strides) != 3:
+        raise UsageError("The extractor needs 3 kernels and 3 strides for layers 2-4.")
+    if not layer1_kernels or any(k < 1 or k % 2 == 0 for k in layer1_kernels):
+        raise UsageError("Layer-1 kernels must be odd sizes >= 1 (zero padding 'same').")
+    sizes = [(H, W), (H, W)]
+    h, w = H, W
+    for i, (k, s) in enumerate(zip(kernels, strides)):
+        if k < 1 or s < 1:
+            raise UsageError("Kernel sizes and strides must be >= 1.")
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise UsageError(f"Layer {i + 2} (kernel {k}, stride {s}) does not fit the input {H}x{W}.")
+        sizes.append((h, w))
+    return sizes
+
+
+class ConvSparseExtractor:
+    """4-layer convolutional sparse-coding network with GSCNG-learned dictionaries.
+
+    ``fit(stacks)`` learns the filters; ``transform(stacks) -> (n, F)`` float32 features.
+    Filters are plain unit-norm arrays (``get_filters`` / ``set_filters``); ``forward_from``
+    recomputes from a cached intermediate map.
+    """
+
+    def __init__(self, cfg: ExtractorConfig | None = None, input_shape: tuple[int, int] = (200, 200)) -> None:
+        self.cfg = cfg if cfg is not None else ExtractorConfig()
+        self.input_shape = (int(input_shape[0]), int(input_shape[1]))
+        self._sizes = _geometry(self.input_shape, self.cfg.layer1_kernels, self.cfg.kernels, self.cfg.strides)
+        self.filters_: list[np.ndarray] | None = None
+        self._grams: list[np.ndarray] = []
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def filter_layers(self) -> list[int]:
+        """Layer index (0..3) of each filter bank."""
+        return [0] * len(self.cfg.layer1_kernels) + [1, 2, 3]
+
+    @property
+    def _kernel_sizes(self) -> list[int]:
+        return list(self.cfg.layer1_kernels) + list(self.cfg.kernels)
+
+    @property
+    def _mult(self) -> int:
+        return 2 if self.cfg.sign_split else 1
+
+    @property
+    def k2_(self) -> list[int]:
+        self._check_fitted()
+        return [int(f.shape[0]) for f in self.filters_]
+
+    def _channels(self, k2s: Sequence[int]) -> list[int]:
+        """Channels of the input and of each layer's output map."""
+        nb = len(self.cfg.layer1_kernels)
+        m = self._mult
+        return [self.cfg.k1, m * sum(k2s[:nb])] + [m * k for k in k2s[nb:]]
+
+    def map_shapes(self) -> list[tuple[int, int, int]]:
+        """(C, h, w) of the input stack and of the 4 layer outputs."""
+        ch = self._channels(self.k2_)
+        return [(c, h, w) for c, (h, w) in zip(ch, self._sizes)]
+
+    @property
+    def n_features_(self) -> int:
+        c, h, w = self.map_shapes()[-1]
+        return c * h * w
+
+    def _check_fitted(self) -> None:
+        if self.filters_ is None:
+            raise UsageError("The feature extractor is not fitted yet; call fit() or load a model.")
+
+    # ------------------------------------------------------------------ filters
+    def get_filters(self) -> list[np.ndarray]:
+        """Copies of the (K, d) unit-norm dictionaries: the layer-1 banks, then layers 2-4."""
+        self._check_fitted()
+        return [f.copy() for f in self.filters_]
+
+    def set_filters(self, filters: Sequence[np.ndarray]) -> None:
+        """Replace the dictionaries (same shapes); rows are re-normalised to unit length."""
+        self._check_fitted()
+        if len(filters) != len(self.filters_):
+            raise UsageError(f"set_filters needs {len(self.filters_)} filter banks, got {len(filters)}.")
+        new = []
+        for i, (f, old) in enumerate(zip(filters, self.filters_)):
+            f = np.array(f, dtype=np.float32)
+            if f.shape != old.shape:
+                raise UsageError(f"Filter bank {i} must have shape {old.shape}, got {f.shape}.")
+            new.append(f)
+        grams = list(self._grams)
+        changed = [not np.array_equal(f, old) for f, old in zip(new, self.filters_)]
+        self._install([f if c else old for f, c, old in zip(new, changed, self.filters_)], normalize=False)
+        for i, c in enumerate(changed):  # re-normalise the changed banks; unchanged ones stay bit-identical
+            if c:
+                self.filters_[i] = np.ascontiguousarray(new[i] / np.linalg.norm(new[i], axis=1, keepdims=True))
+                grams[i] = np.ascontiguousarray(self.filters_[i] @ self.filters_[i].T)
+        self._grams = grams
+
+    def _install(self, filters: list[np.ndarray], normalize: bool = True) -> None:
+        out = []
+        for i, f in enumerate(filters):
+            f = np.asarray(f, dtype=np.float32)
+            if not np.all(np.isfinite(f)):
+                raise UsageError(f"Filter bank {i} contains NaN or infinite values.")
+            n = np.linalg.norm(f, axis=1, keepdims=True)
+            if np.any(n <= 0):
+                raise UsageError(f"Filter bank {i} has an all-zero filter.")
+            out.append(np.ascontiguousarray(f / n if normalize else f))
+        self.filters_ = out
+        self._grams = [np.ascontiguousarray(f @ f.T) for f in out]
+
+    # ------------------------------------------------------------------ complexity
+    @staticmethod
+    def complexity_of(
+        k1: int,
+        k2s: Sequence[int],
+        input_shape: tuple[int, int] = (200, 200),
+        layer1_kernels: Sequence[int] = (5, 3, 1),
+        kernels: Sequence[int] = (3, 3, 3),
+        strides: Sequence[int] = (3, 2, 2),
+        n_nonzero: int = 2,
+        sign_split: bool = False,
+        with_tol: bool = False,
+    ) -> int:
+        """Exact multiply-adds per frame (correlations + OMP) of a configuration (module docstring).
+
+        ``k2s``: atoms per filter bank (layer-1 banks then layers 2-4), or one int for all.
+        """
+        nb = len(layer1_kernels)
+        if isinstance(k2s, (int, np.integer)):
+            k2s = [int(k2s)] * (nb + 3)
+        k2s = [int(k) for k in k2s]
+        if len(k2s) != nb + 3:
+            raise UsageError(f"complexity_of needs {nb + 3} atom counts, got {len(k2s)}.")
+        sizes = _geometry(input_shape, layer1_kernels, kernels, strides)
+        m = 2 if sign_split else 1
+        total = 0
+        P = sizes[1][0] * sizes[1][1]
+        for k, K in zip(layer1_kernels, k2s[:nb]):
+            total += P * (k * k * k1 * K + omp_macs_per_pixel(K, n_nonzero, with_tol))
+        c_in = m * sum(k2s[:nb])
+        for li, (k, K) in enumerate(zip(kernels, k2s[nb:])):
+            h, w = sizes[li + 2]
+            total += h * w * (k * k * c_in * K + omp_macs_per_pixel(K, n_nonzero, with_tol))
+            c_in = m * K
+        return int(total)
+
+    def complexity(self) -> int:
+        """Multiply-adds per frame of this fitted network."""
+        c = self.cfg
+        return self.complexity_of(c.k1, self.k2_, self.input_shape, c.layer1_kernels, c.kernels, c.strides,
+                                  c.n_nonzero, c.sign_split, c.omp_tol is not None)
+
+    # ------------------------------------------------------------------ computation
+    def _omp_args(self):
+        act = "sign_split" if self.cfg.sign_split else "relu"
+        need_norm = self.cfg.normalize_codes or self.cfg.omp_tol is not None
+        return act, need_norm
+
+    def _encode(self, bank: int, X: np.ndarray, out: np.ndarray, off: int) -> None:
+        """Codes of the patch columns X (d, P) over bank ``bank`` into out[off:, :]."""
+        F = self.filters_[bank]
+        corr = F @ X
+        act, need_norm = self._omp_args()
+        sq = scale = tol = None
+        if need_norm:
+            sq = np.einsum("dp,dp->p", X, X)
+            if self.cfg.normalize_codes:
+                scale = (1.0 / (np.sqrt(sq) + 1e-6)).astype(np.float32)
+            if self.cfg.omp_tol is not None:
+                tol = (self.cfg.omp_tol * sq).astype(np.float32)
+        omp_encode(corr, self._grams[bank], self.cfg.n_nonzero, activation=act, tol=tol, sq_norms=sq,
+                   scale=scale, out=out, out_offset=off)
+
+    def _layer0(self, stack: np.ndarray) -> np.ndarray:
+        """Layer-1 map (C1, H, W) of one (K1, H, W) stack."""
+        K1, H, W = stack.shape
+        ks = list(self.cfg.layer1_kernels)
+        pad = max(ks) // 2
+        xp = np.zeros((K1, H + 2 * pad, W + 2 * pad), np.float32)
+        xp[:, pad:pad + H, pad:pad + W] = stack
+        nb = len(ks)
+        m = self._mult
+        C1 = m * sum(self.k2_[:nb])
+        out = np.empty((C1, H * W), np.float32)
+        rows = max(1, min(H, _BAND_PIXELS // W))
+        bufs = [np.empty((k * k * K1, rows * W), np.float32) for k in ks]
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            nr = y1 - y0
+            off = 0
+            for b, k in enumerate(ks):
+                o = pad - k // 2
+                X = bufs[b][:, : nr * W]
+                for dy in range(k):
+                    for dx in range(k):
+                        r = (dy * k + dx) * K1
+                        X[r:r + K1].reshape(K1, nr, W)[:] = xp[:, o + y0 + dy:o + y1 + dy, o + dx:o + dx + W]
+                self._encode(b, X, out[:, y0 * W:y1 * W], off)
+                off += m * self.filters_[b].shape[0]
+        return out.reshape(C1, H, W)
+
+    def _layer_n(self, layer: int, m_in: np.ndarray) -> np.ndarray:
+        """Map of layer ``layer`` (1..3) from its input map (C, h, w)."""
+        C, h, w = m_in.shape
+        k = self.cfg.kernels[layer - 1]
+        s = self.cfg.strides[layer - 1]
+        ho, wo = (h - k) // s + 1, (w - k) // s + 1
+        X = np.empty((k * k * C, ho * wo), np.float32)
+        for dy in range(k):
+            for dx in range(k):
+                r = (dy * k + dx) * C
+                X[r:r + C].reshape(C, ho, wo)[:] = m_in[:, dy:dy + s * (ho - 1) + 1:s, dx:dx + s * (wo - 1) + 1:s]
+        bank = len(self.cfg.layer1_kernels) + layer - 1
+        Kout = self._mult * self.filters_[bank].shape[0]
+        out = np.empty((Kout, ho * wo), np.float32)
+        self._encode(bank, X, out, 0)
+        return out.reshape(Kout, ho, wo)
+
+    def _run_layer(self, layer: int, m_in: np.ndarray) -> np.ndarray:
+        return self._layer0(m_in) if layer == 0 else self._layer_n(layer, m_in)
+
+    def _check_maps(self, layer: int, maps: np.ndarray) -> np.ndarray:
+        maps = np.asarray(maps)
+        if not 0 <= layer <= 3:
+            raise UsageError(f"Layer index must be 0..3, got {layer}.")
+        want = self.map_shapes()[layer] if self.filters_ is not None else None
+        if maps.ndim != 4 or (want is not None and tuple(maps.shape[1:]) != tuple(want)):
+            what = "stacks (n, K1, H, W)" if layer == 0 else f"layer-{layer} maps (n, C, h, w)"
+            raise DataError(f"Expected {what} of shape (n, {', '.join(map(str, want))}), got {maps.shape}.")
+        if not np.all(np.isfinite(maps)):
+            raise DataError("The input maps contain NaN or infinite values.")
+        return np.asarray(maps, dtype=np.float32)
+
+    def _check_stacks(self, stacks: np.ndarray) -> np.ndarray:
+        stacks = np.asarray(stacks)
+        want = (self.cfg.k1, *self.input_shape)
+        if stacks.ndim != 4 or tuple(stacks.shape[1:]) != want:
+            raise DataError(f"Expected stacks of shape (n, {want[0]}, {want[1]}, {want[2]}) (K1 frames of "
+                            f"{want[1]}x{want[2]}), got {stacks.shape}.")
+        if len(stacks) == 0:
+            raise DataError("No stacks given.")
+        if not np.all(np.isfinite(stacks)):
+            raise DataError("The stacks contain NaN or infinite values.")
+        return np.asarray(stacks, dtype=np.float32)
+
+    def forward_from(self, layer: int, maps_in: np.ndarray, progress: bool = False) -> np.ndarray:
+        """Features (n, F) recomputed from layer ``layer`` on; ``maps_in`` is that layer's input
+        (the stacks for 0, ``layer_outputs(...)[layer - 1]`` otherwise)."""
+        self._check_fitted()
+        maps_in = self._check_stacks(maps_in) if layer == 0 else self._check_maps(layer, maps_in)
+        feats = np.empty((len(maps_in), self.n_features_), np.float32)
+        for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
+            m = maps_in[i]
+            for li in range(layer, 4):
+                m = self._run_layer(li, m)
+            feats[i] = m.reshape(-1)
+        return feats
+
+    def transform(self, stacks: np.ndarray, progress: bool = False, batch_size: int = 64) -> np.ndarray:
+        """Features (n, F) float32 of K1-frame stacks (n, K1, H, W) in [0, 1].
+
+        Frames are computed one at a time (memory stays at one frame's maps); ``batch_size``
+        only groups the progress updates.
+        """
+        self._check_fitted()
+        stacks = self._check_stacks(stacks)
+        feats = np.empty((len(stacks), self.n_features_), np.float32)
+        bs = max(1, int(batch_size))
+        with tqdm(total=len(stacks), desc="features", unit="frame", disable=not progress, leave=False) as bar:
+            for a in range(0, len(stacks), bs):
+                b = min(len(stacks), a + bs)
+                feats[a:b] = self.forward_from(0, stacks[a:b])
+                bar.update(b - a)
+        return feats
+
+    def layer_outputs(self, stacks: np.ndarray, keep: Iterable[int] | None = None,
+                      progress: bool = False) -> list[np.ndarray | None]:
+        """Per-layer maps [(n, C, h, w)] x 4; with ``keep`` only those layers (others None)."""
+        self._check_fitted()
+        stacks = self._check_stacks(stacks)
+        keep = set(range(4)) if keep is None else {int(k) for k in keep}
+        shapes = self.map_shapes()[1:]
+        outs = [np.empty((len(stacks), *shapes[l]), np.float32) if l in keep else None for l in range(4)]
+        last = max(keep) if keep else -1
+        for i in tqdm(range(len(stacks)), desc="layer maps", disable=not progress, leave=False):
+            m = stacks[i]
+            for li in range(last + 1):
+                m = self._run_layer(li, m)
+                if outs[li] is not None:
+                    outs[li][i] = m
+        return outs
+
+    # ------------------------------------------------------------------ training
+    def fit(self, stacks: np.ndarray, progress: bool = True) -> "ConvSparseExtractor":
+        """Learn the dictionaries layer by layer by GSCNG on patches of the training stacks."""
+        stacks = self._check_stacks(stacks)
+        cfg = self.cfg
+        n = len(stacks)
+        rng = np.random.default_rng(cfg.random_state)
+        npatch = int(cfg.gscng.n_patches)
+        self.gscng_ = []
+        filters: list[np.ndarray] = []
+        # layer 1: patches of the zero-padded stacks
+        ks = list(cfg.layer1_kernels)
+        pad = max(ks) // 2
+        H, W = self.input_shape
+        for b, k in enumerate(ks):
+            fi = rng.integers(0, n, npatch)
+            ys = rng.integers(0, H, npatch)
+            xs = rng.integers(0, W, npatch)
+            P = _crop_padded(stacks, fi, ys, xs, k, pad)
+            filters.append(self._grow(P, b, f"layer 1 ({k}x{k})", progress))
+        self._install(filters + [np.ones((1, 1), np.float32)] * 3)  # placeholders for layers 2-4
+        # layers 2-4: patches of the maps below (recomputed frame by frame; the small maps are cached)
+        cache: list[np.ndarray] | None = None
+        for layer in (1, 2, 3):
+            k, s = cfg.kernels[layer - 1], cfg.strides[layer - 1]
+            counts = rng.multinomial(npatch, np.full(n, 1.0 / n))
+            parts = []
+            for i in tqdm(range(n), desc=f"layer {layer + 1} patches", disable=not progress, leave=False):
+                m_in = self._layer0(stacks[i]) if layer == 1 else cache[i]
+                if counts[i]:
+                    parts.append(_crop_strided(m_in, rng, int(counts[i]), k, s))
+            P = np.concatenate(parts, axis=0)
+            bank = len(ks) + layer - 1
+            filters[bank:] = [self._grow(P, bank, f"layer {layer + 1}", progress)]
+            self._install(filters + [np.ones((1, 1), np.float32)] * (3 - layer))
+            if layer < 3:
+                new_cache = []
+                for i in tqdm(range(n), desc=f"layer {layer + 1} maps", disable=not progress, leave=False):
+                    m_in = self._layer0(stacks[i]) if layer == 1 else cache[i]
+                    new_cache.append(self._layer_n(layer, m_in))
+                cache = new_cache
+        self._install(filters)
+        return self
+
+    def _grow(self, P: np.ndarray, bank: int, name: str, progress: bool) -> np.ndarray:
+        if not np.any(np.abs(P).sum(axis=1) > 0):
+            raise DataError(f"All training patches of {name} are zero; the training frames carry no signal.")
+        g = GSCNG.from_config(self.cfg.gscng, random_state=int(self.cfg.random_state) + bank)
+        g.fit(P)
+        self.gscng_.append(g)
+        if progress:
+            tqdm.write(f"{name}: {g.n_atoms_} atoms, {g.n_epochs_} epochs"
+                       + ("" if g.converged_ else " (max_epochs reached)"), file=__import__("sys").stderr)
+        return g.atoms_.astype(np.float32)
+
+    # ------------------------------------------------------------------ persistence
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        self._check_fitted()
+        return {f"filters_{i}": f.copy() for i, f in enumerate(self.filters_)}
+
+    def metadata(self) -> dict:
+        self._check_fitted()
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "input_shape": list(self.input_shape),
+            "k2": self.k2_,
+            "filter_layers": self.filter_layers,
+            "n_features": self.n_features_,
+            "complexity": self.complexity(),
+            "config": self.cfg.model_dump(mode="json"),
+        }
+
+    @classmethod
+    def from_arrays(cls, cfg: ExtractorConfig | None, arrays: dict, meta: dict) -> "ConvSparseExtractor":
+        """Rebuild a fitted extractor from ``to_arrays()`` / ``metadata()`` (no code is run)."""
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ModelFileError("The model file holds no sparsenav feature extractor.")
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ModelFileError(f"Feature extractor format version {meta.get('format_version')} is not "
+                                 f"supported (this version reads {FORMAT_VERSION}).")
+        if cfg is None:
+            cfg = ExtractorConfig.model_validate(meta.get("config", {}))
+        try:
+            ext = cls(cfg, tuple(meta["input_shape"]))
+            nbanks = len(ext.filter_layers)
+            filters = [np.asarray(arrays[f"filters_{i}"], dtype=np.float32) for i in range(nbanks)]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelFileError(f"The feature extractor in the model file is incomplete ({e}).") from None
+        ks = ext._kernel_sizes
+        nb = len(cfg.layer1_kernels)
+        c_in = cfg.k1
+        for i, f in enumerate(filters):
+            if i == nb:
+                c_in = ext._mult * sum(x.shape[0] for x in filters[:nb])
+            elif i > nb:
+                c_in = ext._mult * filters[i - 1].shape[0]
+            d = ks[i] * ks[i] * c_in
+            if f.ndim != 2 or f.shape[1] != d or f.shape[0] < 1:
+                raise ModelFileError(f"Filter bank {i} in the model file has shape {f.shape}, expected (K, {d}).")
+            if not np.all(np.isfinite(f)) or np.any(np.abs(np.linalg.norm(f, axis=1) - 1) > 1e-3):
+                raise ModelFileError(f"Filter bank {i} in the model file is not a unit-norm dictionary.")
+        ext._install(filters, normalize=False)  # stored exactly as saved: identical features
+        return ext
+
+
+def _crop_padded(stacks: np.ndarray, fi, ys, xs, k: int, pad: int) -> np.ndarray:
+    """Patches (m, k·k·K1) centred at (ys, xs) of the zero-padded stacks, (row, col, channel) order."""
+    n, K1, H, W = stacks.shape
+    r = k // 2
+    dy = np.arange(k) - r
+    yy = ys[:, None] + dy[None, :]  # (m, k)
+    xx = xs[:, None] + dy[None, :]
+    vy = (yy >= 0) & (yy < H)
+    vx = (xx >= 0) & (xx < W)
+    yc = np.clip(yy, 0, H - 1)
+    xc = np.clip(xx, 0, W - 1)
+    # (m, k, k, K1)
+    P = stacks[fi[:, None, None], :, yc[:, :, None], xc[:, None, :]]
+    P = P * (vy[:, :, None] & vx[:, None, :])[..., None]
+    return P.reshape(len(fi), -1).astype(np.float32)
+
+
+def _crop_strided(m_in: np.ndarray, rng: np.random.Generator, count: int, k: int, s: int) -> np.ndarray:
+    """``count`` random patches (row, col, channel order) at output positions of a stride-s layer."""
+    C, h, w = m_in.shape
+    ho, wo = (h - k) // s + 1, (w - k) // s + 1
+    oy = rng.integers(0, ho, count) * s
+    ox = rng.integers(0, wo, count) * s
+    d = np.arange(k)
+    P = m_in[:, oy[:, None, None] + d[None, :, None], ox[:, None, None] + d[None, None, :]]  # (C, m, k, k)
+    return np.ascontiguousarray(P.transpose(1, 2, 3, 0)).reshape(count, -1)

@@ -1,0 +1,342 @@
+"""Batched Orthogonal Matching Pursuit on the Gram matrix (paper section 2, Fig. 2).
+
+Every output pixel of a layer is the sparse code of its input patch over the layer's
+dictionary D (K atoms of dimension d). The correlations of all patches with all atoms
+come from one matrix product ``corr = D @ X`` (X: patches as columns, built by the
+network's im2col); Batch-OMP (Rubinstein, Zibulevsky & Elad 2008) then needs only
+``corr`` and the Gram matrix ``G = D Dᵀ``: per pixel, pick the atom with the largest
+|residual correlation|, extend the Cholesky factor of G restricted to the chosen atoms
+by one row, solve ``L Lᵀ γ = corr_I`` and update the residual correlations
+``α = corr - G[:, I] γ``. The residual itself is never formed.
+
+Two implementations, with identical results (tested against each other and against
+scikit-learn's ``orthogonal_mp_gram``):
+
+- :func:`batch_omp_numpy`: the algorithm vectorised across all pixels at once with numpy
+  (the Cholesky rows of all pixels are updated together); a reference and fallback.
+- :func:`omp_encode`: one compiled numba pass over the pixels that fuses the selection,
+  the Cholesky update, the ReLU / sign split and the write into the output map.
+  The numpy version walks the (P, K) correlation array about ten times per atom; the fused
+  kernel reads it once, which is what makes the extractor run at frame rate.
+
+Stopping rules follow scikit-learn: at most ``n_nonzero`` atoms; a pixel stops early when
+the best residual correlation is below machine epsilon (zero patches give zero codes),
+when the chosen atom is already active, or when the chosen atoms are linearly dependent;
+with ``tol`` it also stops once the squared residual norm ``‖x‖² - γᵀ corr_I`` is at most
+``tol`` (absolute, per pixel), like scikit-learn's ``tol`` with ``norms_squared``.
+
+Multiply-add count per pixel (used by ``ConvSparseExtractor.complexity``), for K atoms
+and n non-zeros, step k = 1..n: Cholesky row ``(k-1)(k-2)/2 + (k-1)``, two triangular
+solves ``k(k-1)``, residual-correlation update ``k·K`` — see :func:`omp_macs_per_pixel`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from sparsenav.errors import UsageError
+
+__all__ = ["batch_omp_numpy", "omp_encode", "omp_macs_per_pixel", "gram_matrix"]
+
+
+def gram_matrix(dictionary: np.ndarray) -> np.ndarray:
+    """G = D Dᵀ for a (K, d) dictionary (atoms as rows)."""
+    d = np.asarray(dictionary)
+    return d @ d.T
+
+
+def omp_macs_per_pixel(n_atoms: int, n_nonzero: int, with_tol: bool = False) -> int:
+    """Exact multiply-adds of Batch-OMP for one pixel (n_nonzero steps, correlations excluded)."""
+    n = min(int(n_nonzero), int(n_atoms))
+    total = 0
+    for k in range(1, n + 1):
+        total += (k - 1) * (k - 2) // 2 + (k - 1)  # Cholesky row: forward substitution + wᵀw
+        total += k * (k - 1)  # L y = c_I, Lᵀ γ = y
+        if k < n or with_tol:
+            total += k * n_atoms  # α = c - G[:, I] γ (not needed after the last step)
+        if with_tol:
+            total += k  # residual energy ‖x‖² - γᵀ c_I
+    return total
+
+
+def _check(corr: np.ndarray, gram: np.ndarray, n_nonzero: int) -> None:
+    if corr.ndim != 2 or gram.ndim != 2 or gram.shape[0] != gram.shape[1]:
+        raise UsageError("OMP needs a 2-D correlation array and a square Gram matrix.")
+    if gram.shape[0] != corr.shape[1]:
+        raise UsageError(f"OMP: correlations have {corr.shape[1]} atoms but the Gram matrix has {gram.shape[0]}.")
+    if n_nonzero < 1:
+        raise UsageError("OMP needs n_nonzero >= 1.")
+
+
+def batch_omp_numpy(
+    corr: np.ndarray,
+    gram: np.ndarray,
+    n_nonzero: int,
+    tol: float | np.ndarray | None = None,
+    sq_norms: np.ndarray | None = None,
+) -> np.ndarray:
+    """Batch-OMP vectorised across pixels with numpy.
+
+    corr: (P, K) correlations ``Dᵀx`` of P patches; gram: (K, K). Returns dense codes (P, K).
+    """
+    corr = np.asarray(corr)
+    gram = np.asarray(gram, dtype=corr.dtype)
+    _check(corr, gram, n_nonzero)
+    if tol is not None and sq_norms is None:
+        raise UsageError("OMP with a tolerance needs the squared norms of the patches.")
+    P, K = corr.shape
+    n = min(int(n_nonzero), K)
+    eps = np.finfo(corr.dtype).eps
+    rows = np.arange(P)
+    diag = np.diag(gram)
+    idx = np.zeros((P, n), np.intp)
+    L = np.zeros((P, n, n), corr.dtype)
+    gamma = np.zeros((P, n), corr.dtype)
+    nact = np.zeros(P, np.intp)
+    alive = np.ones(P, bool)
+    alpha = corr
+    tolv = None if tol is None else np.broadcast_to(np.asarray(tol, corr.dtype), (P,))
+    with np.errstate(all="ignore"):
+        for k in range(n):
+            j = np.argmax(np.abs(alpha), axis=1)
+            aj = alpha[rows, j]
+            ok = alive & (aj * aj >= eps)
+            if k > 0:
+                ok &= ~(idx[:, :k] == j[:, None]).any(axis=1)
+                g = gram[idx[:, :k], j[:, None]]  # (P, k)
+                w = _forward(L[:, :k, :k], g)
+                d = diag[j] - np.einsum("pk,pk->p", w, w)
+                ok &= d > eps
+                L[:, k, :k] = w
+                L[:, k, k] = np.sqrt(np.where(ok, d, 1.0))
+            else:
+                L[:, 0, 0] = np.sqrt(np.where(diag[j] > 0, diag[j], 1.0))
+            alive = ok
+            if not alive.any():
+                break
+            idx[alive, k] = j[alive]
+            c_i = corr[rows[:, None], idx[:, : k + 1]]
+            g_new = _backward(L[:, : k + 1, : k + 1], _forward(L[:, : k + 1, : k + 1], c_i))
+            gamma[alive, : k + 1] = g_new[alive]
+            nact[alive] = k + 1
+            alpha = corr - np.einsum("pk,pkK->pK", g_new, gram[idx[:, : k + 1]])
+            if tolv is not None:
+                res = sq_norms - np.einsum("pk,pk->p", g_new, c_i)
+                alive &= np.abs(res) > tolv
+    out = np.zeros((P, K), corr.dtype)
+    for k in range(n):
+        out[rows, idx[:, k]] += np.where(nact > k, gamma[:, k], 0)
+    return out
+
+
+def _forward(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve L y = b for a batch of lower-triangular L (P, k, k), b (P, k)."""
+    y = np.empty_like(b)
+    for i in range(b.shape[1]):
+        y[:, i] = (b[:, i] - np.einsum("pk,pk->p", L[:, i, :i], y[:, :i])) / L[:, i, i]
+    return y
+
+
+def _backward(L: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Solve Lᵀ x = y for a batch of lower-triangular L."""
+    x = np.empty_like(y)
+    k = y.shape[1]
+    for i in range(k - 1, -1, -1):
+        x[:, i] = (y[:, i] - np.einsum("pk,pk->p", L[:, i + 1 :, i], x[:, i + 1 :])) / L[:, i, i]
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _omp_kernel(corr, gram, n_nonzero, sq_norms, tol, scale, out, out_off, mode, eps):  # pragma: no cover
+    """corr (K, P); writes the codes of pixel p into out[out_off:out_off+K(·2), p].
+
+    Pixels are processed in blocks of B; inside a block every loop runs over the pixels
+    innermost (SIMD across pixels, like the numpy version but without its memory passes).
+    mode 0: raw codes; 1: ReLU; 2: sign split {max(0,x), max(0,-x)} (2K channels).
+    tol[0] < 0 disables the tolerance; scale.size == 0 means no per-pixel scaling.
+    """
+    K, P = corr.shape
+    n = min(n_nonzero, K)
+    B = 512
+    dt = corr.dtype
+    use_tol = tol[0] >= 0
+    use_scale = scale.size > 0
+    idx = np.zeros((n, B), np.int64)
+    L = np.zeros((n, n, B), dt)
+    gam = np.zeros((n, B), dt)
+    y = np.zeros(n, dt)
+    g = np.zeros(n, dt)
+    w = np.zeros(n, dt)
+    nact = np.zeros(B, np.int64)
+    alive = np.zeros(B, np.bool_)
+    best = np.zeros(B, dt)
+    bj = np.zeros(B, np.int64)
+    Z = np.zeros((K, B), dt)
+    A = np.zeros(B, dt)
+    nch = 2 * K if mode == 2 else K
+    for p0 in range(0, P, B):
+        b = min(B, P - p0)
+        for q in range(b):
+            alive[q] = True
+            nact[q] = 0
+        for s in range(n):
+            # residual correlations alpha = corr - G[:, I] gamma, and their arg-max |.|
+            for q in range(b):
+                best[q] = -1.0
+                bj[q] = 0
+            if s == 0:
+                for k in range(K):
+                    for q in range(b):
+                        a = abs(corr[k, p0 + q])
+                        if a > best[q]:
+                            best[q] = a
+                            bj[q] = k
+            else:
+                # alpha = corr - G Z with Z the block's dense codes: a small dense product that
+                # vectorises across pixels (a per-pixel gather G[I, k] does not)
+                for q in range(b):
+                    for m in range(s):
+                        Z[idx[m, q], q] = gam[m, q]
+                for k in range(K):
+                    for q in range(b):
+                        A[q] = corr[k, p0 + q]
+                    for a_ in range(K):
+                        gka = gram[k, a_]
+                        for q in range(b):
+                            A[q] -= gka * Z[a_, q]
+                    for q in range(b):
+                        a = abs(A[q])
+                        if a > best[q]:
+                            best[q] = a
+                            bj[q] = k
+                for q in range(b):
+                    for m in range(s):
+                        Z[idx[m, q], q] = 0.0
+            any_alive = False
+            for q in range(b):
+                if not alive[q]:
+                    continue
+                j = bj[q]
+                if best[q] * best[q] < eps:
+                    alive[q] = False
+                    continue
+                dup = False
+                for m in range(s):
+                    if idx[m, q] == j:
+                        dup = True
+                if dup:
+                    alive[q] = False
+                    continue
+                if s > 0:
+                    ww = 0.0
+                    for i in range(s):
+                        v = gram[idx[i, q], j]
+                        for m in range(i):
+                            v -= L[i, m, q] * w[m]
+                        w[i] = v / L[i, i, q]
+                        ww += w[i] * w[i]
+                    d = gram[j, j] - ww
+                    if d <= eps:
+                        alive[q] = False
+                        continue
+                    for i in range(s):
+                        L[s, i, q] = w[i]
+                    L[s, s, q] = np.sqrt(d)
+                else:
+                    if gram[j, j] <= 0:
+                        alive[q] = False
+                        continue
+                    L[0, 0, q] = np.sqrt(gram[j, j])
+                idx[s, q] = j
+                na = s + 1
+                for i in range(na):  # L y = c_I
+                    v = corr[idx[i, q], p0 + q]
+                    for m in range(i):
+                        v -= L[i, m, q] * y[m]
+                    y[i] = v / L[i, i, q]
+                for i in range(na - 1, -1, -1):  # Lᵀ γ = y
+                    v = y[i]
+                    for m in range(i + 1, na):
+                        v -= L[m, i, q] * g[m]
+                    g[i] = v / L[i, i, q]
+                for i in range(na):
+                    gam[i, q] = g[i]
+                nact[q] = na
+                if use_tol:
+                    r = sq_norms[p0 + q]
+                    for i in range(na):
+                        r -= g[i] * corr[idx[i, q], p0 + q]
+                    if abs(r) <= tol[p0 + q if tol.size > 1 else 0]:
+                        alive[q] = False
+                        continue
+                any_alive = True
+            if not any_alive:
+                break
+        for k in range(nch):
+            for q in range(b):
+                out[out_off + k, p0 + q] = 0.0
+        for q in range(b):
+            sc = scale[p0 + q] if use_scale else 1.0
+            for m in range(nact[q]):
+                v = gam[m, q] * sc
+                if mode == 0:
+                    out[out_off + idx[m, q], p0 + q] = v
+                elif v > 0:
+                    out[out_off + idx[m, q], p0 + q] = v
+                elif mode == 2:
+                    out[out_off + K + idx[m, q], p0 + q] = -v
+
+
+_MODES = {"none": 0, "relu": 1, "sign_split": 2}
+
+
+def omp_encode(
+    corr: np.ndarray,
+    gram: np.ndarray,
+    n_nonzero: int,
+    *,
+    activation: str = "none",
+    tol: float | np.ndarray | None = None,
+    sq_norms: np.ndarray | None = None,
+    scale: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+    out_offset: int = 0,
+) -> np.ndarray:
+    """Sparse codes of all pixels in one compiled pass (fused Batch-OMP + activation).
+
+    corr: (K, P) correlations, atoms along axis 0 (the layout of ``D @ X``); gram: (K, K).
+    activation: ``"none"`` (signed codes), ``"relu"`` or ``"sign_split"`` (2K channels,
+    positive parts then negative parts). ``scale`` multiplies each pixel's codes (P,).
+    Writes into ``out[out_offset:out_offset + K(·2), :]`` when given (shape (C, P)), else
+    returns a new (K or 2K, P) array. Results equal :func:`batch_omp_numpy`.
+    """
+    if activation not in _MODES:
+        raise UsageError(f"Unknown OMP activation {activation!r}; use none, relu or sign_split.")
+    corr = np.asarray(corr)
+    if corr.dtype not in (np.float32, np.float64):
+        corr = corr.astype(np.float32)
+    gram = np.ascontiguousarray(gram, dtype=corr.dtype)
+    _check(corr.T, gram, n_nonzero)
+    K, P = corr.shape
+    mode = _MODES[activation]
+    nch = 2 * K if mode == 2 else K
+    if out is None:
+        out = np.empty((nch, P), corr.dtype)
+        out_offset = 0
+    elif out.ndim != 2 or out.shape[1] != P or out.shape[0] < out_offset + nch or out.dtype != corr.dtype:
+        raise UsageError("omp_encode: the output array does not fit the correlations.")
+    if tol is None:
+        tol_a = np.full(1, -1.0, corr.dtype)
+        sqn = np.zeros(1, corr.dtype)
+        n = int(n_nonzero)
+    else:
+        if sq_norms is None:
+            raise UsageError("OMP with a tolerance needs the squared norms of the patches.")
+        tol_a = np.ascontiguousarray(np.broadcast_to(np.asarray(tol, corr.dtype), (P,)) if np.ndim(tol) else
+                                     np.full(1, float(tol), corr.dtype))
+        sqn = np.ascontiguousarray(sq_norms, dtype=corr.dtype)
+        n = int(n_nonzero)
+    sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
+    _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
+    return out

@@ -1,0 +1,169 @@
+"""ConvSparseExtractor (sparsenav.features.network): geometry, equations, determinism, I/O, real data."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.linear_model import orthogonal_mp_gram
+
+from sparsenav.errors import DataError, ModelFileError, UsageError
+from sparsenav.features.config import ExtractorConfig, GSCNGConfig
+from sparsenav.features.network import ConvSparseExtractor
+
+warnings.filterwarnings("ignore", message="GSCNG stopped", category=RuntimeWarning)
+
+
+def _tiny_cfg(**kw):
+    base = dict(k1=2, layer1_kernels=[3, 1], kernels=[3, 3, 1], strides=[2, 1, 1], n_nonzero=2,
+                gscng=GSCNGConfig(nu=0.6, n_patches=400, max_nodes=6, max_epochs=5), random_state=0)
+    base.update(kw)
+    return ExtractorConfig(**base)
+
+
+def _stacks(n=4, k1=2, h=15, w=13, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0, 1, size=(n, k1, h, w)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    ext = ConvSparseExtractor(_tiny_cfg(), input_shape=(15, 13)).fit(_stacks(), progress=False)
+    return ext
+
+
+def _omp_ref(D, patches, n):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        D = D.astype(np.float64)
+        return orthogonal_mp_gram(D @ D.T, D @ patches.T.astype(np.float64), n_nonzero_coefs=n).reshape(len(D), -1).T
+
+
+def test_shapes_padding_and_strides(tiny):
+    st = _stacks(2, seed=1)
+    maps = tiny.layer_outputs(st)
+    k2 = tiny.k2_
+    assert [m.shape for m in maps] == [(2, k2[0] + k2[1], 15, 13), (2, k2[2], 7, 6), (2, k2[3], 5, 4), (2, k2[4], 5, 4)]
+    assert tiny.n_features_ == k2[4] * 20
+    F = tiny.filters_
+    # layer 1, 3x3 bank, "same" zero padding: check corner, edge and interior pixels
+    xp = np.pad(st[0], ((0, 0), (1, 1), (1, 1)))
+    for (y, x) in [(0, 0), (0, 7), (14, 12), (8, 5)]:
+        patch = xp[:, y:y + 3, x:x + 3].transpose(1, 2, 0).reshape(1, -1)  # (row, col, channel)
+        ref = np.maximum(_omp_ref(F[0], patch, 2)[0], 0)
+        np.testing.assert_allclose(maps[0][0, :k2[0], y, x], ref, rtol=1e-4, atol=1e-5)
+        ref1 = np.maximum(_omp_ref(F[1], st[0][:, y, x][None], 2)[0], 0)
+        np.testing.assert_allclose(maps[0][0, k2[0]:, y, x], ref1, rtol=1e-4, atol=1e-5)
+    # layer 2: kernel 3, stride 2, no padding
+    m1 = maps[0][1]
+    for (i, j) in [(0, 0), (6, 5), (3, 2)]:
+        patch = m1[:, 2 * i:2 * i + 3, 2 * j:2 * j + 3].transpose(1, 2, 0).reshape(1, -1)
+        ref = np.maximum(_omp_ref(F[2], patch, 2)[0], 0)
+        np.testing.assert_allclose(maps[1][1, :, i, j], ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(tiny.transform(st), maps[3].reshape(2, -1), rtol=1e-6)
+
+
+def test_forward_from_cached_layers(tiny):
+    st = _stacks(3, seed=2)
+    full = tiny.transform(st)
+    maps = tiny.layer_outputs(st)
+    for layer in (1, 2, 3):
+        np.testing.assert_allclose(tiny.forward_from(layer, maps[layer - 1]), full, rtol=1e-6)
+    np.testing.assert_allclose(tiny.forward_from(0, st), full, rtol=1e-6)
+    kept = tiny.layer_outputs(st, keep=[2])
+    assert kept[0] is None and kept[3] is None
+    np.testing.assert_array_equal(kept[2], maps[2])
+
+
+def test_set_filters_changes_only_above(tiny):
+    st = _stacks(2, seed=3)
+    maps = tiny.layer_outputs(st)
+    ext = ConvSparseExtractor.from_arrays(tiny.cfg, tiny.to_arrays(), tiny.metadata())
+    filt = ext.get_filters()
+    rng = np.random.default_rng(0)
+    filt[-1] = filt[-1] + 0.3 * rng.normal(size=filt[-1].shape)
+    ext.set_filters(filt)
+    np.testing.assert_allclose(np.linalg.norm(ext.get_filters()[-1], axis=1), 1.0, rtol=1e-6)
+    new = ext.layer_outputs(st)
+    np.testing.assert_array_equal(new[2], maps[2])
+    assert not np.allclose(new[3], maps[3])
+    np.testing.assert_allclose(ext.forward_from(3, maps[2]), new[3].reshape(2, -1), rtol=1e-6)
+    with pytest.raises(UsageError):
+        ext.set_filters(filt[:-1])
+    with pytest.raises(UsageError):
+        ext.set_filters(filt[:-1] + [filt[-1][:, :-1]])
+
+
+def test_complexity_hand_count():
+    # input 7x7, K1=2; layer 1: 3x3 (2 atoms) + 1x1 (3 atoms); layer 2: 3x3 stride 2 -> 3x3;
+    # layers 3, 4: 1x1 stride 1; 2 atoms each.
+    kw = dict(input_shape=(7, 7), layer1_kernels=[3, 1], kernels=[3, 1, 1], strides=[2, 1, 1])
+    c1 = ConvSparseExtractor.complexity_of(2, [2, 3, 2, 2, 2], n_nonzero=1, **kw)
+    assert c1 == 49 * (9 * 2 * 2) + 49 * (1 * 2 * 3) + 9 * (9 * 5 * 2) + 9 * (2 * 2) + 9 * (2 * 2)
+    c2 = ConvSparseExtractor.complexity_of(2, [2, 3, 2, 2, 2], n_nonzero=2, **kw)
+    assert c2 == c1 + 49 * (3 + 2) + 49 * (3 + 3) + 9 * (3 + 2) * 3
+    cs = ConvSparseExtractor.complexity_of(2, [2, 3, 2, 2, 2], n_nonzero=1, sign_split=True, **kw)
+    assert cs == 49 * 36 + 49 * 6 + 9 * (9 * 10 * 2) + 9 * (4 * 2) + 9 * (4 * 2)
+    ext = ConvSparseExtractor(_tiny_cfg(), input_shape=(15, 13)).fit(_stacks(), progress=False)
+    assert ext.complexity() == ConvSparseExtractor.complexity_of(2, ext.k2_, (15, 13), [3, 1], [3, 3, 1], [2, 1, 1], 2)
+
+
+def test_fit_transform_deterministic(tiny):
+    st = _stacks(2, seed=4)
+    other = ConvSparseExtractor(_tiny_cfg(), input_shape=(15, 13)).fit(_stacks(), progress=False)
+    for a, b in zip(tiny.get_filters(), other.get_filters()):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(tiny.transform(st), other.transform(st))
+
+
+def test_sign_split_doubles_channels():
+    ext = ConvSparseExtractor(_tiny_cfg(sign_split=True), input_shape=(15, 13)).fit(_stacks(), progress=False)
+    maps = ext.layer_outputs(_stacks(1, seed=5))
+    k2 = ext.k2_
+    assert maps[0].shape[1] == 2 * (k2[0] + k2[1]) and maps[3].shape[1] == 2 * k2[4]
+    assert ext.filters_[2].shape[1] == 9 * 2 * (k2[0] + k2[1])
+
+
+def test_save_load_roundtrip(tiny, tmp_path):
+    from sparsenav.io.atomic import atomic_save_npz, atomic_write_json
+
+    atomic_save_npz(tmp_path / "m.npz", **tiny.to_arrays())
+    atomic_write_json(tmp_path / "m.json", tiny.metadata())
+    with np.load(tmp_path / "m.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads((tmp_path / "m.json").read_text())
+    ext = ConvSparseExtractor.from_arrays(None, arrays, meta)
+    st = _stacks(2, seed=6)
+    np.testing.assert_array_equal(ext.transform(st), tiny.transform(st))
+    bad = dict(meta, format_version=99)
+    with pytest.raises(ModelFileError):
+        ConvSparseExtractor.from_arrays(None, arrays, bad)
+    arrays["filters_2"] = arrays["filters_2"][:, :-1]
+    with pytest.raises(ModelFileError):
+        ConvSparseExtractor.from_arrays(None, arrays, meta)
+
+
+def test_bad_input(tiny):
+    with pytest.raises(DataError):
+        tiny.transform(np.zeros((2, 3, 15, 13), np.float32))
+    with pytest.raises(DataError):
+        tiny.transform(np.full((1, 2, 15, 13), np.nan, np.float32))
+    with pytest.raises(UsageError):
+        ConvSparseExtractor(_tiny_cfg()).transform(_stacks())
+    with pytest.raises(UsageError):
+        ConvSparseExtractor(_tiny_cfg(kernels=[9, 9, 9]), input_shape=(15, 13))
+
+
+@pytest.mark.realdata
+def test_real_kitti_features(kitti_root):
+    cv2 = pytest.importorskip("cv2")
+    files = sorted((kitti_root / "sequences" / "07" / "image_0").glob("*.png"))[:9]
+    fr = np.stack([cv2.resize(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), (200, 200), interpolation=cv2.INTER_AREA)
+                   for f in files]).astype(np.float32) / 255
+    st = np.stack([fr[i - 4:i + 1] for i in range(4, 9)])
+    cfg = ExtractorConfig(gscng=GSCNGConfig(nu=0.5, n_patches=2000, max_nodes=12, max_epochs=5))
+    ext = ConvSparseExtractor(cfg).fit(st, progress=False)
+    F = ext.transform(st)
+    assert F.shape == (5, ext.n_features_) and F.dtype == np.float32
+    assert np.all(np.isfinite(F)) and np.count_nonzero(F) > 0
+    assert not np.allclose(F[0], F[-1])
