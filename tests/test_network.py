@@ -167,3 +167,22 @@ def test_real_kitti_features(kitti_root):
     assert F.shape == (5, ext.n_features_) and F.dtype == np.float32
     assert np.all(np.isfinite(F)) and np.count_nonzero(F) > 0
     assert not np.allclose(F[0], F[-1])
+
+
+def test_three_layer1_banks_share_ring_ordered_im2col():
+    # default 5x5 / 3x3 / 1x1 banks: every bank's codes equal OMP of its own (row, col, channel) patch
+    cfg = _tiny_cfg(layer1_kernels=[5, 3, 1], upper_max_nodes=[4, 3, 2])
+    st = _stacks(2, seed=7)
+    ext = ConvSparseExtractor(cfg, input_shape=(15, 13)).fit(st, progress=False)
+    assert ext.k2_[3:] == [min(4, 6), 3, 2]
+    m0 = ext.layer_outputs(st[:1], keep=[0])[0][0]
+    xp = np.pad(st[0], ((0, 0), (2, 2), (2, 2)))
+    off = 0
+    for b, k in enumerate([5, 3, 1]):
+        K = ext.k2_[b]
+        o = 2 - k // 2
+        for (y, x) in [(0, 0), (7, 12), (14, 3)]:
+            patch = xp[:, o + y:o + y + k, o + x:o + x + k].transpose(1, 2, 0).reshape(1, -1)
+            ref = np.maximum(_omp_ref(ext.filters_[b], patch, 2)[0], 0)
+            np.testing.assert_allclose(m0[off:off + K, y, x], ref, rtol=1e-4, atol=1e-5)
+        off += K

@@ -111,3 +111,18 @@ def test_macs_per_pixel_hand_count():
     assert omp_macs_per_pixel(10, 2) == 0 + (0 + 1 + 2) + 10
     assert omp_macs_per_pixel(10, 3) == (0 + 1 + 2) + 10 + (1 + 2 + 6) + 20
     assert omp_macs_per_pixel(10, 2, with_tol=True) == 10 + 1 + 3 + 20 + 2
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_small_kernel_matches_numpy_with_scale_and_split(n):
+    # n <= 2 without tol runs the specialised kernel; compare with the vectorised reference
+    rng = np.random.default_rng(20 + n)
+    D = _dict(rng, 13, 9)
+    X = rng.normal(size=(9, 300))
+    X[:, :3] = 0.0
+    G, C = D @ D.T, D @ X
+    ref = batch_omp_numpy(C.T, G, n).T
+    sc = rng.uniform(0.5, 2.0, 300)
+    split = omp_encode(C, G, n, activation="sign_split", scale=sc)
+    np.testing.assert_allclose(split, np.concatenate([np.maximum(ref, 0), np.maximum(-ref, 0)]) * sc, atol=1e-10)
+    np.testing.assert_allclose(omp_encode(C, G, n, tol=0.0, sq_norms=(X ** 2).sum(0)), ref, atol=1e-10)

@@ -60,19 +60,29 @@ def roofline_gmacs(n: int = 1024, repeat: int = 5) -> float:
 
 
 def bench_extractor(
-    kitti_root: str | Path,
-    nu: float = 0.7,
+    kitti_root: str | Path = Path("../shared/data/kitti"),
+    nu: float | None = None,
     k1: int = 5,
     sequence: str = "07",
     n_train: int = 40,
     n_frames: int = 20,
     n_patches: int = 20000,
-    max_nodes: int = 256,
+    max_nodes: int | None = None,
     n_nonzero: int = 2,
     progress: bool = True,
 ) -> dict:
+    """Defaults: the configuration specified by the paper's optimum (K1 = 5, the calibrated
+    default nu of GSCNGConfig, default node caps), KITTI 07 from ../shared/data."""
+    import numba
     from threadpoolctl import threadpool_limits
 
+    if not (Path(kitti_root) / "sequences" / sequence / "image_0").is_dir():
+        raise DataError(f"No KITTI sequence {sequence} under {kitti_root} (expected sequences/{sequence}/image_0); "
+                        "pass the KITTI odometry root.")
+    numba.set_num_threads(1)
+    base = GSCNGConfig()
+    nu = base.nu if nu is None else float(nu)
+    max_nodes = base.max_nodes if max_nodes is None else int(max_nodes)
     stacks = load_kitti_stacks(kitti_root, sequence, max(n_train, n_frames), k1)
     cfg = ExtractorConfig(k1=k1, n_nonzero=n_nonzero,
                           gscng=GSCNGConfig(nu=nu, n_patches=n_patches, max_nodes=max_nodes))
@@ -87,9 +97,9 @@ def bench_extractor(
         m = test[0]
         for layer in range(4):
             m_in = m
-            per_layer.append(_best(lambda: ext._run_layer(layer, m_in), 5) * 1e3)
+            per_layer.append(_best(lambda: ext._run_layer(layer, m_in), 7) * 1e3)
             m = ext._run_layer(layer, m_in)
-        total = _best(lambda: ext.transform(test), 2) / len(test)
+        total = _best(lambda: ext.transform(test), 3) / len(test)
         roof = roofline_gmacs()
         # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
         k = cfg.layer1_kernels[0]
@@ -136,6 +146,8 @@ def bench_extractor(
         "n_features": ext.n_features_,
         "fit_s": round(fit_s, 2),
         "ms_per_layer": [round(x, 3) for x in per_layer],
+        **{f"ms_layer{i + 1}": round(x, 3) for i, x in enumerate(per_layer)},
+        "timing": "best of several repeats (shared machine)",
         "ms_per_frame": round(total * 1e3, 3),
         "frames_per_s": round(1.0 / total, 2),
         "macs_per_frame": int(macs),

@@ -16,9 +16,9 @@ from sparsenav.cli.common import bench_app, echo_table, friendly_errors
 def bench_extractor_cmd(
     kitti: Annotated[Path, typer.Option("--kitti", help="KITTI odometry root (holds sequences/).")] = Path("../shared/data/kitti"),
     sequence: Annotated[str, typer.Option("--sequence", help="KITTI sequence to read frames from.")] = "07",
-    nu: Annotated[float, typer.Option("--nu", help="GSCNG threshold nu (sets K2).")] = 0.7,
+    nu: Annotated[Optional[float], typer.Option("--nu", help="GSCNG threshold nu (sets K2); default: the calibrated config default.")] = None,
     k1: Annotated[int, typer.Option("--k1", help="Frames per stack (K1).")] = 5,
-    max_nodes: Annotated[int, typer.Option("--max-nodes", help="GSCNG node cap per dictionary.")] = 256,
+    max_nodes: Annotated[Optional[int], typer.Option("--max-nodes", help="GSCNG node cap per dictionary; default: config default.")] = None,
     n_patches: Annotated[int, typer.Option("--patches", help="Training patches per dictionary.")] = 20000,
     frames: Annotated[int, typer.Option("--frames", help="Frames timed.")] = 20,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the results as JSON.")] = None,

@@ -10,7 +10,8 @@ class GSCNGConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    nu: float = Field(0.7, gt=0.0, le=1.0, description="similarity threshold nu: a fixed winner with (w'x)^2 < nu spawns a node")
+    nu: float = Field(0.45, gt=0.0, le=1.0, description="similarity threshold nu: a fixed winner with (w'x)^2 < nu spawns a node "
+                      "(0.45 gives K2 ~ 21 for the 5x5 bank on KITTI 07, the paper's optimum; see features/network.py)")
     eps_b: float = Field(0.1, gt=0.0, lt=1.0, description="winner update strength eps_b (eq. 9)")
     eps_n: float = Field(0.006, gt=0.0, lt=1.0, description="neighbour update strength eps_n << eps_b (eq. 10)")
     eta0: float = Field(1.0, gt=0.0, description="initial learning rate eta_0 (eq. 12)")
@@ -35,5 +36,8 @@ class ExtractorConfig(BaseModel):
     sign_split: bool = Field(False, description="double maps as {max(0,x), max(0,-x)} instead of ReLU")
     omp_tol: float | None = Field(None, ge=0.0, lt=1.0, description="optional OMP stop: squared residual <= omp_tol x squared patch norm")
     normalize_codes: bool = Field(False, description="codes of the unit-norm patch (contrast-invariant) instead of OMP codes of the raw patch (= unit-patch codes x patch norm)")
+    upper_max_nodes: list[int] | None = Field(default_factory=lambda: [32, 32, 16],
+                                              description="GSCNG node cap of layers 2-4 (their K2: sparse ReLU codes always grow to the cap); None: gscng.max_nodes")
+    upper_nu: float | None = Field(None, gt=0.0, le=1.0, description="GSCNG nu of layers 2-4; None: gscng.nu")
     gscng: GSCNGConfig = Field(default_factory=GSCNGConfig)
     random_state: int = 0

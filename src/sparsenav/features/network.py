@@ -24,9 +24,24 @@ Decisions (not fixed by the paper or DESIGN.md):
   (seeded by ``random_state``; bank b uses seed ``random_state + b``); patches of the zero
   padding are allowed, zero patches are dropped by GSCNG.
 
-Computation: per frame, layer 1 runs in bands of rows so that its im2col matrix, the
-correlations and the OMP state stay in cache; correlations are one float32 matrix
-product per bank (``D @ X``), OMP is :func:`sparsenav.features.omp.omp_encode`.
+- K2 calibration (KITTI 07, first 40 stacks, K1 = 5, 20000 patches, seeds 0-2): the 5x5 bank
+  grows 5/14/28/87/256+/256+ atoms at nu = 0.3/0.4/0.5/0.6/0.7/0.8 (3x3: 5/10/20/39/91/256+;
+  1x1: 3/4/7/9/12/20), and 17/19/20-21/22/25/33 at nu = 0.42/0.44/0.45/0.46/0.48/0.5; so the
+  default nu is 0.45 (K2 ~ 21, the paper's optimum; on all 156 stacks of 07 it gives ~34).
+  Patches are NOT mean-removed: with the patch mean (DC) removed before normalisation, the
+  5x5 and 3x3 banks hit the 256 cap at every nu in 0.3-0.8 (the residual texture is far more
+  diverse than the DC-dominated raw patch), so DC removal is what would make K2 explode;
+  raw patches also keep the brightness changes across the K1 frames that carry motion;
+- layers 2-4 see sparse non-negative codes, whose GSCNG always grows to its node cap at any
+  usual nu: their K2 is set by ``upper_max_nodes`` (default 32, 32, 16, each capped by
+  ``gscng.max_nodes``), giving 225 x 16 = 3600 features; ``upper_nu`` optionally sets their nu.
+
+Computation: per frame, layer 1 runs in bands of rows so that its im2col matrix and the
+correlations stay in cache; one im2col of the largest kernel per band, rows ordered by ring
+around the centre, serves all layer-1 banks (the 3x3 and 1x1 patches are its first rows);
+correlations are one float32 matrix product per bank into a preallocated buffer
+(filters with permuted columns), OMP is :func:`sparsenav.features.omp.omp_encode` with the
+ReLU fused (specialised kernel for n_nonzero <= 2).
 
 Complexity (``complexity_of``), multiply-adds per frame, for a layer with P output pixels,
 patch dimension d = k²·C_in, K atoms and n non-zeros::
@@ -91,6 +106,7 @@ class ConvSparseExtractor:
         self._sizes = _geometry(self.input_shape, self.cfg.layer1_kernels, self.cfg.kernels, self.cfg.strides)
         self.filters_: list[np.ndarray] | None = None
         self._grams: list[np.ndarray] = []
+        self._l1_filters = None
 
     # ------------------------------------------------------------------ structure
     @property
@@ -169,6 +185,31 @@ class ConvSparseExtractor:
             out.append(np.ascontiguousarray(f / n if normalize else f))
         self.filters_ = out
         self._grams = [np.ascontiguousarray(f @ f.T) for f in out]
+        self._l1_filters = None
+
+    def _layer1_plan(self):
+        """Shared layer-1 im2col: patch positions of the largest kernel ordered by ring
+        (Chebyshev radius from the centre), so that the patch of every smaller kernel is a
+        prefix of the rows. Returns (positions [(dy, dx)], filters with columns permuted to
+        that order, row count per bank). Cached until the filters change."""
+        ks = list(self.cfg.layer1_kernels)
+        key = tuple(self.filters_[:len(ks)])
+        if self._l1_filters is not None and all(a is b for a, b in zip(self._l1_filters[0], key)):
+            return self._l1_filters[1]
+        K1 = self.cfg.k1
+        kmax = max(ks)
+        r = kmax // 2
+        pos = sorted(((dy, dx) for dy in range(kmax) for dx in range(kmax)),
+                     key=lambda q: (max(abs(q[0] - r), abs(q[1] - r)), q))
+        perm_f, nrows = [], []
+        for b, k in enumerate(ks):
+            o = r - k // 2
+            cols = [((dy - o) * k + (dx - o)) * K1 + c for dy, dx in pos[:k * k] for c in range(K1)]
+            perm_f.append(np.ascontiguousarray(self.filters_[b][:, cols]))
+            nrows.append(k * k * K1)
+        plan = (pos, perm_f, nrows)
+        self._l1_filters = (key, plan)
+        return plan
 
     # ------------------------------------------------------------------ complexity
     @staticmethod
@@ -220,11 +261,12 @@ class ConvSparseExtractor:
 
     def _encode(self, bank: int, X: np.ndarray, out: np.ndarray, off: int) -> None:
         """Codes of the patch columns X (d, P) over bank ``bank`` into out[off:, :]."""
-        F = self.filters_[bank]
-        corr = F @ X
         act, need_norm = self._omp_args()
+        self._omp(bank, self.filters_[bank] @ X, X if need_norm else None, act, out, off)
+
+    def _omp(self, bank: int, corr: np.ndarray, X: np.ndarray | None, act: str, out: np.ndarray, off: int) -> None:
         sq = scale = tol = None
-        if need_norm:
+        if X is not None:
             sq = np.einsum("dp,dp->p", X, X)
             if self.cfg.normalize_codes:
                 scale = (1.0 / (np.sqrt(sq) + 1e-6)).astype(np.float32)
@@ -234,31 +276,36 @@ class ConvSparseExtractor:
                    scale=scale, out=out, out_offset=off)
 
     def _layer0(self, stack: np.ndarray) -> np.ndarray:
-        """Layer-1 map (C1, H, W) of one (K1, H, W) stack."""
+        """Layer-1 map (C1, H, W) of one (K1, H, W) stack.
+
+        Bands of rows; per band one im2col of the largest kernel (rows in ring order, see
+        :meth:`_layer1_plan`) serves all banks: bank b correlates with its first k_b²·K1 rows.
+        """
         K1, H, W = stack.shape
         ks = list(self.cfg.layer1_kernels)
         pad = max(ks) // 2
         xp = np.zeros((K1, H + 2 * pad, W + 2 * pad), np.float32)
         xp[:, pad:pad + H, pad:pad + W] = stack
-        nb = len(ks)
+        pos, pfilt, nrows = self._layer1_plan()
         m = self._mult
-        C1 = m * sum(self.k2_[:nb])
+        C1 = m * sum(self.k2_[:len(ks)])
         out = np.empty((C1, H * W), np.float32)
         rows = max(1, min(H, _BAND_PIXELS // W))
-        bufs = [np.empty((k * k * K1, rows * W), np.float32) for k in ks]
+        buf = np.empty((len(pos) * K1, rows * W), np.float32)
+        cbuf = np.empty((max(f.shape[0] for f in pfilt), rows * W), np.float32)
+        act, need_norm = self._omp_args()
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
             nr = y1 - y0
+            X = buf[:, : nr * W]
+            for i, (dy, dx) in enumerate(pos):
+                X[i * K1:(i + 1) * K1].reshape(K1, nr, W)[:] = xp[:, y0 + dy:y1 + dy, dx:dx + W]
             off = 0
-            for b, k in enumerate(ks):
-                o = pad - k // 2
-                X = bufs[b][:, : nr * W]
-                for dy in range(k):
-                    for dx in range(k):
-                        r = (dy * k + dx) * K1
-                        X[r:r + K1].reshape(K1, nr, W)[:] = xp[:, o + y0 + dy:o + y1 + dy, o + dx:o + dx + W]
-                self._encode(b, X, out[:, y0 * W:y1 * W], off)
-                off += m * self.filters_[b].shape[0]
+            for b in range(len(ks)):
+                Xb = X[:nrows[b]]
+                corr = np.matmul(pfilt[b], Xb, out=cbuf[:pfilt[b].shape[0], : nr * W])
+                self._omp(b, corr, Xb if need_norm else None, act, out[:, y0 * W:y1 * W], off)
+                off += m * pfilt[b].shape[0]
         return out.reshape(C1, H, W)
 
     def _layer_n(self, layer: int, m_in: np.ndarray) -> np.ndarray:
@@ -399,7 +446,18 @@ class ConvSparseExtractor:
     def _grow(self, P: np.ndarray, bank: int, name: str, progress: bool) -> np.ndarray:
         if not np.any(np.abs(P).sum(axis=1) > 0):
             raise DataError(f"All training patches of {name} are zero; the training frames carry no signal.")
-        g = GSCNG.from_config(self.cfg.gscng, random_state=int(self.cfg.random_state) + bank)
+        gcfg = self.cfg.gscng
+        nb = len(self.cfg.layer1_kernels)
+        if bank >= nb:
+            upd = {}
+            if self.cfg.upper_max_nodes is not None:
+                if len(self.cfg.upper_max_nodes) != 3:
+                    raise UsageError("extractor.upper_max_nodes needs 3 values (layers 2-4).")
+                upd["max_nodes"] = min(int(self.cfg.upper_max_nodes[bank - nb]), int(gcfg.max_nodes))
+            if self.cfg.upper_nu is not None:
+                upd["nu"] = float(self.cfg.upper_nu)
+            gcfg = gcfg.model_copy(update=upd)
+        g = GSCNG.from_config(gcfg, random_state=int(self.cfg.random_state) + bank)
         g.fit(P)
         self.gscng_.append(g)
         if progress:
