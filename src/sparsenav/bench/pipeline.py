@@ -1,0 +1,258 @@
+"""``sparsenav bench pipeline``: per-frame latency of the whole navigation pipeline.
+
+Measures, on one thread (BLAS, numba and OpenCV limited to 1 thread), streaming frames
+one at a time from the source exactly as ``sparsenav run`` does:
+
+- the standalone pipeline per frame (``Navigator.process``: preprocessing, extractor,
+  ELM, classifier, pose integration), in ms and frames/s;
+- the corrector per frame (the same plus ORB-100 on the full-resolution frame), with
+  ORB in the same thread (``corrector_frames_per_s``) and, for information, in its
+  worker thread (``corrector_threaded_frames_per_s``);
+- the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run;
+- the peak resident memory of the streaming process (``peak_mb``: each mode streams in
+  its own fresh subprocess, so training or other work never inflates the figure).
+
+Decisions: frames before the first full K1 stack (no prediction yet) are not timed;
+reading/decoding the frame from disk is not part of the latency (a camera delivers it);
+without ``--model`` the two models are trained first on the source's frames at the
+paper's optimum configuration: K1 = 5 and the default nu, which this implementation calibrates to
+the paper's optimum K2 = 21 (the paper's nu = 0.7; see ``features.config``), annealing off — the filters' number
+and so the per-frame cost are the same with or without annealing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bench_pipeline", "TARGETS"]
+
+TARGETS = {"standalone_frames_per_s": 60.0, "corrector_frames_per_s": 40.0, "peak_mb": 300.0}
+
+
+def _one_thread() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except Exception:  # pragma: no cover - threadpoolctl missing
+        pass
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # pragma: no cover
+        pass
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _peak_mb() -> float:
+    """Peak resident memory of this process (VmHWM; ru_maxrss would carry the parent's peak across fork+exec)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _open(spec: dict[str, Any]):
+    from sparsenav.cli.common import SourceSpec
+    from sparsenav.data.sources import open_source
+
+    return open_source(SourceSpec(**{k: tuple(v) if k == "frames" else v for k, v in spec.items()}))
+
+
+def _stats(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms, float)
+    if not len(a):
+        return {"ms_per_frame": float("nan"), "p50_ms": float("nan"), "p95_ms": float("nan"), "frames_per_s": float("nan"), "n": 0}
+    mean = float(a.mean())
+    return {"ms_per_frame": mean, "p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
+            "frames_per_s": 1000.0 / mean if mean > 0 else float("inf"), "n": int(len(a))}
+
+
+def _worker(args: dict[str, Any]) -> dict[str, Any]:
+    """Stream the source through one model in this (fresh) process; returns timings."""
+    _one_thread()
+    from sparsenav.baseline.orb import OrbOdometry
+    from sparsenav.runtime.config import RuntimeConfig
+    from sparsenav.runtime.stream import Navigator
+    from sparsenav.training.pipeline import NavigationModel
+
+    peak_imports = _peak_mb()
+    model = NavigationModel.load(args["model"])
+    seq = _open(args["source"])
+    n = min(len(seq), int(args["frames"]))
+    out: dict[str, Any] = {"mode": model.mode, "frames": n, "peak_mb_after_imports": peak_imports,
+                           "peak_mb_after_load": _peak_mb()}
+    passes = [("same_thread", False)] + ([("threaded", True)] if model.mode == "corrector" else [])
+    for name, threaded in passes:
+        nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
+        orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
+        ms, orb_ms = [], []
+        for i in range(n):
+            frame = seq.frame(i)
+            t0 = time.perf_counter()
+            r = nav.process(frame, float(seq.timestamps[i]), i)
+            dt = (time.perf_counter() - t0) * 1000.0
+            if r.ready:
+                ms.append(dt)
+            if orb is not None:
+                st = orb.step(frame)
+                if i > 0:
+                    orb_ms.append(st.ms)
+        nav.close()
+        out[name] = _stats(ms)
+        if orb is not None:
+            out["orb_ms_per_frame"] = float(np.mean(orb_ms)) if orb_ms else float("nan")
+    out["peak_mb"] = _peak_mb()
+    return out
+
+
+def _run_worker(args: dict[str, Any], timeout: float = 1800.0) -> dict[str, Any]:
+    from sparsenav.errors import DataError
+
+    cmd = [sys.executable, "-m", "sparsenav.bench.pipeline", "--worker", json.dumps(args)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    if p.returncode != 0:
+        tail = (p.stderr or "").strip().splitlines()[-1:] or ["no message"]
+        raise DataError(f"The benchmark worker failed: {tail[0]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progress: bool, quick: bool) -> None:
+    from sparsenav.baseline.orb import run_orb
+    from sparsenav.config import load_config
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.training.pipeline import NavigationModel
+
+    sets = ["extractor.k1=5", "training.annealing.enabled=false", f"training.mode={mode}"]
+    if quick:
+        sets += ["extractor.gscng.n_patches=2000", "extractor.gscng.max_epochs=3", "extractor.gscng.max_nodes=32",
+                 "elm.max_hidden=100"]
+    cfg = load_config(None, sets)
+    seq = _open(spec)
+    seq = seq.select(0, min(len(seq), train_frames))
+    prep = prepare(seq, cfg.preprocess, progress=progress)
+    geo = [run_orb(seq, cfg.baseline, progress=progress).unit_motions()] if mode == "corrector" else None
+    NavigationModel(cfg).fit([prep], geometric=geo, progress=progress).save(path)
+
+
+def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Path | None = None,
+                   source: dict[str, Any] | None = None, frames: int = 150, train_frames: int = 160,
+                   progress: bool = True, quick: bool = False) -> dict[str, Any]:
+    """Run the benchmark; returns the JSON-ready results (see module docstring).
+
+    ``source`` is a ``SourceSpec`` as a dict; default KITTI 07 from ../shared/data when
+    present, else a synthetic flight at KITTI-like resolution.
+    """
+    from sparsenav.report import machine_info
+
+    if source is None:
+        source = default_source()
+    t_all = time.perf_counter()
+    res: dict[str, Any] = {"source": source, "threads": 1, "targets": TARGETS}
+    with tempfile.TemporaryDirectory(prefix="sparsenav-bench-") as tmp:
+        paths = {}
+        for mode, given in (("standalone", model), ("corrector", corrector_model)):
+            if given is not None:
+                paths[mode] = str(given)
+                continue
+            p = Path(tmp) / f"{mode}.npz"
+            if progress:
+                print(f"training a {mode} model for the benchmark (K1=5, default nu, no annealing) ...", file=sys.stderr)
+            t = time.perf_counter()
+            _train(source, mode, p, train_frames, progress, quick)
+            res[f"{mode}_train_s"] = time.perf_counter() - t
+            paths[mode] = str(p)
+        if progress:
+            print("streaming (standalone) ...", file=sys.stderr)
+        sa = _run_worker({"model": paths["standalone"], "source": source, "frames": frames})
+        if progress:
+            print("streaming (corrector) ...", file=sys.stderr)
+        co = _run_worker({"model": paths["corrector"], "source": source, "frames": frames})
+        from sparsenav.training.pipeline import NavigationModel
+
+        m = NavigationModel.load(paths["standalone"])
+        ext = m.extractor_
+        res["config"] = {"k1": m.k1, "nu": m.config.extractor.gscng.nu,
+                         "k2": [int(k) for k in np.atleast_1d(ext.k2_)],
+                         "complexity_madds": int(ext.complexity()),
+                         "image": [m.config.preprocess.width, m.config.preprocess.height],
+                         "orb_nfeatures": m.config.baseline.nfeatures}
+    res.update({
+        "standalone_frames_per_s": sa["same_thread"]["frames_per_s"],
+        "standalone_ms_per_frame": sa["same_thread"]["ms_per_frame"],
+        "standalone_p95_ms": sa["same_thread"]["p95_ms"],
+        "corrector_frames_per_s": co["same_thread"]["frames_per_s"],
+        "corrector_ms_per_frame": co["same_thread"]["ms_per_frame"],
+        "corrector_p95_ms": co["same_thread"]["p95_ms"],
+        "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
+        "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
+        "peak_mb": max(sa["peak_mb"], co["peak_mb"]),
+        "peak_mb_standalone": sa["peak_mb"],
+        "peak_mb_corrector": co["peak_mb"],
+        "peak_mb_after_imports": sa.get("peak_mb_after_imports"),
+        "peak_mb_after_model_load": sa.get("peak_mb_after_load"),
+        "frames_timed": sa["same_thread"]["n"],
+        "machine": machine_info(),
+        "wall_s": time.perf_counter() - t_all,
+    })
+    res["meets_targets"] = {
+        "standalone_frames_per_s": res["standalone_frames_per_s"] >= TARGETS["standalone_frames_per_s"],
+        "corrector_frames_per_s": res["corrector_frames_per_s"] >= TARGETS["corrector_frames_per_s"],
+        "peak_mb": res["peak_mb"] < TARGETS["peak_mb"],
+    }
+    return res
+
+
+def default_source() -> dict[str, Any]:
+    """KITTI 07 in ../shared/data when present (project root or CWD), else a synthetic flight."""
+    from sparsenav.demo import find_kitti
+
+    root = find_kitti(None)
+    if root is not None:
+        return {"kind": "kitti", "path": str(root), "sequence": "07", "frames": [None, None]}
+    return {"kind": "synthetic", "length": 200, "seed": 0, "frames": [None, None]}
+
+
+def format_results(r: dict[str, Any]) -> str:
+    def f(x: Any, nd: int = 1) -> str:
+        return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+    ok = r.get("meets_targets", {})
+    lines = [
+        f"source: {r['source'].get('kind')} {r['source'].get('sequence') or ''}  config: {r.get('config')}",
+        f"standalone  {f(r['standalone_ms_per_frame'], 2)} ms/frame  {f(r['standalone_frames_per_s'])} frames/s  "
+        f"(target >= 60: {'met' if ok.get('standalone_frames_per_s') else 'NOT met'})",
+        f"corrector   {f(r['corrector_ms_per_frame'], 2)} ms/frame  {f(r['corrector_frames_per_s'])} frames/s  "
+        f"(target >= 40: {'met' if ok.get('corrector_frames_per_s') else 'NOT met'}); ORB in a thread: "
+        f"{f(r.get('corrector_threaded_frames_per_s'))} frames/s",
+        f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame",
+        f"peak memory {f(r['peak_mb'])} MB while streaming (target < 300: {'met' if ok.get('peak_mb') else 'NOT met'})",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # worker entry point (a fresh process per measured mode)
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        print(json.dumps(_worker(json.loads(sys.argv[2]))))
+    else:
+        print("usage: python -m sparsenav.bench.pipeline --worker JSON (internal; use `sparsenav bench pipeline`)",
+              file=sys.stderr)
+        sys.exit(2)

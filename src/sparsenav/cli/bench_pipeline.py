@@ -1,0 +1,48 @@
+"""Command ``bench pipeline``: per-frame latency, frames/s and peak memory of the navigation pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from sparsenav.cli.common import KittiOpt, bench_app, eprint, friendly_errors
+from sparsenav.errors import UsageError
+
+
+@bench_app.command("pipeline", help=(
+    "Per-frame latency and frames/s of the standalone pipeline and the corrector on one thread, ORB-100's "
+    "per-frame time and the peak memory while streaming.\n\n"
+    "Example: sparsenav bench pipeline --kitti ../shared/data/kitti --json runs/bench_pipeline.json"))
+@friendly_errors
+def bench_pipeline_cmd(
+    model: Annotated[Optional[Path], typer.Option("--model", help="Standalone model file (default: train one at K1=5 and the default nu, the paper optimum).")] = None,
+    corrector_model: Annotated[Optional[Path], typer.Option("--corrector-model", help="Corrector model file (default: train one).")] = None,
+    kitti: KittiOpt = None,
+    sequence: Annotated[str, typer.Option("--sequence", help="KITTI sequence to stream.")] = "07",
+    synthetic: Annotated[bool, typer.Option("--synthetic", help="Stream a synthetic flight instead of KITTI.")] = False,
+    frames: Annotated[int, typer.Option("--frames", help="Frames to stream per mode.")] = 150,
+    json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON here.")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
+) -> None:
+    from sparsenav.bench.pipeline import bench_pipeline, default_source, format_results
+    from sparsenav.io.atomic import atomic_write_json
+
+    if frames < 2:
+        raise UsageError("--frames must be at least 2.")
+    for p in (model, corrector_model):
+        if p is not None and not p.is_file():
+            raise UsageError(f"Model file {p} does not exist.")
+    if synthetic:
+        source = {"kind": "synthetic", "length": max(frames, 60), "seed": 0, "frames": [None, None]}
+    elif kitti is not None:
+        source = {"kind": "kitti", "path": str(kitti), "sequence": sequence, "frames": [None, None]}
+    else:
+        source = default_source()
+    res = bench_pipeline(model=model, corrector_model=corrector_model, source=source, frames=frames,
+                         progress=progress)
+    typer.echo(format_results(res))
+    if json_path is not None:
+        atomic_write_json(json_path, res)
+        eprint(f"results written to {json_path}")

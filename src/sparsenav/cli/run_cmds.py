@@ -1,0 +1,174 @@
+"""Commands ``run`` (navigate with a trained model), ``report`` and ``demo`` (the main job)."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from sparsenav.cli.common import (
+    AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt,
+    SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, eprint, friendly_errors, make_config, parse_sources,
+)
+from sparsenav.errors import UsageError
+
+_RUN_HELP = (
+    "Navigate with a trained model: per-frame JSON lines (motion, pose, turn, latency), then the "
+    "trajectory, turns and (with ground truth) metrics.\n\n"
+    "Example: sparsenav run --model runs/demo/kitti07-half/model.npz --kitti ../shared/data/kitti "
+    "--sequence '07[80:160]' --jsonl runs/run07/frames.jsonl --out runs/run07"
+)
+
+
+@app.command("run", help=_RUN_HELP)
+@friendly_errors
+def run_cmd(
+    model: Annotated[Path, typer.Option("--model", help="Model file written by 'sparsenav train'.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, turns.csv, metrics.json, trajectory.png.")],
+    kitti: KittiOpt = None,
+    sequence: SequenceOpt = None,
+    asl: AslOpt = None,
+    tum: TumOpt = None,
+    images: ImagesOpt = None,
+    poses: PosesOpt = None,
+    calib: CalibOpt = None,
+    video: VideoOpt = None,
+    camera: CameraOpt = None,
+    synthetic: SyntheticOpt = False,
+    length: LengthOpt = 300,
+    seed: SeedOpt = 0,
+    frames: FramesOpt = None,
+    mode: Annotated[Optional[str], typer.Option("--mode", help="Expected model mode: standalone or corrector (checked against the model file).")] = None,
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres for t_err/r_err, e.g. 10,20,40,80.")] = None,
+    jsonl: Annotated[str, typer.Option("--jsonl", help="Where the per-frame JSON lines go: '-' stdout (default), a file, or 'off'.")] = "-",
+    realtime: Annotated[bool, typer.Option("--realtime", help="Pace a file at its frame rate; drop (and count) frames when processing falls behind.")] = False,
+    batch: Annotated[bool, typer.Option("--batch", help="Process the whole sequence at once (prepare + predict_sequence) instead of streaming.")] = False,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Stop after this many processed frames.")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    from sparsenav.data.sources import open_source
+    from sparsenav.io.atomic import atomic_write_text
+    from sparsenav.runtime.outputs import write_run_outputs
+    from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
+    from sparsenav.training.pipeline import NavigationModel
+
+    cfg = make_config(config, set_)
+    if mode is not None and mode not in ("standalone", "corrector"):
+        raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
+    from sparsenav.evaluation.metrics import parse_lengths
+
+    seg = parse_lengths(lengths) if lengths is not None else cfg.evaluation.lengths
+    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
+                          calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
+                          seed=seed, frames=frames, allow_stream=True)
+    spec = specs[0]
+    nm = NavigationModel.load(model)
+    if mode is not None and nm.mode != mode:
+        raise UsageError(
+            f"The model {model} was trained in {nm.mode} mode, not {mode}; train one with "
+            f"'sparsenav train ... --mode {mode}' or drop --mode."
+        )
+    # a video file is read sequentially as a stream (undecodable frames skipped, not fatal)
+    source = open_source(spec, stream=(spec.kind == "video" and not batch))
+    is_stream = hasattr(source, "stream")
+    if batch and (is_stream or realtime):
+        raise UsageError("--batch needs a finite sequence and cannot be combined with --realtime or --camera.")
+    gt = None if is_stream else getattr(source, "poses", None)
+    label_cfg = getattr(getattr(nm, "config", None), "labels", None)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.yaml", cfg.to_yaml())
+    extra = {"model": str(model), "source": spec.label, "realtime": bool(realtime), "batch": bool(batch)}
+    t0 = time.perf_counter()
+    if batch:
+        traj = run_batch(source, nm, progress=progress)
+        extra["wall_s"] = time.perf_counter() - t0
+        metrics = write_run_outputs(out, traj, gt_poses=gt, lengths=seg, step=cfg.evaluation.step,
+                                    align=cfg.evaluation.align, label_cfg=label_cfg, title=f"{spec.label}",
+                                    extra=extra)
+        _summary(out, traj, metrics)
+        return
+    writer = None if jsonl == "off" else JsonLinesWriter(None if jsonl == "-" else jsonl)
+    nav = Navigator(nm, getattr(source, "camera", None), cfg.runtime)
+    interrupted = False
+    try:
+        with stop_on_signals() as stop, warnings.catch_warnings():
+            warnings.simplefilter("always", RuntimeWarning)
+            warnings.showwarning = _short_warning
+            for res in navigate(source, nav, cfg=cfg.runtime, realtime=realtime or cfg.runtime.realtime,
+                                stop=stop, max_frames=max_frames, progress=progress):
+                if writer is not None:
+                    writer.write(res)
+            interrupted = stop.is_set()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if writer is not None:
+            writer.close()
+        traj = nav.trajectory()
+        nav.close()
+        extra["wall_s"] = time.perf_counter() - t0
+        extra["interrupted"] = interrupted
+        metrics = write_run_outputs(out, traj, gt_poses=gt, lengths=seg, step=cfg.evaluation.step,
+                                    align=cfg.evaluation.align, label_cfg=label_cfg, title=f"{spec.label}",
+                                    extra=extra)
+    _summary(out, traj, metrics, interrupted)
+    if interrupted:
+        raise typer.Exit(130)
+
+
+def _short_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    eprint(f"warning: {message}")
+
+
+def _summary(out: Path, traj, metrics: dict, interrupted: bool = False) -> None:
+    msg = (f"{'interrupted: ' if interrupted else ''}{len(traj)} frames processed, {traj.n_skipped} skipped, "
+           f"{traj.n_dropped} dropped, {traj.ms_per_frame:.1f} ms/frame; written to {out}")
+    if metrics:
+        msg += (f"; t_err {metrics['t_err_pct']:.2f} %, r_err {metrics['r_err_deg_per_100m']:.2f} deg/100 m "
+                f"over {', '.join(f'{v:g}' for v in metrics['lengths_m'])} m")
+    eprint(msg)
+
+
+@app.command("report", help=(
+    "Write the Markdown + HTML report (paper Tables 1-3, Fig. 4-6 analogues) from results folders.\n\n"
+    "Example: sparsenav report --results runs/demo --out runs/demo/report"))
+@friendly_errors
+def report_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.html and figures.")],
+    results: Annotated[Optional[Path], typer.Option("--results", help="Folder holding the results (default: the parent of --out).")] = None,
+) -> None:
+    from sparsenav.report import build_report
+
+    res = results if results is not None else out.resolve().parent
+    if not res.is_dir():
+        raise UsageError(f"Results folder {res} does not exist.")
+    md, html = build_report(res, out)
+    eprint(f"report written: {md} and {html}")
+
+
+@app.command("demo", help=(
+    "The main job: train (real KITTI frames if found, else synthetic flights), run, evaluate and "
+    "write the report.\n\nExample: sparsenav demo --out runs/demo --kitti ../shared/data/kitti"))
+@friendly_errors
+def demo_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Results folder; the report goes to OUT/report/.")] = Path("runs/demo"),
+    kitti: Annotated[Optional[Path], typer.Option("--kitti", help="KITTI odometry root (default: ../shared/data/kitti if present).")] = None,
+    synthetic: Annotated[bool, typer.Option("--synthetic", help="Use the built-in synthetic flights even when KITTI is present.")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="Reduced configuration that runs in about a minute (for tests).")] = False,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Processes for the sweep (default: cores).")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bars on stderr.")] = True,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    from sparsenav.demo import run_main_job
+
+    cfg = make_config(config, set_) if (config is not None or set_) else None
+    md, html = run_main_job(out, kitti_root=kitti, quick=quick, synthetic=synthetic, workers=workers,
+                            progress=progress, config=cfg)
+    eprint(f"main job done; report: {html}")
+

@@ -1,0 +1,271 @@
+"""The main job (``sparsenav demo``): train, run, evaluate, report — the README's first command.
+
+``run_main_job(out_dir, kitti_root=None, quick=False, ...)``:
+
+1. finds the real KITTI frames (``--kitti ROOT``, else ``../shared/data/kitti``
+   relative to the project root or the working directory, or ``$SPARSENAV_SHARED_DATA``);
+   without them it uses the built-in synthetic flights;
+2. runs the protocols with ``training.experiments.run_protocol`` (each: standalone
+   model and corrector, ORB-100 and the constant-motion floor on the same frames):
+
+   - ``paper``: train 07[0:80], evaluate 07[0:160] (the paper's protocol, Fig. 5);
+   - ``paper-unseen``: the same models on the unseen half 07[80:160];
+   - ``heldout``: train 00 + 03 + 07[0:80], evaluate 07[80:160];
+   - ``cross``: the ``paper`` models on another sequence, 00[100:200] (Fig. 6a);
+   - ``retrain``: re-trained on 00[0:100], evaluated on 00[100:200] (Fig. 6b);
+
+3. a small ν × K1 sweep (Table 1) on 07[0:80] with reduced annealing;
+4. streams the held-out frames through the corrector with the real-time loop
+   (``runtime.stream``; latency, same files as ``sparsenav run``);
+5. writes ``demo.json`` and the report (``out_dir/report/report.md`` and ``.html``).
+
+Decisions: the time budget (20 min on 2 cores) is met by reducing the annealing
+iterations of the larger trainings (``MAIN_JOB_ANNEALING``: the paper protocol keeps
+the paper's 3000, Fig. 4), the sweep's grid (``training.sweep.nus`` × K1 3/5) and iterations,
+and the GSCNG patch count and node cap (``MAIN_JOB_OVERRIDES``); the report states all
+of them. ``quick`` is a smoke-test configuration (tiny
+images and synthetic flights, a handful of iterations) that runs in well under a
+minute; its numbers mean nothing and the report says so. Each stage is timed.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sparsenav.config import RootConfig, apply_overrides
+from sparsenav.errors import UsageError
+from sparsenav.io.atomic import atomic_write_json, atomic_write_text
+
+__all__ = ["run_main_job", "find_kitti", "main_job_config", "MAIN_JOB_ANNEALING"]
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+#: annealing iterations per protocol of the main job (paper: 3000 everywhere); the paper protocol keeps
+#: the paper's 3000 (Fig. 4), the larger trainings get fewer to fit the 20-minute budget on 2 cores
+MAIN_JOB_ANNEALING = {"paper": 3000, "heldout": 300, "retrain": 1000}
+DEFAULT_ANNEALING = 300
+SWEEP_ANNEALING = 300
+#: the main job's reductions for its time budget (the report lists them)
+MAIN_JOB_OVERRIDES = [
+    "extractor.gscng.n_patches=8000",
+    "extractor.gscng.max_nodes=64",
+]
+QUICK_OVERRIDES = [
+    "preprocess.width=48", "preprocess.height=48",
+    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=24",
+    "elm.max_hidden=40", "classifier.n_estimators=3", "labels.n_per_class=8",
+    "training.annealing.epochs_max=4", "training.annealing.elm_hidden=20",
+]
+
+
+def find_kitti(kitti_root: str | Path | None) -> Path | None:
+    """The KITTI root to use: the given one (must exist), else ../shared/data/kitti if present."""
+    if kitti_root is not None:
+        p = Path(kitti_root)
+        if not (p / "sequences").is_dir():
+            raise UsageError(f"--kitti {p} is not a KITTI odometry root (no sequences/ folder).")
+        return p
+    cands = []
+    if os.environ.get("SPARSENAV_SHARED_DATA"):
+        cands.append(Path(os.environ["SPARSENAV_SHARED_DATA"]) / "kitti")
+    cands += [PROJECT_ROOT.parent / "shared" / "data" / "kitti", Path.cwd().parent / "shared" / "data" / "kitti",
+              Path.cwd() / "shared" / "data" / "kitti"]
+    for c in cands:
+        if (c / "sequences").is_dir() and (c / "poses").is_dir():
+            return c.resolve()
+    return None
+
+
+def main_job_config(base: RootConfig | None, quick: bool) -> RootConfig:
+    """The main job's configuration: the base (defaults) with reduced annealing, or the quick one."""
+    data = (base or RootConfig()).model_dump(mode="json")
+    sets = list(QUICK_OVERRIDES) if quick else list(MAIN_JOB_OVERRIDES)
+    if base is not None and not quick:
+        # a user-given configuration keeps its own annealing length
+        sets = []
+    data = apply_overrides(data, sets)
+    return RootConfig.model_validate(data)
+
+
+def _kitti_plan(root: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    from sparsenav.training.experiments import DataSpec
+
+    def k(seq: str, a: int | None = None, b: int | None = None) -> DataSpec:
+        return DataSpec("kitti", path=str(root), sequence=seq, frames=(a, b))
+
+    protos = [
+        dict(name="paper", train=[k("07", 0, 80)], eval=k("07", 0, 160), lengths=[10, 20, 30, 40, 50, 60, 70, 80],
+             note="the paper's protocol: trained on the first half of 07, evaluated on all of it (frames 0:80 were "
+                  "seen in training)"),
+        dict(name="paper-unseen", train=[k("07", 0, 80)], eval=k("07", 80, 160), lengths=[10, 20, 30],
+             reuse="paper", note="the same models on the unseen half of 07 only"),
+        dict(name="heldout", train=[k("00"), k("03"), k("07", 0, 80)], eval=k("07", 80, 160), lengths=[10, 20, 30],
+             note="trained on 00, 03 and 07[0:80]; evaluated on unseen frames 07[80:160]"),
+        dict(name="cross", train=[k("07", 0, 80)], eval=k("00", 100, 200), lengths=[10, 20, 30, 40, 50, 60],
+             reuse="paper", note="trained on 07[0:80], tested on another sequence (Fig. 6a analogue)"),
+        dict(name="retrain", train=[k("00", 0, 100)], eval=k("00", 100, 200), lengths=[10, 20, 30, 40, 50, 60],
+             note="re-trained on the new sequence 00[0:100], tested on 00[100:200] (Fig. 6b analogue)"),
+    ]
+    sweep = dict(train=[k("07", 0, 80)], nus=None, k1s=[3, 5])  # nus: training.sweep.nus
+    return protos, sweep
+
+
+def _synthetic_plan(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    from sparsenav.training.experiments import DataSpec
+
+    n = 70 if quick else 300
+
+    def s(seed: int, a: int | None = None, b: int | None = None, length: int = n) -> DataSpec:
+        return DataSpec("synthetic", length=length, seed=seed, frames=(a, b))
+
+    half = n // 2
+    lengths_full = [5, 10, 15, 20] if quick else [10, 20, 40, 60, 80, 100]
+    lengths_half = [5, 10] if quick else [10, 20, 30, 40]
+    protos = [
+        dict(name="paper", train=[s(1, 0, half)], eval=s(1), lengths=lengths_full,
+             note="synthetic analogue of the paper's protocol: trained on the first half of flight 1, evaluated on all of it"),
+        dict(name="heldout", train=[s(2), s(1, 0, half)], eval=s(1, half, n), lengths=lengths_half,
+             note="trained on flight 2 and the first half of flight 1; evaluated on the unseen second half"),
+        dict(name="cross", train=[s(1, 0, half)], eval=s(3, half, n), lengths=lengths_half, reuse="paper",
+             note="trained on flight 1, tested on flight 3 (Fig. 6a analogue)"),
+        dict(name="retrain", train=[s(3, 0, half)], eval=s(3, half, n), lengths=lengths_half,
+             note="re-trained on flight 3's first half, tested on its second half (Fig. 6b analogue)"),
+    ]
+    if quick:
+        protos = [protos[0], protos[2]]
+        protos[1]["train"] = protos[0]["train"]
+    sweep = dict(train=[s(1, 0, half)], nus=[0.6, 0.7] if quick else [0.6, 0.7, 0.8], k1s=[3] if quick else [3, 5])
+    return protos, sweep
+
+
+def _log(progress: bool, msg: str) -> None:
+    if progress:
+        print(f"[main job] {msg}", file=sys.stderr, flush=True)
+
+
+def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[float] | None,
+                  progress: bool) -> dict[str, Any]:
+    """Stream the evaluation frames through the corrector (or the model) with the real-time loop."""
+    from sparsenav.data.sources import open_source
+    from sparsenav.runtime.config import RuntimeConfig
+    from sparsenav.runtime.outputs import write_run_outputs
+    from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate
+    from sparsenav.training.experiments import spec_to_dict
+    from sparsenav.cli.common import SourceSpec
+    from sparsenav.training.pipeline import NavigationModel
+
+    mpath = proto_dir / "corrector_model.npz"
+    if not mpath.is_file():
+        mpath = proto_dir / "model.npz"
+    model = NavigationModel.load(mpath)
+    d = spec_to_dict(eval_spec)
+    d["frames"] = tuple(d["frames"])
+    seq = open_source(SourceSpec(**d))
+    sdir = out / "stream"
+    sdir.mkdir(parents=True, exist_ok=True)
+    nav = Navigator(model, seq.camera, RuntimeConfig())
+    with JsonLinesWriter(str(sdir / "frames.jsonl")) as w:
+        for r in navigate(seq, nav, progress=progress):
+            w.write(r)
+    traj = nav.trajectory()
+    nav.close()
+    return write_run_outputs(sdir, traj, gt_poses=seq.poses, lengths=lengths, label_cfg=model.config.labels,
+                             title=f"streamed {model.mode}: {getattr(eval_spec, 'label', '')}",
+                             extra={"model": str(mpath.relative_to(out)), "source": getattr(eval_spec, "label", "")})
+
+
+def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quick: bool = False, *,
+                 synthetic: bool = False, workers: int | None = None, progress: bool = True,
+                 config: RootConfig | None = None, sweep: bool = True) -> tuple[Path, Path]:
+    """Train, run, evaluate and report (see module docstring); returns the report's (md, html)."""
+    from sparsenav.report import build_report
+    from sparsenav.training.experiments import run_protocol
+    from sparsenav.training.sweep import run_sweep
+
+    t_job = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    root = None if synthetic else find_kitti(kitti_root)
+    cfg = main_job_config(config, quick)
+    atomic_write_text(out / "config.yaml", cfg.to_yaml())
+    if root is not None:
+        protos, sweep_plan = _kitti_plan(root)
+        data = f"real KITTI odometry frames from {root} (sequences 00, 03, 07; first 200/400/160 frames)"
+    else:
+        protos, sweep_plan = _synthetic_plan(quick)
+        data = ("built-in synthetic flights (no KITTI frames found at ../shared/data/kitti; give --kitti ROOT)"
+                if not synthetic else "built-in synthetic flights (--synthetic)")
+    _log(progress, f"data: {data}")
+    user_cfg = config is not None
+
+    def anneal_of(name: str) -> int:
+        if quick or user_cfg:
+            return cfg.training.annealing.epochs_max
+        return int(MAIN_JOB_ANNEALING.get(name, DEFAULT_ANNEALING))
+
+    iters = {p["name"]: anneal_of(p["name"]) for p in protos if not p.get("reuse")}
+    demo: dict[str, Any] = {
+        "data": data, "quick": bool(quick), "kitti_root": str(root) if root else None,
+        "annealing_iterations": iters, "notes": [], "timings_s": {},
+        "figures": {"fig5": ["paper"], "fig6a": ["cross"], "fig6b": ["retrain"]},
+        "config_yaml": cfg.to_yaml(), "protocols": [p["name"] for p in protos],
+    }
+    if not quick and not user_cfg:
+        demo["notes"].append("main-job reductions for the 20-minute budget: " + ", ".join(MAIN_JOB_OVERRIDES))
+
+    def save_demo() -> None:
+        demo["timings_s"]["total"] = time.perf_counter() - t_job
+        atomic_write_json(out / "demo.json", demo)
+
+    summaries: dict[str, dict] = {}
+    for p in protos:
+        t = time.perf_counter()
+        _log(progress, f"protocol {p['name']}: train {', '.join(s.label for s in p['train'])} -> eval {p['eval'].label}")
+        reuse = None
+        if p.get("reuse"):
+            src = out / p["reuse"]
+            reuse = {"model": src / "model.npz", "corrector": src / "corrector_model.npz"}
+        pcfg = cfg.model_copy(deep=True)
+        pcfg.training.annealing.epochs_max = anneal_of(p["name"])
+        summaries[p["name"]] = run_protocol(p["name"], p["train"], p["eval"], pcfg, out / p["name"],
+                                            [float(x) for x in p["lengths"]], progress=progress, models=reuse,
+                                            note=p.get("note", ""))
+        demo["timings_s"][f"protocol {p['name']}"] = time.perf_counter() - t
+        save_demo()
+
+    if sweep and sweep_plan:
+        t = time.perf_counter()
+        scfg = cfg.model_copy(deep=True)
+        if not quick and not user_cfg:
+            scfg.training.annealing.epochs_max = SWEEP_ANNEALING
+        if sweep_plan.get("nus") is None:
+            sweep_plan["nus"] = list(cfg.training.sweep.nus)
+        _log(progress, f"sweep nu {sweep_plan['nus']} x K1 {sweep_plan['k1s']} "
+                       f"({scfg.training.annealing.epochs_max} annealing iterations per cell)")
+        run_sweep(scfg, sweep_plan["train"], nus=sweep_plan["nus"], k1s=sweep_plan["k1s"], out_dir=out / "sweep",
+                  workers=workers or (1 if quick else None), progress=progress)
+        demo["notes"].append(
+            f"Table 1 sweep: nu {sweep_plan['nus']} x K1 {sweep_plan['k1s']} on "
+            f"{', '.join(s.label for s in sweep_plan['train'])}, {scfg.training.annealing.epochs_max} annealing "
+            f"iterations per cell (paper: 3x3 grid, 3000 iterations)")
+        demo["timings_s"]["sweep"] = time.perf_counter() - t
+        save_demo()
+
+    stream_from = "heldout" if "heldout" in summaries else protos[-1]["name"]
+    t = time.perf_counter()
+    _log(progress, f"streaming the evaluation frames of {stream_from} through the real-time loop")
+    sp = next(p for p in protos if p["name"] == stream_from)
+    _stream_stage(out, out / (sp.get("reuse") or sp["name"]), sp["eval"], [float(x) for x in sp["lengths"]], progress)
+    demo["timings_s"]["stream"] = time.perf_counter() - t
+    save_demo()
+
+    t = time.perf_counter()
+    md, html = build_report(out, out / "report")
+    demo["timings_s"]["report"] = time.perf_counter() - t
+    save_demo()
+    md, html = build_report(out, out / "report")  # once more so the report shows the final timings
+    _log(progress, f"done in {time.perf_counter() - t_job:.0f} s; report: {html}")
+    return md, html

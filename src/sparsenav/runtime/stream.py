@@ -1,0 +1,544 @@
+"""Streaming navigation loop: a trained model on frames as they arrive (paper Fig. 1).
+
+``Navigator(model, camera)`` keeps the rolling buffer of K1 preprocessed frames (inside
+``NavigationModel.step``), and in corrector mode runs the monocular ORB odometry on
+the full-resolution frame beside it, synchronised frame by frame: ORB's unit-direction
+motion is the model's geometric input, the model returns the corrected motion with
+its metric scale (no ground truth at run time). Poses are integrated by eq. 21-22
+(``T_i = T_{i-1} [R(yaw) | t]``, ``sparsenav.geometry``).
+
+``navigate(source, model_or_navigator)`` is the embeddable API: an iterator of
+``FrameResult`` (one per processed frame) over a finite ``Sequence`` or a live
+``StreamSource``. ``run_batch`` is the same computation on a whole sequence at once
+(``prepare`` + ``predict_sequence``); both give the same poses.
+
+Decisions (not fixed by the paper / DESIGN.md):
+
+- Warm-up: until K1 frames are buffered the model has no sample; those frames keep
+  the previous pose (zero motion) and are emitted with ``ready = false`` and null
+  motion and turn. ``run_batch`` does the same (``predict_sequence`` repeats the first
+  prediction over those frames; the run discards it so both paths agree).
+- A frame that cannot be read/decoded (``None`` from a stream, ``DataError`` from a
+  sequence) is skipped with a warning: it does not enter the buffer, so the next
+  motion spans the gap. Skipped frames are counted (``Navigator.n_skipped``).
+- ``realtime``: frame i is due at ``wall0 + (t_i - t_0)``; early frames wait, a frame
+  more than ``late_frames`` periods late is dropped unprocessed and counted
+  (``n_dropped``). Live cameras are paced by the camera itself (no waiting needed).
+- In corrector mode the ORB step runs in one worker thread while the frame is
+  preprocessed (OpenCV releases the GIL); the model step waits for both.
+- Threads: the per-frame work (one K1 stack) is too small for BLAS / numba / OpenCV
+  thread pools, whose overhead multiplied the latency ~4x on 2 cores; the navigator
+  limits them to ``RuntimeConfig.threads`` (default 1) and restores them on ``close()``.
+- ``FrameResult.frame`` is the frame's index within the source as opened (after a
+  ``--frames`` range), so it indexes the source's ground truth directly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import IO, Any, Callable, Iterator
+
+import numpy as np
+
+from sparsenav.errors import DataError, UsageError
+from sparsenav.geometry import integrate_motions, se3_from_planar
+from sparsenav.runtime.config import RuntimeConfig
+
+__all__ = [
+    "TURN_NAMES", "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch",
+    "JsonLinesWriter", "stop_on_signals", "orb_unit_motion",
+]
+
+TURN_NAMES = ("forward", "left45", "left90", "right45", "right90")
+
+
+def _f(x: Any) -> float | None:
+    x = float(x)
+    return None if not math.isfinite(x) else x
+
+
+@dataclass
+class FrameResult:
+    """The navigation output for one processed frame.
+
+    ``motion`` = (dx, dz, yaw) from the previous processed frame (NaN while warming
+    up), ``pose`` the integrated 4x4 camera-to-world pose, ``turn`` the class index
+    (None while warming up) with its ``memberships`` (eq. 5), ``latency_ms`` the wall
+    time from receiving the frame to this result; ``geometric`` is ORB's unit motion
+    (corrector mode only); ``skipped``/``dropped`` are the running counts.
+    """
+
+    frame: int
+    t: float
+    motion: np.ndarray
+    pose: np.ndarray
+    turn: int | None
+    memberships: np.ndarray | None
+    latency_ms: float
+    ready: bool
+    geometric: np.ndarray | None = None
+    skipped: int = 0
+    dropped: int = 0
+
+    @property
+    def dx(self) -> float:
+        return float(self.motion[0])
+
+    @property
+    def dz(self) -> float:
+        return float(self.motion[1])
+
+    @property
+    def yaw(self) -> float:
+        return float(self.motion[2])
+
+    @property
+    def turn_name(self) -> str | None:
+        return None if self.turn is None else TURN_NAMES[int(self.turn)]
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "frame": int(self.frame),
+            "time": _f(self.t),
+            "ready": bool(self.ready),
+            "dx": _f(self.motion[0]),
+            "dz": _f(self.motion[1]),
+            "yaw": _f(self.motion[2]),
+            "pose": [_f(v) for v in self.pose[:3, :4].ravel()],
+            "turn": None if self.turn is None else int(self.turn),
+            "turn_name": self.turn_name,
+            "memberships": None if self.memberships is None else [_f(v) for v in self.memberships],
+            "latency_ms": round(float(self.latency_ms), 3),
+            "skipped": int(self.skipped),
+            "dropped": int(self.dropped),
+        }
+        if self.geometric is not None:
+            d["geometric"] = [_f(v) for v in self.geometric]
+        return d
+
+    def to_json(self) -> str:
+        """One JSON line (no NaN: missing values are null); ``pose`` is the 3x4 [R|t] row-major."""
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+
+@dataclass
+class Trajectory:
+    """What a run produced, frame-aligned over the processed frames."""
+
+    frames: np.ndarray  # (N,) source frame index
+    timestamps: np.ndarray  # (N,) s
+    motions: np.ndarray  # (N,3), NaN rows while warming up
+    poses: np.ndarray  # (N,4,4)
+    turns: np.ndarray  # (N,) int, -1 while warming up
+    memberships: np.ndarray  # (N,5), NaN while warming up
+    ms_per_frame: float = float("nan")
+    n_skipped: int = 0
+    n_dropped: int = 0
+    mode: str = "standalone"
+    latencies_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def orb_unit_motion(step: Any) -> np.ndarray:
+    """Planar unit motion (dx, dz, yaw) of one ``OrbStep``.
+
+    The same reduction as ``OrbResult.unit_motions()`` (hold=True): translation
+    direction along camera x/z, yaw = atan2(R[0,2], R[2,2]); on a failed frame the
+    step already carries the last good motion (constant velocity).
+    """
+    R = np.asarray(step.R, float)
+    t = np.asarray(step.t_unit, float)
+    return np.array([t[0], t[2], math.atan2(R[0, 2], R[2, 2])])
+
+
+def _model_preprocess_cfg(model: Any) -> Any:
+    cfg = getattr(model, "config", None)
+    pre = getattr(cfg, "preprocess", None)
+    if pre is None:
+        from sparsenav.data.config import PreprocessConfig
+
+        pre = PreprocessConfig()
+    return pre
+
+
+def _model_baseline_cfg(model: Any) -> Any:
+    cfg = getattr(model, "config", None)
+    base = getattr(cfg, "baseline", None)
+    if base is None:
+        from sparsenav.baseline.config import BaselineConfig
+
+        base = BaselineConfig()
+    return base
+
+
+def _to_gray(frame: np.ndarray) -> np.ndarray:
+    from sparsenav.data.preprocess import to_gray_uint8
+
+    return to_gray_uint8(frame)
+
+
+class Navigator:
+    """Per-frame navigation with a trained ``NavigationModel`` (see module docstring).
+
+    ``process(gray, t)`` returns the ``FrameResult`` of one frame; ``skip(frame, t)``
+    records an unreadable frame; ``trajectory()`` gives everything processed so far.
+    """
+
+    def __init__(self, model: Any, camera: Any, cfg: RuntimeConfig | None = None, *,
+                 baseline_cfg: Any = None, preprocess_cfg: Any = None) -> None:
+        from sparsenav.data.preprocess import Preprocessor
+
+        if camera is None:
+            raise DataError("The source has no camera calibration; give one with --calib.")
+        self.model = model
+        self.camera = camera
+        self.cfg = cfg or RuntimeConfig()
+        self.mode = str(getattr(model, "mode", "standalone"))
+        self.preprocessor = Preprocessor(preprocess_cfg or _model_preprocess_cfg(model), camera)
+        self._baseline_cfg = baseline_cfg or _model_baseline_cfg(model)
+        self._pool: ThreadPoolExecutor | None = None
+        if self.mode == "corrector" and self.cfg.orb_thread:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sparsenav-orb")
+        self._restore: list[Callable[[], None]] = []
+        self._numba_tid: int | None = None
+        if self.cfg.threads > 0:
+            self._limit_threads(self.cfg.threads)
+        self.reset()
+
+    def _limit_threads(self, n: int) -> None:
+        """Per-frame work is too small for thread pools: their overhead multiplies the latency."""
+        try:
+            from threadpoolctl import threadpool_limits
+
+            self._restore.append(threadpool_limits(limits=n).restore_original_limits)
+        except Exception:  # pragma: no cover - threadpoolctl missing or no pools
+            pass
+        import cv2
+
+        prev = cv2.getNumThreads()
+        cv2.setNumThreads(n)
+        self._restore.append(lambda: cv2.setNumThreads(prev))
+        self._numba_threads()
+
+    def _numba_threads(self) -> None:
+        # numba's thread count is per calling thread: set it for whichever thread calls process()
+        if self.cfg.threads <= 0 or self._numba_tid == threading.get_ident():
+            return
+        try:
+            import numba
+
+            prev = numba.get_num_threads()
+            numba.set_num_threads(min(self.cfg.threads, numba.config.NUMBA_NUM_THREADS))
+            if self._numba_tid is None:
+                self._restore.append(lambda: numba.set_num_threads(prev))
+        except Exception:  # pragma: no cover - numba missing
+            pass
+        self._numba_tid = threading.get_ident()
+
+    # -- state ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the buffer, the pose and the counts (start of a new flight)."""
+        self.model.reset()
+        self.orb = None
+        if self.mode == "corrector":
+            from sparsenav.baseline.orb import OrbOdometry
+
+            self.orb = OrbOdometry(self.camera, self._baseline_cfg)
+        self.pose = np.eye(4)
+        self.n_skipped = 0
+        self.n_dropped = 0
+        self._frames: list[int] = []
+        self._times: list[float] = []
+        self._motions: list[np.ndarray] = []
+        self._poses: list[np.ndarray] = []
+        self._turns: list[int] = []
+        self._memb: list[np.ndarray] = []
+        self._lat: list[float] = []
+
+    def close(self) -> None:
+        """Stop the ORB worker and give the libraries their thread counts back."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        while self._restore:
+            try:
+                self._restore.pop()()
+            except Exception:  # pragma: no cover - restoring is best effort
+                pass
+
+    def __enter__(self) -> "Navigator":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # -- per frame --------------------------------------------------------------------
+    def skip(self, frame: int, t: float, reason: str = "could not be read") -> None:
+        self.n_skipped += 1
+        warnings.warn(f"frame {frame} (t={t:.3f} s) {reason}; skipped.", RuntimeWarning, stacklevel=2)
+
+    def drop(self) -> None:
+        self.n_dropped += 1
+
+    def process(self, frame_gray: np.ndarray, t: float, frame: int | None = None,
+                *, geometric: np.ndarray | None = None, t_received: float | None = None) -> FrameResult:
+        """Run one frame through the pipeline and integrate its motion (eq. 21-22).
+
+        Corrector mode: ``geometric`` is this frame's unit-scale geometric motion
+        (dx, dz, yaw) from another odometry (e.g. the vehicle's own); without it the
+        built-in ORB odometry measures it on ``frame_gray``.
+        """
+        t0 = time.perf_counter() if t_received is None else t_received
+        self._numba_threads()
+        gray = _to_gray(frame_gray)
+        index = len(self._frames) if frame is None else int(frame)
+        if self.mode == "corrector" and geometric is not None:
+            geometric = np.asarray(geometric, float).reshape(3)
+            out = self.model.step(self.preprocessor(gray), geometric_motion=geometric)
+        elif self.orb is not None:
+            if self._pool is not None:
+                fut = self._pool.submit(self.orb.step, gray)
+                small = self.preprocessor(gray)
+                step = fut.result()
+            else:
+                step = self.orb.step(gray)
+                small = self.preprocessor(gray)
+            geometric = orb_unit_motion(step)
+            out = self.model.step(small, geometric_motion=geometric)
+        else:
+            geometric = None
+            out = self.model.step(self.preprocessor(gray))
+        if out is None:
+            motion = np.full(3, np.nan)
+            turn = None
+            memb = None
+        else:
+            motion = np.asarray(out.motion, float).reshape(3).copy()
+            turn = int(out.turn)
+            memb = np.asarray(out.memberships, float).ravel()
+            if getattr(out, "geometric", None) is not None:
+                geometric = np.asarray(out.geometric, float).reshape(3).copy()
+        if self._poses and np.all(np.isfinite(motion)):
+            self.pose = self.pose @ se3_from_planar(motion)
+        latency = (time.perf_counter() - t0) * 1000.0
+        self._frames.append(index)
+        self._times.append(float(t))
+        self._motions.append(motion)
+        self._poses.append(self.pose.copy())
+        self._turns.append(-1 if turn is None else turn)
+        self._memb.append(np.full(5, np.nan) if memb is None else memb)
+        self._lat.append(latency)
+        return FrameResult(frame=index, t=float(t), motion=motion, pose=self.pose.copy(), turn=turn,
+                           memberships=memb, latency_ms=latency, ready=out is not None,
+                           geometric=geometric, skipped=self.n_skipped, dropped=self.n_dropped)
+
+    def trajectory(self) -> Trajectory:
+        """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""
+        n = len(self._frames)
+        lat = np.asarray(self._lat, float)
+        return Trajectory(
+            frames=np.asarray(self._frames, int),
+            timestamps=np.asarray(self._times, float),
+            motions=np.asarray(self._motions, float).reshape(n, 3),
+            poses=np.asarray(self._poses, float).reshape(n, 4, 4),
+            turns=np.asarray(self._turns, int),
+            memberships=np.asarray(self._memb, float).reshape(n, 5),
+            ms_per_frame=float(lat.mean()) if n else float("nan"),
+            n_skipped=self.n_skipped, n_dropped=self.n_dropped, mode=self.mode, latencies_ms=lat,
+        )
+
+
+# --- sources -------------------------------------------------------------------------------
+def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
+    """(index, t, frame or None, reason) from a StreamSource or a finite Sequence."""
+    if hasattr(source, "stream"):
+        for i, t, frame in source.stream():
+            yield i, t, frame, "could not be read or decoded"
+        return
+    if not hasattr(source, "frame"):
+        raise UsageError(f"navigate() needs a Sequence or a StreamSource, not {type(source).__name__}.")
+    ts = np.asarray(getattr(source, "timestamps", np.zeros(0)), float)
+    for i in range(len(source)):
+        t = float(ts[i]) if i < len(ts) else float("nan")
+        try:
+            frame, reason = source.frame(i), ""
+        except DataError as e:
+            frame, reason = None, f"could not be read ({str(e).rstrip('.')})"
+        yield i, t, frame, reason
+
+
+def _is_stop(stop: Any) -> bool:
+    if stop is None:
+        return False
+    if hasattr(stop, "is_set"):
+        return bool(stop.is_set())
+    return bool(stop())
+
+
+def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realtime: bool | None = None,
+             stop: threading.Event | Callable[[], bool] | None = None, max_frames: int | None = None,
+             progress: bool = False) -> Iterator[FrameResult]:
+    """Iterate the navigation results of ``source`` frame by frame (the embeddable API).
+
+    ``model`` is a loaded ``NavigationModel`` or a ``Navigator`` (pass your own to read
+    its counts and ``trajectory()`` afterwards). ``source`` is a ``Sequence`` or a
+    ``StreamSource`` (``stream()`` yielding ``(index, t, frame or None)``). Unreadable
+    frames are skipped and counted; ``realtime`` paces file sources at their timestamps
+    and drops late frames; ``stop`` (an Event or a callable) ends the loop cleanly after
+    the current frame. The source is closed at the end.
+    """
+    cfg = cfg or (model.cfg if isinstance(model, Navigator) else RuntimeConfig())
+    realtime = cfg.realtime if realtime is None else realtime
+    own = not isinstance(model, Navigator)
+    nav = Navigator(model, getattr(source, "camera", None), cfg) if own else model
+    rate = float(getattr(source, "rate_hz", float("nan")) or float("nan"))
+    period = 1.0 / rate if math.isfinite(rate) and rate > 0 else 0.1
+    wall0: float | None = None
+    src0 = 0.0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        total = len(source) if hasattr(source, "__len__") and not hasattr(source, "stream") else None
+        bar = tqdm(total=total, desc="navigate", unit="frame", file=sys.stderr, leave=False)
+    count = 0
+    try:
+        for k, (i, t, frame, reason) in enumerate(_iter_source(source)):
+            if _is_stop(stop) or (max_frames is not None and count >= max_frames):
+                break
+            received = time.perf_counter()
+            t = float(t) if t is not None and math.isfinite(float(t)) else k * period
+            if bar is not None:
+                bar.update(1)
+            if frame is None:
+                nav.skip(i, t, reason)
+                continue
+            if realtime:
+                if wall0 is None:
+                    wall0, src0 = received, t
+                due = wall0 + (t - src0)
+                if received > due + cfg.late_frames * period:
+                    nav.drop()
+                    continue
+                if received < due:
+                    time.sleep(due - received)
+                    received = time.perf_counter()
+            try:
+                res = nav.process(frame, t, i, t_received=received)
+            except DataError as e:
+                nav.skip(i, t, f"could not be processed ({e})")
+                continue
+            count += 1
+            yield res
+            if _is_stop(stop) or (max_frames is not None and count >= max_frames):
+                break  # without reading (and waiting for) one more frame
+    finally:
+        if bar is not None:
+            bar.close()
+        close = getattr(source, "close", None)
+        if callable(close):
+            close()
+        if own:
+            nav.close()
+
+
+def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool = True) -> Trajectory:
+    """The whole sequence at once: ``prepare`` + ORB (corrector) + ``predict_sequence``.
+
+    Same computation as ``navigate`` on the same frames, vectorised over frames.
+    """
+    from sparsenav.data.preprocess import prepare
+
+    t0 = time.perf_counter()
+    mode = str(getattr(model, "mode", "standalone"))
+    prepared = prepare(seq, _model_preprocess_cfg(model), progress=progress)
+    geometric = None
+    if mode == "corrector":
+        from sparsenav.baseline.orb import run_orb
+
+        orb = run_orb(seq, baseline_cfg or _model_baseline_cfg(model), progress=progress)
+        geometric = orb.unit_motions()
+    motions, turns, memb = model.predict_sequence(prepared, geometric=geometric, progress=progress)
+    motions = np.asarray(motions, float).copy()
+    turns = np.asarray(turns).astype(int).copy()
+    memb = np.asarray(memb, float).copy()
+    n = len(motions)
+    # frames before the first full K1 stack carry no prediction (as in the stream)
+    warm = np.ones(n, bool)
+    warm[np.asarray(prepared.valid_indices(model.k1), int)] = False
+    motions[warm] = np.nan
+    turns[warm] = -1
+    memb[warm] = np.nan
+    poses = integrate_motions(motions)
+    ms = (time.perf_counter() - t0) * 1000.0 / max(n, 1)
+    ts = np.asarray(getattr(seq, "timestamps", np.arange(n) * 0.1), float)[:n]
+    return Trajectory(frames=np.arange(n), timestamps=ts, motions=motions, poses=poses, turns=turns,
+                      memberships=memb, ms_per_frame=ms, mode=mode)
+
+
+# --- output helpers ---------------------------------------------------------------------------
+class JsonLinesWriter:
+    """Writes one JSON line per result to a file or stdout, flushed per line."""
+
+    def __init__(self, path: str | None = None, stream: IO[str] | None = None) -> None:
+        self._own = path is not None and path != "-"
+        self._fh: IO[str] = open(path, "w", encoding="utf-8") if self._own else (stream or sys.stdout)
+
+    def write(self, result: FrameResult | dict) -> None:
+        line = result.to_json() if isinstance(result, FrameResult) else json.dumps(result)
+        try:
+            self._fh.write(line + "\n")
+            self._fh.flush()
+        except BrokenPipeError:  # reader went away (e.g. `| head`): keep navigating silently
+            self._fh = open("/dev/null", "w")  # noqa: SIM115
+
+    def close(self) -> None:
+        if self._own:
+            self._fh.close()
+
+    def __enter__(self) -> "JsonLinesWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+@contextlib.contextmanager
+def stop_on_signals(event: threading.Event | None = None, quiet: bool = False) -> Iterator[threading.Event]:
+    """Make Ctrl-C (SIGINT) and SIGTERM set ``event`` instead of killing the loop.
+
+    The loop then ends after the current frame and the caller writes everything
+    processed so far. A second Ctrl-C raises ``KeyboardInterrupt`` as usual. Outside
+    the main thread (where handlers cannot be installed) nothing is changed.
+    """
+    event = event or threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        if event.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        event.set()
+        if not quiet:
+            print("stopping: writing what was processed so far…", file=sys.stderr, flush=True)
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in previous:
+        signal.signal(s, handler)
+    try:
+        yield event
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -1,0 +1,218 @@
+"""Streaming navigation loop: same poses as the batch run, skipped / dropped frames, corrector."""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from sparsenav.cli.common import SourceSpec
+from sparsenav.config import load_config
+from sparsenav.data.base import StreamSource
+from sparsenav.data.preprocess import prepare
+from sparsenav.data.sources import open_source
+from sparsenav.data.synthetic import SyntheticFlight
+from sparsenav.geometry import integrate_motions, motions_from_poses, rotation_angle
+from sparsenav.runtime.config import RuntimeConfig
+from sparsenav.runtime.stream import FrameResult, Navigator, navigate, run_batch
+from sparsenav.training.pipeline import NavigationModel
+
+TINY = [
+    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
+    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
+    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
+    "training.annealing.enabled=false",
+]
+
+
+def _train(mode: str, seq, geometric=None, extra: list[str] | None = None) -> NavigationModel:
+    cfg = load_config(None, TINY + [f"training.mode={mode}"] + (extra or []))
+    prep = prepare(seq, cfg.preprocess, progress=False)
+    return NavigationModel(cfg).fit([prep], geometric=geometric, progress=False)
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return SyntheticFlight(length=60, seed=3, width=160, height=120)
+
+
+@pytest.fixture(scope="module")
+def models(flight):
+    from sparsenav.baseline.orb import run_orb
+
+    cfg = load_config(None, TINY)
+    geo = [run_orb(flight, cfg.baseline, progress=False).unit_motions()]
+    return {"standalone": _train("standalone", flight), "corrector": _train("corrector", flight, geo)}
+
+
+@pytest.fixture(scope="module")
+def video(flight, tmp_path_factory) -> Path:
+    """A video file written with OpenCV (MJPG), frames of a synthetic flight."""
+    p = tmp_path_factory.mktemp("video") / "flight.avi"
+    w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (flight.width, flight.height))
+    assert w.isOpened()
+    for i in range(30):
+        w.write(cv2.cvtColor(flight.frame(i), cv2.COLOR_GRAY2BGR))
+    w.release()
+    return p
+
+
+@pytest.mark.parametrize("mode", ["standalone", "corrector"])
+def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
+    model = models[mode]
+    spec = SourceSpec("video", path=str(video))
+    batch = run_batch(open_source(spec), model, progress=False)
+    stream_src = open_source(spec, stream=True)
+    assert hasattr(stream_src, "stream")
+    nav = Navigator(model, stream_src.camera)
+    results = list(navigate(stream_src, nav))
+    traj = nav.trajectory()
+    nav.close()
+    assert len(results) == len(batch) == 30
+    assert traj.n_skipped == 0 and traj.n_dropped == 0
+    np.testing.assert_allclose(traj.poses, batch.poses, atol=1e-4)
+    np.testing.assert_array_equal(traj.turns, batch.turns)
+    k1 = model.k1
+    assert [r.ready for r in results] == [i >= k1 - 1 for i in range(30)]
+    # the integrated poses are eq. 21-22 of the emitted motions
+    np.testing.assert_allclose(integrate_motions(traj.motions), traj.poses, atol=1e-12)
+
+
+def test_corrector_orb_thread_or_not_gives_the_same_poses(models, flight):
+    seq = flight.select(0, 25)
+    out = []
+    for threaded in (True, False):
+        nav = Navigator(models["corrector"], seq.camera, RuntimeConfig(orb_thread=threaded))
+        list(navigate(seq, nav))
+        out.append(nav.trajectory().poses)
+        nav.close()
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_json_line_of_a_frame(models, flight):
+    before = cv2.getNumThreads()
+    nav = Navigator(models["standalone"], flight.camera, RuntimeConfig(threads=1))
+    assert cv2.getNumThreads() == 1
+    res = [nav.process(flight.frame(i), float(flight.timestamps[i]), i) for i in range(4)]
+    nav.close()
+    assert cv2.getNumThreads() == before  # the libraries get their thread counts back
+    first, last = json.loads(res[0].to_json()), json.loads(res[-1].to_json())
+    assert first["ready"] is False and first["dx"] is None and first["turn"] is None
+    assert last["ready"] is True and isinstance(last["dz"], float)
+    assert 0 <= last["turn"] < 5 and len(last["memberships"]) == 5 and len(last["pose"]) == 12
+    assert last["turn_name"] in ("forward", "left45", "left90", "right45", "right90")
+    assert {"frame", "time", "yaw", "latency_ms", "skipped", "dropped"} <= set(last)
+
+
+class _Flaky(StreamSource):
+    """A stream whose frame ``bad`` cannot be decoded (``None``), like VideoStream."""
+
+    def __init__(self, seq, bad: int) -> None:
+        self.seq, self.bad = seq, bad
+        self.name, self.camera, self.rate_hz = "flaky", seq.camera, 10.0
+        self.closed = False
+
+    def stream(self):
+        for i in range(len(self.seq)):
+            yield i, float(self.seq.timestamps[i]), None if i == self.bad else self.seq.frame(i)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_undecodable_stream_frame_is_skipped_counted_and_run_goes_on(models, flight):
+    src = _Flaky(flight.select(0, 20), bad=10)
+    nav = Navigator(models["standalone"], src.camera)
+    with pytest.warns(RuntimeWarning, match="frame 10"):
+        res = list(navigate(src, nav))
+    assert [r.frame for r in res] == [i for i in range(20) if i != 10]
+    assert nav.n_skipped == 1 and res[-1].skipped == 1 and src.closed
+    nav.close()
+
+
+def test_corrupt_image_in_a_folder_is_skipped(models, flight, tmp_path):
+    for i in range(16):
+        cv2.imwrite(str(tmp_path / f"{i:06d}.png"), flight.frame(i))
+    (tmp_path / "000008.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    seq = open_source(SourceSpec("images", path=str(tmp_path)))
+    nav = Navigator(models["standalone"], seq.camera)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = list(navigate(seq, nav))
+    assert any("000008.png" in str(x.message) for x in w)
+    assert len(res) == 15 and 8 not in [r.frame for r in res] and nav.trajectory().n_skipped == 1
+    nav.close()
+
+
+def test_realtime_paces_and_drops_late_frames(models):
+    fast = SyntheticFlight(length=40, seed=4, width=160, height=120, rate_hz=2000.0)  # 0.5 ms per frame
+    nav = Navigator(models["standalone"], fast.camera)
+    res = list(navigate(fast, nav, realtime=True))
+    assert nav.n_dropped > 0 and len(res) + nav.n_dropped == 40
+    nav.close()
+    slow = SyntheticFlight(length=6, seed=4, width=160, height=120, rate_hz=20.0)
+    nav = Navigator(models["standalone"], slow.camera)
+    t0 = time.perf_counter()
+    res = list(navigate(slow, nav, realtime=True))
+    assert time.perf_counter() - t0 >= 5 / 20.0 - 0.01  # waited for the frames' times
+    assert len(res) == 6 and nav.n_dropped == 0
+    nav.close()
+
+
+def test_stop_event_ends_the_loop_and_keeps_what_was_processed(models, flight):
+    import threading
+
+    stop = threading.Event()
+    nav = Navigator(models["standalone"], flight.camera)
+    n = 0
+    for r in navigate(flight, nav, stop=stop):
+        n += 1
+        if n == 7:
+            stop.set()
+    assert n == 7 and len(nav.trajectory()) == 7
+    assert isinstance(r, FrameResult)
+    nav.close()
+
+
+def _heading_errors(gt: np.ndarray, est: np.ndarray) -> float:
+    R = np.swapaxes(gt[:, :3, :3], 1, 2) @ est[:, :3, :3]
+    return float(np.degrees(rotation_angle(R)).mean())
+
+
+def test_corrector_removes_a_known_geometric_bias():
+    """Geometry with a known bias (rotation under-estimated by 30 %, plus a spurious drift of
+    0.01 rad per frame): the corrector, trained on one flight, corrects another."""
+
+    def biased_unit(seq) -> np.ndarray:
+        m = motions_from_poses(seq.poses)
+        unit = m.copy()
+        nrm = np.hypot(m[:, 0], m[:, 1])
+        unit[:, :2] = m[:, :2] / nrm[:, None]
+        unit[:, 2] = 0.7 * m[:, 2] + 0.01
+        return unit
+
+    train = SyntheticFlight(length=150, seed=11, width=160, height=120)
+    test = SyntheticFlight(length=50, seed=12, width=160, height=120)
+    model = _train("corrector", train, [biased_unit(train)], ["elm.max_hidden=200"])
+    g = biased_unit(test)
+    nav = Navigator(model, test.camera)
+    for i in range(len(test)):
+        nav.process(test.frame(i), float(test.timestamps[i]), i, geometric=g[i])
+    corrected = nav.trajectory()
+    nav.close()
+    # the geometry alone at the model's mean speed (what the corrector starts from)
+    geo = g.copy()
+    geo[:, :2] *= model.mean_speed_
+    geo[: model.k1 - 1] = np.nan  # same warm-up as the corrected run
+    geometric_only = integrate_motions(geo)
+    err_geo = _heading_errors(test.poses, geometric_only)
+    err_cor = _heading_errors(test.poses, corrected.poses)
+    assert err_cor < 0.5 * err_geo, (err_cor, err_geo)
+    end_geo = np.linalg.norm(geometric_only[-1, :3, 3] - test.poses[-1, :3, 3])
+    end_cor = np.linalg.norm(corrected.poses[-1, :3, 3] - test.poses[-1, :3, 3])
+    assert end_cor < 0.5 * end_geo, (end_cor, end_geo)
