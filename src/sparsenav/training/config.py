@@ -51,6 +51,10 @@ class TrainingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     mode: str = Field("standalone", pattern="^(standalone|corrector)$")
+    blas_threads: int | None = Field(
+        1, ge=1, description="BLAS threads while training and in predict_sequence (1: the many small matrix "
+        "products run ~10x faster single-threaded on a shared 2-core machine); null: library default",
+    )
     annealing: AnnealingConfig = Field(default_factory=AnnealingConfig)
     criterion: CriterionConfig = Field(default_factory=CriterionConfig)
     sweep: SweepConfig = Field(default_factory=SweepConfig)
