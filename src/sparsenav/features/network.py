@@ -315,10 +315,17 @@ class ConvSparseExtractor:
         s = self.cfg.strides[layer - 1]
         ho, wo = (h - k) // s + 1, (w - k) // s + 1
         X = np.empty((k * k * C, ho * wo), np.float32)
-        for dy in range(k):
-            for dx in range(k):
-                r = (dy * k + dx) * C
-                X[r:r + C].reshape(C, ho, wo)[:] = m_in[:, dy:dy + s * (ho - 1) + 1:s, dx:dx + s * (wo - 1) + 1:s]
+        if k == s:
+            # non-overlapping patches (layer 2: 3x3, stride 3): im2col is one transpose that
+            # reads the map once, instead of k*k strided passes over it
+            blocks = m_in[:, :ho * k, :wo * k].reshape(C, ho, k, wo, k)
+            X.reshape(k, k, C, ho, wo)[:] = blocks.transpose(2, 4, 0, 1, 3)
+        else:
+            for dy in range(k):
+                for dx in range(k):
+                    r = (dy * k + dx) * C
+                    X[r:r + C].reshape(C, ho, wo)[:] = m_in[:, dy:dy + s * (ho - 1) + 1:s,
+                                                            dx:dx + s * (wo - 1) + 1:s]
         bank = len(self.cfg.layer1_kernels) + layer - 1
         Kout = self._mult * self.filters_[bank].shape[0]
         out = np.empty((Kout, ho * wo), np.float32)

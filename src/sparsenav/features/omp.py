@@ -291,67 +291,108 @@ def _omp_kernel(corr, gram, n_nonzero, sq_norms, tol, scale, out, out_off, mode,
                     out[out_off + K + idx[m, q], p0 + q] = -v
 
 
-@njit(cache=True, nogil=True)
-def _omp_small_kernel(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  # pragma: no cover
-    """Batch-OMP specialised for n_nonzero in {1, 2} without tolerance; same results as
-    :func:`_omp_kernel`. One pass per pixel: argmax |c|, γ0 = c_j0 / G_j0j0, argmax of the
-    residual correlations c - G[j0] γ0 (K multiply-adds), then the 2x2 Cholesky solve in
-    closed form. No Cholesky state, no dense K x K product, no per-block buffers.
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _argmax_abs_update(row, best, idx, k, nb):  # pragma: no cover
+    """best[q], idx[q] <- running max of |row[q]| over atoms k (branch-free, SIMD across pixels)."""
+    for q in range(nb):
+        a = abs(row[q])
+        m = a > best[q]
+        idx[q] = k if m else idx[q]
+        best[q] = max(a, best[q])
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _argmax_resid_update(row, grow, x0, best, idx, k, nb):  # pragma: no cover
+    """Same for the residual correlations |c_k - G[k, j0] x0| of the second OMP step."""
+    for q in range(nb):
+        a = abs(row[q] - grow[q] * x0[q])
+        m = a > best[q]
+        idx[q] = k if m else idx[q]
+        best[q] = max(a, best[q])
+
+
+_SIMD_BLOCK = 512
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  # pragma: no cover
+    """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked: the two argmax
+    passes run atom-outer / pixel-inner over blocks of 512 pixels, branch-free, so the
+    compiler vectorises them across pixels (a per-pixel argmax loop is dominated by branch
+    mispredictions: 2.4x slower at K = 21). Same selections (first maximum wins) and the
+    same closed-form 2x2 solve, hence the same codes.
     """
     K, P = corr.shape
+    B = _SIMD_BLOCK
     use_scale = scale.size > 0
     nch = 2 * K if mode == 2 else K
-    for p in range(P):
-        for k in range(nch):
-            out[out_off + k, p] = 0.0
-        b = -1.0
-        j0 = 0
+    best = np.empty(B, corr.dtype)
+    j0 = np.empty(B, np.int32)
+    x0 = np.empty(B, corr.dtype)
+    best2 = np.empty(B, corr.dtype)
+    j1 = np.empty(B, np.int32)
+    grow = np.empty(B, corr.dtype)
+    two = n_nonzero >= 2 and K >= 2
+    for p0 in range(0, P, B):
+        nb = min(B, P - p0)
+        for q in range(nb):
+            best[q] = -1.0
+            j0[q] = 0
+            best2[q] = -1.0
+            j1[q] = -1
         for k in range(K):
-            a = abs(corr[k, p])
-            if a > b:
-                b = a
-                j0 = k
-        if b * b < eps or gram[j0, j0] <= 0:
-            continue
-        c0 = corr[j0, p]
-        x0 = c0 / gram[j0, j0]
-        x1 = 0.0
-        j1 = -1
-        if n_nonzero >= 2 and K >= 2:
-            b = -1.0
-            jj = 0
+            _argmax_abs_update(corr[k, p0:p0 + nb], best, j0, k, nb)
+        for q in range(nb):
+            j = j0[q]
+            g = gram[j, j]
+            x0[q] = corr[j, p0 + q] / g if g > 0 else 0.0
+        if two:
             for k in range(K):
-                a = abs(corr[k, p] - gram[j0, k] * x0)
-                if a > b:
-                    b = a
-                    jj = k
-            if b * b >= eps and jj != j0:
-                l00 = np.sqrt(gram[j0, j0])
-                w = gram[j0, jj] / l00
+                gk = gram[k]
+                for q in range(nb):
+                    grow[q] = gk[j0[q]]
+                _argmax_resid_update(corr[k, p0:p0 + nb], grow, x0, best2, j1, k, nb)
+        for k in range(nch):
+            for q in range(nb):
+                out[out_off + k, p0 + q] = 0.0
+        for q in range(nb):
+            p = p0 + q
+            a0 = j0[q]
+            b = best[q]
+            if b * b < eps or gram[a0, a0] <= 0:
+                continue
+            c0 = corr[a0, p]
+            v0 = x0[q]
+            v1 = 0.0
+            jj = j1[q]
+            ok1 = False
+            if two and best2[q] * best2[q] >= eps and jj != a0:
+                l00 = np.sqrt(gram[a0, a0])
+                w = gram[a0, jj] / l00
                 dd = gram[jj, jj] - w * w
                 if dd > eps:
                     l11 = np.sqrt(dd)
                     y0 = c0 / l00
                     y1 = (corr[jj, p] - w * y0) / l11
-                    x1 = y1 / l11
-                    x0 = (y0 - w * x1) / l00
-                    j1 = jj
-        sc = scale[p] if use_scale else 1.0
-        for m in range(2):
-            if m == 0:
-                j = j0
-                v = x0 * sc
-            else:
-                if j1 < 0:
-                    break
-                j = j1
-                v = x1 * sc
-            if mode == 0:
-                out[out_off + j, p] = v
-            elif v > 0:
-                out[out_off + j, p] = v
-            elif mode == 2:
-                out[out_off + K + j, p] = -v
+                    v1 = y1 / l11
+                    v0 = (y0 - w * v1) / l00
+                    ok1 = True
+            sc = scale[p] if use_scale else 1.0
+            for m in range(2):
+                if m == 0:
+                    j = a0
+                    v = v0 * sc
+                else:
+                    if not ok1:
+                        break
+                    j = jj
+                    v = v1 * sc
+                if mode == 0:
+                    out[out_off + j, p] = v
+                elif v > 0:
+                    out[out_off + j, p] = v
+                elif mode == 2:
+                    out[out_off + K + j, p] = -v
 
 
 _MODES = {"none": 0, "relu": 1, "sign_split": 2}
@@ -405,7 +446,8 @@ def omp_encode(
         n = int(n_nonzero)
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
     if tol is None and n <= 2:
-        _omp_small_kernel(corr, gram, n, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
+        _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), mode,
+                           float(np.finfo(corr.dtype).eps))
         return out
     _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
     return out
