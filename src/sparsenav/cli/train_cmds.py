@@ -1,0 +1,196 @@
+"""Commands ``train`` (one model) and ``sweep`` (the ν × K1 study of Table 1).
+
+Decisions:
+
+- ``train --out MODEL`` writes the model file, ``MODEL`` with suffix ``.yaml`` (the
+  configuration used) and ``.summary.json`` (the training summary), and the annealing
+  checkpoint ``MODEL`` with suffix ``.anneal.npz`` (``--resume`` takes it back).
+- Ctrl-C during the annealing keeps the best filters found so far, finishes stage 3 and
+  saves the model (the summary notes the interruption); Ctrl-C elsewhere stops with exit
+  code 130 and writes nothing.
+- ``--init MODEL`` keeps that model's extractor configuration and dictionaries (K1 and
+  the preprocessing must match the data you give it); annealing is skipped unless
+  ``--anneal``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from sparsenav.cli.common import (
+    AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
+    SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
+)
+from sparsenav.errors import UsageError
+
+_TRAIN_HELP = (
+    "Train a navigation model (GSCNG pre-training, classifier + simulated-annealing fine-tuning of J, ELM) "
+    "on one or more sequences.\n\n"
+    "Example: sparsenav train --kitti ../shared/data/kitti --sequence '07[0:80]' --mirror --out runs/m07.npz"
+)
+_SWEEP_HELP = (
+    "The nu x K1 study of Table 1: one training per grid cell (local processes, or a Dask cluster with "
+    "--scheduler), table of K2, E/E_max, eps_min/eps, C_min/C and J as Markdown and CSV.\n\n"
+    "Example: sparsenav sweep --kitti ../shared/data/kitti --sequence '07[0:80]' --nus 0.6,0.7,0.8 "
+    "--k1s 3,5,7 --out runs/sweep"
+)
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{what} must be a comma-separated list of numbers, got {text!r}.") from None
+    if not vals:
+        raise UsageError(f"{what} is empty.")
+    return vals
+
+
+def _fmt(x, nd: int = 4) -> str:
+    return "n/a" if x is None else f"{x:.{nd}g}"
+
+
+@app.command("train", help=_TRAIN_HELP)
+@friendly_errors
+def train_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Model file to write (.npz).")],
+    kitti: KittiOpt = None,
+    sequence: SequenceOpt = None,
+    asl: AslOpt = None,
+    tum: TumOpt = None,
+    images: ImagesOpt = None,
+    poses: PosesOpt = None,
+    calib: CalibOpt = None,
+    video: VideoOpt = None,
+    synthetic: SyntheticOpt = False,
+    length: LengthOpt = 300,
+    seed: SeedOpt = 0,
+    frames: FramesOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
+    mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
+    init: Annotated[Optional[Path], typer.Option("--init", help="Start from this model: keep its dictionaries, re-train the decision rules.")] = None,
+    anneal: Annotated[bool, typer.Option("--anneal", help="With --init: re-anneal the dictionaries too.")] = False,
+    resume: Annotated[Optional[Path], typer.Option("--resume", help="Continue the annealing from this checkpoint.")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bars on stderr.")] = True,
+) -> None:
+    import time
+
+    from sparsenav.io.atomic import atomic_write_json, atomic_write_text
+    from sparsenav.training.experiments import load_training_data
+    from sparsenav.training.pipeline import NavigationModel
+
+    cfg = make_config(config, set_)
+    if mode is not None:
+        if mode not in ("standalone", "corrector"):
+            raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
+        cfg.training.mode = mode
+    if mirror:
+        cfg.augment.mirror = True
+    if anneal and init is None:
+        raise UsageError("--anneal re-anneals the dictionaries of an --init model; without --init training anneals anyway.")
+    if resume is not None and not resume.is_file():
+        raise UsageError(f"Checkpoint {resume} does not exist.")
+    if out.suffix != ".npz":
+        raise UsageError(f"--out must name a .npz model file, got {out}.")
+    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
+                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames, allow_many=True)
+    init_model = NavigationModel.load(init) if init is not None else None
+    t0 = time.perf_counter()
+    eprint(f"loading {len(specs)} source(s): {', '.join(s.label for s in specs)}")
+    prepared, geometric = load_training_data(cfg, specs, progress=progress)
+    ckpt = out.with_suffix(".anneal.npz")
+    model = NavigationModel(cfg).fit(prepared, geometric, progress=progress, init=init_model,
+                                     anneal=(True if anneal else None), checkpoint=ckpt, resume=resume)
+    model.summary_["sources"] = [s.label for s in specs]
+    model.summary_["timings"]["with_loading_s"] = time.perf_counter() - t0
+    model.save(out)
+    atomic_write_text(out.with_suffix(".yaml"), model.config.to_yaml())
+    atomic_write_json(out.with_suffix(".summary.json"), model.summary_)
+    s = model.summary_
+    c = s["criterion"]
+    ann = s["annealing"]
+    rows = [
+        ("model", str(out)),
+        ("mode", s["mode"]),
+        ("sources", ", ".join(s["sources"])),
+        ("samples", f"{s['n_samples']} ({s['n_train']} training, {s['n_holdout']} held out; {', '.join(s['augmentation'])})"),
+        ("K1", str(s["k1"])),
+        ("K2 per bank", ", ".join(str(k) for k in s["k2"])),
+        ("J", f"{_fmt(c['j'])} = E/E_max {_fmt(c['e_ratio'], 3)} x eps_min/eps {_fmt(c['eps_ratio'], 3)} x C_min/C {_fmt(c['c_ratio'], 3)}"),
+        ("annealing", "off" if not ann.get("enabled") else
+         f"{ann.get('iterations', 0)} iterations, {_fmt(ann.get('seconds_per_iteration'), 3)} s/it, J {_fmt(ann.get('initial_j'))} -> {_fmt(ann.get('best_j'))}"
+         + (" (interrupted)" if ann.get("interrupted") else "")),
+        ("ELM nodes", f"{s['elm']['n_hidden']} fitted; used per output dx/dz/yaw {'/'.join(str(n) for n in s['elm']['selected_nodes'])} "
+                      f"(held-out MSE {_fmt(s['elm']['holdout_mse_std'], 3)}, standardised)"),
+        ("turn classifier", f"{100 * s['classifier']['train_accuracy']:.1f} % on its {s['classifier']['n_samples']} training samples"),
+        ("training time", f"{s['timings']['with_loading_s']:.1f} s"),
+    ]
+    for n in s.get("notes", []):
+        rows.append(("note", n))
+    typer.echo("trained:")
+    echo_table(rows)
+
+
+@app.command("sweep", help=_SWEEP_HELP)
+@friendly_errors
+def sweep_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder (table.md, table.csv, cells/<nu>_<k1>/model.npz).")],
+    kitti: KittiOpt = None,
+    sequence: SequenceOpt = None,
+    asl: AslOpt = None,
+    tum: TumOpt = None,
+    images: ImagesOpt = None,
+    poses: PosesOpt = None,
+    calib: CalibOpt = None,
+    video: VideoOpt = None,
+    synthetic: SyntheticOpt = False,
+    length: LengthOpt = 300,
+    seed: SeedOpt = 0,
+    frames: FramesOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
+    mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
+    nus: Annotated[Optional[str], typer.Option("--nus", help="GSCNG thresholds nu, e.g. 0.6,0.7,0.8 (default: training.sweep.nus).")] = None,
+    k1s: Annotated[Optional[str], typer.Option("--k1s", help="Frames per stack K1, e.g. 3,5,7 (default: training.sweep.k1s).")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (e.g. tcp://host:8786); default local processes.")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: training.sweep.workers or the cores).")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+) -> None:
+    from sparsenav.io.atomic import atomic_write_text
+    from sparsenav.training.sweep import format_table_markdown, run_sweep
+
+    cfg = make_config(config, set_)
+    if mode is not None:
+        if mode not in ("standalone", "corrector"):
+            raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
+        cfg.training.mode = mode
+    if mirror:
+        cfg.augment.mirror = True
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}.")
+    nu_list = _floats(nus, "--nus") if nus is not None else None
+    k1_list = None
+    if k1s is not None:
+        k1_list = [int(k) for k in _floats(k1s, "--k1s")]
+        if any(k < 1 for k in k1_list):
+            raise UsageError("--k1s must be positive integers.")
+    if nu_list is not None and any(not 0 < v <= 1 for v in nu_list):
+        raise UsageError("--nus must lie in (0, 1].")
+    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
+                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames, allow_many=True)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.yaml", cfg.to_yaml())
+    rows = run_sweep(cfg, specs, nu_list, k1_list, out, scheduler=scheduler, workers=workers, progress=progress)
+    typer.echo(format_table_markdown(rows), nl=False)
+    failed = [r for r in rows if r.get("error")]
+    typer.echo(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {len(rows) - len(failed)} model(s) under {out / 'cells'}")
+    if failed:
+        for r in failed:
+            eprint(f"cell nu={r['nu']:g} K1={r['k1']} failed: {r['error']}")
+        raise typer.Exit(1)

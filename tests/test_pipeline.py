@@ -1,0 +1,186 @@
+"""NavigationModel: tiny end-to-end train -> save -> load -> predict/step on synthetic frames."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from sparsenav.config import load_config
+from sparsenav.errors import DataError, ModelFileError, UsageError
+
+TINY = [
+    "preprocess.width=48", "preprocess.height=48",
+    "extractor.k1=3", "extractor.gscng.n_patches=400", "extractor.gscng.max_epochs=2",
+    "extractor.gscng.max_nodes=12", "extractor.gscng.nu=0.6",
+    "training.annealing.epochs_max=4", "training.annealing.elm_hidden=20",
+    "elm.max_hidden=40", "classifier.n_estimators=3", "labels.n_per_class=8", "labels.lookahead=5",
+]
+
+
+def tiny_cfg(*extra):
+    return load_config(None, TINY + list(extra))
+
+
+@pytest.fixture(scope="module")
+def flight():
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.data.synthetic import SyntheticFlight
+
+    cfg = tiny_cfg()
+    return prepare(SyntheticFlight(length=70, seed=3, width=96, height=72), cfg.preprocess, progress=False)
+
+
+@pytest.fixture(scope="module")
+def trained(flight):
+    from sparsenav.training.pipeline import NavigationModel
+
+    return NavigationModel(tiny_cfg("augment.mirror=true")).fit([flight], progress=False)
+
+
+def test_summary_and_history(trained, flight):
+    s = trained.summary_
+    assert s["mode"] == "standalone" and s["k1"] == 3 and len(s["k2"]) >= 1
+    c = s["criterion"]
+    assert c["j"] == pytest.approx(c["e_ratio"] * c["eps_ratio"] * c["c_ratio"])
+    assert 0 < c["c_ratio"] <= 1 and 0 <= c["eps_ratio"] <= 1
+    assert s["augmentation"] == ["mirror", "original"]
+    n_valid = len(flight.valid_indices(3))
+    assert s["n_train"] + s["n_holdout"] <= s["n_samples"] <= 2 * n_valid
+    h = trained.annealing_history_
+    assert len(h["iteration"]) == 5 and {"j", "e_ratio", "eps_ratio", "c_ratio"} <= set(h)
+    assert s["annealing"]["iterations"] == 4
+
+
+def test_round_trip_identical_predictions(trained, flight, tmp_path):
+    from sparsenav.training.pipeline import NavigationModel
+
+    path = tmp_path / "m.npz"
+    trained.save(path)
+    loaded = NavigationModel.load(path)
+    assert loaded.k1 == trained.k1 and loaded.mode == trained.mode
+    assert loaded.config == trained.config
+    a = trained.predict_sequence(flight)
+    b = loaded.predict_sequence(flight)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    motions, turns, mem = a
+    assert motions.shape == (len(flight), 3) and np.all(np.isnan(motions[0]))
+    np.testing.assert_array_equal(motions[1], motions[2])  # before K1-1: first valid prediction
+    assert mem.shape == (len(flight), 5) and np.allclose(mem[2:].sum(axis=1), 1.0)
+    stacks = flight.stacks(3, np.arange(2, 12))
+    p1, p2 = trained.predict(stacks), loaded.predict(stacks)
+    np.testing.assert_array_equal(p1.motions, p2.motions)
+    np.testing.assert_allclose(p1.motions, motions[2:12], rtol=1e-9, atol=1e-12)  # other batch, same numbers
+    np.testing.assert_array_equal(p1.turn, turns[2:12])
+    # streaming: None until K1 frames, then the same numbers as the batch path
+    loaded.reset()
+    outs = [loaded.step(f) for f in flight.images[:12]]
+    assert outs[0] is None and outs[1] is None
+    got = np.array([o.motion for o in outs[2:]])
+    np.testing.assert_allclose(got, motions[2:12], rtol=1e-6, atol=1e-9)
+    assert [o.turn for o in outs[2:]] == list(turns[2:12])
+    assert outs[2].turn_name in ("forward", "left45", "left90", "right45", "right90")
+
+
+def test_damaged_and_foreign_files_refused(trained, tmp_path):
+    from sparsenav.training.modelfile import load_container, save_container
+    from sparsenav.training.pipeline import MODEL_FORMAT, MODEL_VERSION, NavigationModel
+
+    good = tmp_path / "good.npz"
+    trained.save(good)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(good.read_bytes()[:2000])
+    with pytest.raises(ModelFileError, match="damaged"):
+        NavigationModel.load(bad)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, weights=np.zeros(3))
+    with pytest.raises(ModelFileError, match="not a sparsenav model"):
+        NavigationModel.load(foreign)
+    arrays, meta = load_container(good, MODEL_FORMAT, MODEL_VERSION)
+    other = tmp_path / "v99.npz"
+    save_container(other, arrays, meta, MODEL_FORMAT, 99)
+    with pytest.raises(ModelFileError, match="format version 99"):
+        NavigationModel.load(other)
+    with pytest.raises(ModelFileError, match="does not exist"):
+        NavigationModel.load(tmp_path / "none.npz")
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, __meta__=np.array([{"format": MODEL_FORMAT}], dtype=object))
+    with pytest.raises(ModelFileError):
+        NavigationModel.load(pickled)
+    assert zipfile.is_zipfile(good)
+
+
+def test_corrector_mode(flight, tmp_path):
+    from sparsenav.training.pipeline import NavigationModel
+
+    rng = np.random.default_rng(0)
+    t = flight.targets()
+    unit = t / np.maximum(np.hypot(t[:, :1], t[:, 1:2]), 1e-9)
+    unit[:, 2] = t[:, 2] + rng.normal(0, 0.01, len(t))
+    unit[0] = 0.0
+    unit[10] = 0.0  # an ORB failure: held from the previous frame
+    m = NavigationModel(tiny_cfg("training.mode=corrector", "training.annealing.epochs_max=0")).fit(
+        [flight], geometric=[unit], progress=False)
+    assert m.mode == "corrector"
+    with pytest.raises(UsageError, match="geometric"):
+        m.predict_sequence(flight)
+    a = m.predict_sequence(flight, geometric=unit)
+    m.save(tmp_path / "c.npz")
+    b = NavigationModel.load(tmp_path / "c.npz").predict_sequence(flight, geometric=unit)
+    np.testing.assert_array_equal(a[0], b[0])
+    # step with the same per-frame geometric motions gives the batch numbers
+    m.reset()
+    outs = [m.step(f, geometric_motion=unit[i]) for i, f in enumerate(flight.images[:14])]
+    np.testing.assert_allclose(np.array([o.motion for o in outs[2:]]), a[0][2:14], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(outs[10].geometric, outs[9].geometric)
+    with pytest.raises(UsageError, match="Corrector mode needs"):
+        NavigationModel(tiny_cfg("training.mode=corrector")).fit([flight], progress=False)
+
+
+def test_init_keeps_dictionaries(trained, flight):
+    from sparsenav.training.pipeline import NavigationModel
+
+    m = NavigationModel(tiny_cfg()).fit([flight], progress=False, init=trained)
+    assert m.summary_["init"] and not m.summary_["annealing"]["enabled"]
+    for a, b in zip(m.extractor_.get_filters(), trained.extractor_.get_filters()):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(UsageError, match="K1"):
+        NavigationModel(tiny_cfg("extractor.k1=4")).fit([flight], progress=False, init=trained)
+
+
+def test_bad_inputs(trained):
+    from sparsenav.training.pipeline import NavigationModel
+
+    with pytest.raises(UsageError):
+        NavigationModel(tiny_cfg()).fit([], progress=False)
+    with pytest.raises(UsageError, match="not trained"):
+        NavigationModel(tiny_cfg()).predict(np.zeros((1, 3, 48, 48), np.float32))
+    with pytest.raises(DataError, match="shape"):
+        trained.predict(np.zeros((1, 5, 48, 48), np.float32))
+    with pytest.raises(DataError):
+        trained.step(np.zeros((2, 48, 48), np.uint8))
+
+
+def test_run_protocol_writes_results_folder(tmp_path):
+    from sparsenav.training.experiments import DataSpec, results_markdown, run_protocol
+
+    cfg = tiny_cfg("training.annealing.epochs_max=2")
+    train = [DataSpec("synthetic", length=50, seed=4, frames=(0, 40))]
+    ev = DataSpec("synthetic", length=50, seed=4, frames=(30, 50))
+    s = run_protocol("tiny", train, ev, cfg, tmp_path, lengths=[2.0, 4.0], progress=False)
+    methods = [r["method"] for r in s["rows"]]
+    assert methods == ["model", "corrector", "orb100", "orb100_const", "floor"]
+    for m in methods:
+        assert (tmp_path / m / "poses_kitti.txt").is_file() and (tmp_path / m / "metrics.json").is_file()
+        assert np.loadtxt(tmp_path / m / "poses_kitti.txt").shape == (20, 12)
+    for f in ("summary.json", "gt_poses_kitti.txt", "model.npz", "corrector_model.npz", "trajectories.png"):
+        assert (tmp_path / f).is_file(), f
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["protocol"] == "tiny" and saved["eval"] == ev.label and saved["train"] == [train[0].label]
+    rows = {r["method"]: r for r in saved["rows"]}
+    assert rows["orb100"]["turn_acc"] is None and 0.0 <= rows["model"]["turn_acc"] <= 1.0
+    assert all(np.isfinite(rows[m]["t_err_pct"]) for m in methods)
+    assert "| floor |" in results_markdown([saved])
