@@ -188,3 +188,19 @@ def test_store_and_load_roundtrip():
 @parametrize_with_checks([BoostedInformationExtremeClassifier(n_estimators=3)])
 def test_sklearn_estimator_checks(estimator, check):
     check(estimator)
+
+
+def test_refit_rules_on_training_features_reproduces_the_rules():
+    from sklearn.datasets import make_blobs
+
+    X, y = make_blobs(n_samples=150, centers=3, random_state=1)
+    clf = BoostedInformationExtremeClassifier(n_estimators=5, random_state=0).fit(X, y)
+    crit, radii = clf.criteria_.copy(), clf.radii_.copy()
+    clf.refit_rules(X, y)
+    np.testing.assert_allclose(clf.criteria_, crit)
+    np.testing.assert_array_equal(clf.radii_, radii)
+    # new (shifted) features give new rules with the trees kept
+    clf.refit_rules(X + 3.0, y)
+    assert clf.n_bits_ == len(clf.support_vectors_[0])
+    with pytest.raises(ValueError):
+        clf.refit_rules(X, np.full(len(y), 9))

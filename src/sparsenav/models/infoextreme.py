@@ -137,6 +137,22 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
             return np.zeros((X32.shape[0], 0), dtype=bool)
         return np.concatenate([self._tree_bits(X32, t) for t in range(len(self._trees))], axis=1)
 
+    def refit_rules(self, X, y) -> "BoostedInformationExtremeClassifier":
+        """Re-build the decision rules (eq. 13-15) for new features, the trees kept.
+
+        The boosted trees (the binary feature induction) stay as fitted; the support
+        vectors (eq. 14), radii and criteria E_z* are rebuilt from the codes of ``X``.
+        Used by the annealing, which changes the features at every step. Returns self.
+        """
+        check_is_fitted(self, "classes_")
+        y = np.asarray(y)
+        yi = np.searchsorted(self.classes_, y)
+        if np.any(yi >= len(self.classes_)) or np.any(self.classes_[np.minimum(yi, len(self.classes_) - 1)] != y):
+            raise InputError("refit_rules got a class label the classifier was not fitted on.")
+        bits = np.asarray(self.encode(X), bool)
+        self._set_rules(self._build_rules(bits, yi, len(self.classes_)))
+        return self
+
     # ------------------------------------------------------------------ rules
     def _build_rules(self, bits: np.ndarray, yi: np.ndarray, n_cls: int) -> dict[str, np.ndarray]:
         """Support vectors (eq. 14), radii and criteria (eq. 13, 15) for the current code."""

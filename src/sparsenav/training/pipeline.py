@@ -82,7 +82,7 @@ from sparsenav.training.modelfile import load_container, save_container
 __all__ = ["NavigationModel", "Prediction", "StepResult", "TURN_NAMES", "MODEL_FORMAT", "MODEL_VERSION"]
 
 MODEL_FORMAT = "sparsenav.navigation-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: per-output ELM node counts (elm_nodes_per_output)
 TURN_NAMES = ("forward", "left45", "left90", "right45", "right90")
 N_CLASSES = 5
 _MAX_FIT_STACKS = 256
