@@ -55,6 +55,11 @@ class TrainingConfig(BaseModel):
         1, ge=1, description="BLAS threads while training and in predict_sequence (1: the many small matrix "
         "products run ~10x faster single-threaded on a shared 2-core machine); null: library default",
     )
+    geometric_max_yaw_deg: float | None = Field(
+        10.0, gt=0.0, description="corrector mode: an ORB frame that turns by more than this (deg/frame) is an "
+        "outlier and is replaced by the previous geometric motion (KITTI cars turn < 4 deg/frame at 10 Hz); "
+        "null: off",
+    )
     annealing: AnnealingConfig = Field(default_factory=AnnealingConfig)
     criterion: CriterionConfig = Field(default_factory=CriterionConfig)
     sweep: SweepConfig = Field(default_factory=SweepConfig)

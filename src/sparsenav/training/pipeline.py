@@ -133,14 +133,24 @@ def _blas_limit(n: int | None):
     return threadpool_limits(limits=int(n))
 
 
-def _fill_geometric(g: np.ndarray, speed: float) -> np.ndarray:
-    """Scale ORB unit motions by ``speed``; non-finite / zero-translation rows reuse the previous g."""
+def _geometric_ok(g: np.ndarray, max_yaw: float | None) -> np.ndarray:
+    """Rows of ORB unit motions ``(N,3)`` that are usable: finite, with a translation, and
+    (when ``max_yaw`` is set, radians) a plausible rotation."""
+    ok = np.all(np.isfinite(g), axis=1) & (np.hypot(g[:, 0], g[:, 1]) >= 1e-12)
+    if max_yaw is not None:
+        ok &= np.abs(np.nan_to_num(g[:, 2])) <= max_yaw
+    return ok
+
+
+def _fill_geometric(g: np.ndarray, speed: float, max_yaw: float | None = None) -> np.ndarray:
+    """Scale ORB unit motions by ``speed``; unusable rows (non-finite, zero translation, or a
+    yaw beyond ``max_yaw``: an ORB outlier) reuse the previous g."""
     g = np.asarray(g, float)
     if g.ndim != 2 or g.shape[1] != 3:
         raise DataError(f"The geometric motions must be an (N, 3) array, got shape {g.shape}.")
     out = np.empty_like(g)
     prev = np.array([0.0, speed, 0.0])
-    bad = ~np.all(np.isfinite(g), axis=1) | (np.hypot(g[:, 0], g[:, 1]) < 1e-12)
+    bad = ~_geometric_ok(g, max_yaw)
     for i in range(len(g)):  # sequential hold, N steps of 3 numbers
         if not bad[i]:
             prev = np.array([g[i, 0] * speed, g[i, 1] * speed, g[i, 2]])
@@ -368,7 +378,7 @@ class NavigationModel:
         self.mean_motion_ = np.nanmean(steps, axis=0)
         geo_scaled = None
         if geometric is not None:
-            geo_scaled = [_fill_geometric(g, self.mean_speed_) for g in geometric]
+            geo_scaled = [_fill_geometric(g, self.mean_speed_, self._max_geo_yaw) for g in geometric]
 
         _log(progress, "assembling training samples ...")
         samples = self._assemble(sequences, geo_scaled, notes)
@@ -624,7 +634,7 @@ class NavigationModel:
         if self.mode == "corrector":
             if geometric is None:
                 raise UsageError("A corrector-mode model needs the geometric (ORB) motion of every stack.")
-            g = _fill_geometric(np.asarray(geometric, float).reshape(-1, 3), self.mean_speed_)
+            g = _fill_geometric(np.asarray(geometric, float).reshape(-1, 3), self.mean_speed_, self._max_geo_yaw)
         F = np.concatenate([np.asarray(self.extractor_.transform(stacks[b : b + _BATCH]), np.float32)
                             for b in range(0, len(stacks), _BATCH)])
         return self._decide(F, g)
@@ -649,7 +659,7 @@ class NavigationModel:
                 raise UsageError("A corrector-mode model needs the geometric (ORB) motions of the sequence.")
             if len(geometric) != N:
                 raise DataError(f"The geometric motions have {len(geometric)} rows for {N} frames of {prepared.name}.")
-            g_all = _fill_geometric(geometric, self.mean_speed_)
+            g_all = _fill_geometric(geometric, self.mean_speed_, self._max_geo_yaw)
         feats = []
         for b in _progress(range(0, len(v), _BATCH), progress, desc="predict", unit="batch", leave=False):
             feats.append(np.asarray(self.extractor_.transform(prepared.stacks(self.k1, v[b : b + _BATCH])), np.float32))
@@ -694,7 +704,7 @@ class NavigationModel:
         if self.mode == "corrector":
             prev = self._last_g if self._last_g is not None else np.array([0.0, 1.0, 0.0])
             gm = None if geometric_motion is None else np.asarray(geometric_motion, float).reshape(3)
-            ok = gm is not None and np.all(np.isfinite(gm)) and math.hypot(gm[0], gm[1]) > 1e-12
+            ok = gm is not None and bool(_geometric_ok(gm[None], self._max_geo_yaw)[0])
             unit = gm if ok else prev
             self._last_g = unit
             g = _fill_geometric(unit[None], self.mean_speed_)
@@ -706,6 +716,12 @@ class NavigationModel:
         t = int(p.turn[0])
         return StepResult(index=index, motion=p.motions[0], turn=t, turn_name=TURN_NAMES[t],
                           memberships=p.memberships[0], geometric=None if g is None else g[0])
+
+    @property
+    def _max_geo_yaw(self) -> float | None:
+        """The corrector's ORB rotation-outlier gate in radians (None: off)."""
+        deg = self.config.training.geometric_max_yaw_deg
+        return None if deg is None else math.radians(deg)
 
     # -- persistence -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
