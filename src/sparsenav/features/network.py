@@ -59,6 +59,7 @@ import math
 from typing import Iterable, Sequence
 
 import numpy as np
+from numba import njit
 from tqdm.auto import tqdm
 
 from sparsenav.errors import DataError, ModelFileError, UsageError
@@ -70,7 +71,23 @@ __all__ = ["ConvSparseExtractor"]
 
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
-_BAND_PIXELS = 4096  # layer-1 pixels per band: im2col + correlations fit in L2
+_BAND_PIXELS = 4096
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
+    """X[(dy*k + dx)*C + c, oy*wo + ox] = m[c, oy*s + dy, ox*s + dx]: one pass that reads
+    each input row contiguously (the strided numpy slices of the same copy cost 3x more)."""
+    C = m.shape[0]
+    for c in range(C):
+        for oy in range(ho):
+            for dy in range(k):
+                row = m[c, oy * s + dy]
+                for dx in range(k):
+                    dst = X[(dy * k + dx) * C + c]
+                    base = oy * wo
+                    for ox in range(wo):
+                        dst[base + ox] = row[ox * s + dx]
+  # layer-1 pixels per band: im2col + correlations fit in L2
 
 
 def _geometry(input_shape, layer1_kernels, kernels, strides):
@@ -315,17 +332,7 @@ class ConvSparseExtractor:
         s = self.cfg.strides[layer - 1]
         ho, wo = (h - k) // s + 1, (w - k) // s + 1
         X = np.empty((k * k * C, ho * wo), np.float32)
-        if k == s:
-            # non-overlapping patches (layer 2: 3x3, stride 3): im2col is one transpose that
-            # reads the map once, instead of k*k strided passes over it
-            blocks = m_in[:, :ho * k, :wo * k].reshape(C, ho, k, wo, k)
-            X.reshape(k, k, C, ho, wo)[:] = blocks.transpose(2, 4, 0, 1, 3)
-        else:
-            for dy in range(k):
-                for dx in range(k):
-                    r = (dy * k + dx) * C
-                    X[r:r + C].reshape(C, ho, wo)[:] = m_in[:, dy:dy + s * (ho - 1) + 1:s,
-                                                            dx:dx + s * (wo - 1) + 1:s]
+        _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
         bank = len(self.cfg.layer1_kernels) + layer - 1
         Kout = self._mult * self.filters_[bank].shape[0]
         out = np.empty((Kout, ho * wo), np.float32)
