@@ -19,7 +19,8 @@ Decisions:
   stack and a full look-ahead window; it is null for ORB and the floor.
 - The corrector's geometric input on the evaluation frames is ORB-100's unit motion:
   it uses no ground truth (unlike the ORB row, which borrows the GT step length). The
-  extra row ``orb100_const`` is ORB-100 scaled by the constant mean training speed, i.e.
+  extra row ``orb100_const`` is ORB-100 scaled by the constant mean training speed, with its
+  rotation outliers held as in ``NavigationModel.geometric_prior``, i.e.
   exactly the corrector's input: the corrector's gain over it is what it learned.
 - When both are trained, the corrector starts from the standalone model's annealed
   dictionaries (``fit(init=...)``, decision rules re-trained on the corrector's targets),
@@ -255,8 +256,11 @@ def run_protocol(
     add("orb100", orb.poses(scale_from_gt(gt)), None,
         {"scale": "gt step length", "n_failed": int(orb.n_failed), "ms_per_frame": float(orb.ms_per_frame), "n_train_frames": 0})
     speed = float(ref.mean_speed_)
-    add("orb100_const", orb.poses(np.r_[0.0, np.full(n - 1, speed)]), None,
-        {"scale": f"constant mean training speed {speed:.3f} m/frame (the corrector's input)", "n_train_frames": 0})
+    g_prior = ref.geometric_prior(orb.unit_motions())
+    g_prior[0] = np.nan
+    add("orb100_const", integrate_motions(g_prior), None,
+        {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
+                  "(exactly the corrector's geometric input)", "n_train_frames": 0})
     fm = np.tile(floor_motion, (n, 1))
     fm[0] = np.nan
     add("floor", integrate_motions(fm), None, {"motion": floor_motion.tolist(), "n_train_frames": 0})

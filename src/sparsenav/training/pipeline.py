@@ -717,6 +717,14 @@ class NavigationModel:
         return StepResult(index=index, motion=p.motions[0], turn=t, turn_name=TURN_NAMES[t],
                           memberships=p.memberships[0], geometric=None if g is None else g[0])
 
+    def geometric_prior(self, unit_motions: np.ndarray) -> np.ndarray:
+        """The corrector's geometric input g for frame-aligned ORB unit motions ``(N,3)``:
+        scaled by the mean training speed, failures and rotation outliers held (no ground truth)."""
+        check_speed = getattr(self, "mean_speed_", None)
+        if check_speed is None:
+            raise UsageError("geometric_prior needs a fitted model (its mean training speed).")
+        return _fill_geometric(np.asarray(unit_motions, float), float(check_speed), self._max_geo_yaw)
+
     @property
     def _max_geo_yaw(self) -> float | None:
         """The corrector's ORB rotation-outlier gate in radians (None: off)."""
