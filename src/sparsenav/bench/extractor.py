@@ -19,6 +19,7 @@ import numpy as np
 
 from sparsenav.errors import DataError
 from sparsenav.features.config import ExtractorConfig, GSCNGConfig
+from sparsenav.features.gscng import GSCNG
 from sparsenav.features.network import ConvSparseExtractor
 from sparsenav.features.omp import omp_encode
 
@@ -127,6 +128,23 @@ def bench_extractor(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             sk_per_patch = _best(sk, 1) / len(sel)
+    # GSCNG alone on 100,000 real 5x5xK1 patches (the "seconds, not minutes")
+    rng = np.random.default_rng(0)
+    n_p, kk = 100_000, cfg.layer1_kernels[0]
+    H, W = ext.input_shape
+    si = rng.integers(0, len(stacks), n_p)
+    yy = rng.integers(0, H - kk + 1, n_p)
+    xx = rng.integers(0, W - kk + 1, n_p)
+    ar = np.arange(kk)
+    P100k = stacks[si[:, None, None, None], np.arange(k1)[None, :, None, None],
+                   (yy[:, None] + ar)[:, None, :, None], (xx[:, None] + ar)[:, None, None, :]]
+    P100k = np.ascontiguousarray(P100k.transpose(0, 2, 3, 1).reshape(n_p, -1))
+    g100k = GSCNG.from_config(cfg.gscng, random_state=0)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        g100k.fit(P100k)
+    gscng_100k_s = time.perf_counter() - t0
     tracemalloc.start()
     ext.transform(test[:4])
     _, peak = tracemalloc.get_traced_memory()
@@ -145,6 +163,9 @@ def bench_extractor(
         "n_nonzero": n_nonzero,
         "n_features": ext.n_features_,
         "fit_s": round(fit_s, 2),
+        "gscng_100k_patches_s": round(gscng_100k_s, 2),
+        "gscng_100k_patches_k2": int(len(g100k.atoms_)),
+        "gscng_100k_patches_epochs": int(g100k.n_epochs_),
         "ms_per_layer": [round(x, 3) for x in per_layer],
         **{f"ms_layer{i + 1}": round(x, 3) for i, x in enumerate(per_layer)},
         "timing": "best of several repeats (shared machine)",
