@@ -311,6 +311,9 @@ class ConvSparseExtractor:
         buf = np.empty((len(pos) * K1, rows * W), np.float32)
         cbuf = np.empty((max(f.shape[0] for f in pfilt), rows * W), np.float32)
         act, need_norm = self._omp_args()
+        # without per-patch norms, the correlations of every band are gathered and each bank
+        # is OMP-coded in one call over all pixels (one compiled pass, contiguous output)
+        corr_full = None if need_norm else [np.empty((f.shape[0], H * W), np.float32) for f in pfilt]
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
             nr = y1 - y0
@@ -321,7 +324,15 @@ class ConvSparseExtractor:
             for b in range(len(ks)):
                 Xb = X[:nrows[b]]
                 corr = np.matmul(pfilt[b], Xb, out=cbuf[:pfilt[b].shape[0], : nr * W])
-                self._omp(b, corr, Xb if need_norm else None, act, out[:, y0 * W:y1 * W], off)
+                if corr_full is None:
+                    self._omp(b, corr, Xb, act, out[:, y0 * W:y1 * W], off)
+                else:
+                    corr_full[b][:, y0 * W:y1 * W] = corr
+                off += m * pfilt[b].shape[0]
+        if corr_full is not None:
+            off = 0
+            for b in range(len(ks)):
+                self._omp(b, corr_full[b], None, act, out, off)
                 off += m * pfilt[b].shape[0]
         return out.reshape(C1, H, W)
 
