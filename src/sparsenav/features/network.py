@@ -56,7 +56,6 @@ ReLU, padding and patch copies are not multiply-adds. For n = 2: omp = 3 + K.
 from __future__ import annotations
 
 import math
-import threading
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -73,7 +72,6 @@ __all__ = ["ConvSparseExtractor"]
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
 _BAND_PIXELS = 4096
-_SCRATCH = threading.local()  # per-thread layer-1 work buffers
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
@@ -303,26 +301,19 @@ class ConvSparseExtractor:
         K1, H, W = stack.shape
         ks = list(self.cfg.layer1_kernels)
         pad = max(ks) // 2
+        xp = np.zeros((K1, H + 2 * pad, W + 2 * pad), np.float32)
+        xp[:, pad:pad + H, pad:pad + W] = stack
         pos, pfilt, nrows = self._layer1_plan()
         m = self._mult
         C1 = m * sum(self.k2_[:len(ks)])
         out = np.empty((C1, H * W), np.float32)
         rows = max(1, min(H, _BAND_PIXELS // W))
+        buf = np.empty((len(pos) * K1, rows * W), np.float32)
+        cbuf = np.empty((max(f.shape[0] for f in pfilt), rows * W), np.float32)
         act, need_norm = self._omp_args()
-        # scratch buffers are kept per thread between frames (fresh multi-MB arrays cost page
-        # faults on every frame); the returned map is always a new array
-        key = (K1, H, W, pad, rows, tuple(f.shape[0] for f in pfilt), need_norm)
-        scratch = getattr(_SCRATCH, "layer0", None)
-        if scratch is None or scratch[0] != key:
-            scratch = (key, np.zeros((K1, H + 2 * pad, W + 2 * pad), np.float32),
-                       np.empty((len(pos) * K1, rows * W), np.float32),
-                       np.empty((max(f.shape[0] for f in pfilt), rows * W), np.float32),
-                       None if need_norm else [np.empty((f.shape[0], H * W), np.float32) for f in pfilt])
-            _SCRATCH.layer0 = scratch
-        _, xp, buf, cbuf, corr_full = scratch
-        xp[:, pad:pad + H, pad:pad + W] = stack  # the zero border is never written
         # without per-patch norms, the correlations of every band are gathered and each bank
         # is OMP-coded in one call over all pixels (one compiled pass, contiguous output)
+        corr_full = None if need_norm else [np.empty((f.shape[0], H * W), np.float32) for f in pfilt]
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
             nr = y1 - y0

@@ -315,13 +315,12 @@ _SIMD_BLOCK = 512
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _omp_small_blocked(corr, gram, inv_diag, inv_det, pair_ok, n_nonzero, scale, out, out_off, mode, eps):  # pragma: no cover
+def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  # pragma: no cover
     """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked: the two argmax
     passes run atom-outer / pixel-inner over blocks of 512 pixels, branch-free, so the
     compiler vectorises them across pixels (a per-pixel argmax loop is dominated by branch
-    mispredictions: 2.4x slower at K = 21). Same selections (first maximum wins); the 2x2
-    least-squares step is solved by Cramer's rule with per-pair reciprocals precomputed
-    (``_pair_tables``): equal to the Cholesky form up to rounding, no sqrt or division per pixel.
+    mispredictions: 2.4x slower at K = 21). Same selections (first maximum wins) and the
+    same closed-form 2x2 solve, hence the same codes.
     """
     K, P = corr.shape
     B = _SIMD_BLOCK
@@ -333,9 +332,6 @@ def _omp_small_blocked(corr, gram, inv_diag, inv_det, pair_ok, n_nonzero, scale,
     best2 = np.empty(B, corr.dtype)
     j1 = np.empty(B, np.int32)
     grow = np.empty(B, corr.dtype)
-    xa = np.empty(B, corr.dtype)
-    xb = np.empty(B, corr.dtype)
-    okb = np.empty(B, np.bool_)
     two = n_nonzero >= 2 and K >= 2
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
@@ -348,7 +344,8 @@ def _omp_small_blocked(corr, gram, inv_diag, inv_det, pair_ok, n_nonzero, scale,
             _argmax_abs_update(corr[k, p0:p0 + nb], best, j0, k, nb)
         for q in range(nb):
             j = j0[q]
-            x0[q] = corr[j, p0 + q] * inv_diag[j]
+            g = gram[j, j]
+            x0[q] = corr[j, p0 + q] / g if g > 0 else 0.0
         if two:
             for k in range(K):
                 gk = gram[k]
@@ -358,60 +355,45 @@ def _omp_small_blocked(corr, gram, inv_diag, inv_det, pair_ok, n_nonzero, scale,
         for k in range(nch):
             for q in range(nb):
                 out[out_off + k, p0 + q] = 0.0
-        # closed-form 1- or 2-atom solve for the whole block: Cramer's rule on the 2x2 Gram
-        # block with per-pair reciprocals precomputed (no sqrt or division per pixel)
         for q in range(nb):
             p = p0 + q
             a0 = j0[q]
-            jj = j1[q]
-            jc = jj if jj >= 0 else a0
-            valid0 = (best[q] * best[q] >= eps) and (gram[a0, a0] > 0)
-            ok1 = valid0 and two and (best2[q] * best2[q] >= eps) and (jj >= 0) and pair_ok[a0, jc]
+            b = best[q]
+            if b * b < eps or gram[a0, a0] <= 0:
+                continue
             c0 = corr[a0, p]
-            c1 = corr[jc, p]
-            g01 = gram[a0, jc]
-            idet = inv_det[a0, jc]
-            v0 = (gram[jc, jc] * c0 - g01 * c1) * idet
-            v1 = (gram[a0, a0] * c1 - g01 * c0) * idet
-            v0 = v0 if ok1 else x0[q]
+            v0 = x0[q]
+            v1 = 0.0
+            jj = j1[q]
+            ok1 = False
+            if two and best2[q] * best2[q] >= eps and jj != a0:
+                l00 = np.sqrt(gram[a0, a0])
+                w = gram[a0, jj] / l00
+                dd = gram[jj, jj] - w * w
+                if dd > eps:
+                    l11 = np.sqrt(dd)
+                    y0 = c0 / l00
+                    y1 = (corr[jj, p] - w * y0) / l11
+                    v1 = y1 / l11
+                    v0 = (y0 - w * v1) / l00
+                    ok1 = True
             sc = scale[p] if use_scale else 1.0
-            xa[q] = (v0 * sc) if valid0 else 0.0
-            xb[q] = (v1 * sc) if ok1 else 0.0
-            okb[q] = ok1
-        # scatter into the channel-first output (zeros were written above)
-        for q in range(nb):
-            p = p0 + q
-            j = j0[q]
-            v = xa[q]
-            if mode == 0:
-                out[out_off + j, p] = v
-            else:
-                out[out_off + j, p] = v if v > 0 else 0.0
-                if mode == 2:
-                    out[out_off + K + j, p] = -v if v < 0 else 0.0
-            if okb[q]:
-                j = j1[q]
-                v = xb[q]
+            for m in range(2):
+                if m == 0:
+                    j = a0
+                    v = v0 * sc
+                else:
+                    if not ok1:
+                        break
+                    j = jj
+                    v = v1 * sc
                 if mode == 0:
                     out[out_off + j, p] = v
-                else:
-                    out[out_off + j, p] = v if v > 0 else 0.0
-                    if mode == 2:
-                        out[out_off + K + j, p] = -v if v < 0 else 0.0
+                elif v > 0:
+                    out[out_off + j, p] = v
+                elif mode == 2:
+                    out[out_off + K + j, p] = -v
 
-
-def _pair_tables(gram: np.ndarray, eps: float):
-    """Per-atom 1/G_jj and per-pair 1/det of the 2x2 Gram block, and which pairs are
-    admissible (the second atom's Cholesky pivot G_bb - G_ab^2/G_aa exceeds eps)."""
-    g = gram.astype(np.float64)
-    d = np.diag(g)
-    inv_diag = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    det = d[:, None] * d[None, :] - g * g
-    pivot = d[None, :] - g * g * inv_diag[:, None]
-    pair_ok = (pivot > eps) & (d[:, None] > 0) & ~np.eye(len(d), dtype=bool)
-    inv_det = np.where(pair_ok, 1.0 / np.where(pair_ok, det, 1.0), 0.0)
-    dt = gram.dtype
-    return inv_diag.astype(dt), np.ascontiguousarray(inv_det.astype(dt)), np.ascontiguousarray(pair_ok)
 
 _MODES = {"none": 0, "relu": 1, "sign_split": 2}
 
@@ -464,9 +446,8 @@ def omp_encode(
         n = int(n_nonzero)
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
     if tol is None and n <= 2:
-        inv_diag, inv_det, pair_ok = _pair_tables(gram, float(np.finfo(corr.dtype).eps))
-        _omp_small_blocked(np.ascontiguousarray(corr), gram, inv_diag, inv_det, pair_ok, n, sc, out,
-                           int(out_offset), mode, float(np.finfo(corr.dtype).eps))
+        _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), mode,
+                           float(np.finfo(corr.dtype).eps))
         return out
     _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
     return out
