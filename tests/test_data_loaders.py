@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sparsenav.cli.common import SourceSpec
+from sparsenav.data.sources import SourceSpec
 from sparsenav.data.asl import AslSequence
 from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.data.calib import (

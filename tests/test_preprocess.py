@@ -343,7 +343,7 @@ def test_prepare_real_kitti_frames(kitti_root, tmp_path):
 @pytest.mark.realdata
 def test_prepare_with_the_project_kitti_loader(kitti_root, tmp_path):
     sources = pytest.importorskip("sparsenav.data.sources")
-    from sparsenav.cli.common import SourceSpec
+    from sparsenav.data.sources import SourceSpec
 
     seq = sources.open_source(SourceSpec("kitti", path=str(kitti_root), sequence="07", frames=(0, 21)))
     if len(seq) != 21:

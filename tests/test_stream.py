@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sparsenav.cli.common import SourceSpec
+from sparsenav.data.sources import SourceSpec
 from sparsenav.config import load_config
 from sparsenav.data.base import StreamSource
 from sparsenav.data.preprocess import prepare

@@ -149,21 +149,18 @@ def _log(progress: bool, msg: str) -> None:
 def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[float] | None,
                   progress: bool) -> dict[str, Any]:
     """Stream the evaluation frames through the corrector (or the model) with the real-time loop."""
-    from sparsenav.data.sources import open_source
+    from sparsenav.data.sources import SourceSpec, open_source
     from sparsenav.runtime.config import RuntimeConfig
     from sparsenav.runtime.outputs import write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate
     from sparsenav.training.experiments import spec_to_dict
-    from sparsenav.cli.common import SourceSpec
     from sparsenav.training.pipeline import NavigationModel
 
     mpath = proto_dir / "corrector_model.npz"
     if not mpath.is_file():
         mpath = proto_dir / "model.npz"
     model = NavigationModel.load(mpath)
-    d = spec_to_dict(eval_spec)
-    d["frames"] = tuple(d["frames"])
-    seq = open_source(SourceSpec(**d))
+    seq = open_source(SourceSpec(**spec_to_dict(eval_spec)))
     sdir = out / "stream"
     sdir.mkdir(parents=True, exist_ok=True)
     nav = Navigator(model, seq.camera, RuntimeConfig())

@@ -72,10 +72,9 @@ def _peak_mb() -> float:
 
 
 def _open(spec: dict[str, Any]):
-    from sparsenav.cli.common import SourceSpec
-    from sparsenav.data.sources import open_source
+    from sparsenav.data.sources import SourceSpec, open_source
 
-    return open_source(SourceSpec(**{k: tuple(v) if k == "frames" else v for k, v in spec.items()}))
+    return open_source(SourceSpec(**spec))
 
 
 def _stats(ms: list[float]) -> dict[str, float]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
 
@@ -17,6 +16,7 @@ import typer
 
 from sparsenav.config import RootConfig, load_config
 from sparsenav.data.base import parse_frame_range, split_bracket_range
+from sparsenav.data.sources import SourceSpec
 from sparsenav.errors import SparsenavError, UsageError
 
 app = typer.Typer(
@@ -81,33 +81,6 @@ SyntheticOpt = Annotated[bool, typer.Option("--synthetic", help="Built-in synthe
 LengthOpt = Annotated[int, typer.Option("--length", help="Frames of the synthetic flight.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the synthetic flight.")]
 FramesOpt = Annotated[Optional[str], typer.Option("--frames", help="Frame range A:B applied to every source.")]
-
-
-@dataclass
-class SourceSpec:
-    """One data source named on the command line (see ``sparsenav.data.sources.open_source``)."""
-
-    kind: str  # kitti | asl | tum | images | video | camera | synthetic
-    path: str | None = None
-    sequence: str | None = None
-    frames: tuple[int | None, int | None] = (None, None)
-    poses: str | None = None
-    calib: str | None = None
-    length: int = 300
-    seed: int = 0
-    index: int | None = None
-
-    @property
-    def label(self) -> str:
-        a, b = self.frames
-        rng = "" if (a, b) == (None, None) else f"[{'' if a is None else a}:{'' if b is None else b}]"
-        if self.kind == "kitti":
-            return f"kitti/{self.sequence}{rng}"
-        if self.kind == "synthetic":
-            return f"synthetic(seed={self.seed},n={self.length}){rng}"
-        if self.kind == "camera":
-            return f"camera{self.index}"
-        return f"{self.kind}:{self.path}{rng}"
 
 
 def _with_range(value: str, frames: str | None) -> tuple[str, tuple[int | None, int | None]]:

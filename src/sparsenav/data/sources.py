@@ -12,17 +12,52 @@ is covered).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Iterable, Iterator
+import dataclasses
+from dataclasses import dataclass
+from typing import Iterable, Iterator
 
 import numpy as np
 
 from sparsenav.data.base import CameraModel, Sequence, StreamSource
 from sparsenav.errors import DataError, UsageError
 
-if TYPE_CHECKING:  # the CLI module is not imported at run time by this data module
-    from sparsenav.cli.common import SourceSpec
+__all__ = ["SourceSpec", "open_source", "open_sequences", "require_ground_truth", "RangeStream"]
 
-__all__ = ["open_source", "open_sequences", "require_ground_truth", "RangeStream"]
+
+@dataclass
+class SourceSpec:
+    """One data source: what a command line names and ``open_source`` opens; JSON-able via ``as_dict``."""
+
+    kind: str  # kitti | asl | tum | images | video | camera | synthetic
+    path: str | None = None
+    sequence: str | None = None
+    frames: tuple[int | None, int | None] = (None, None)
+    poses: str | None = None
+    calib: str | None = None
+    length: int = 300
+    seed: int = 0
+    index: int | None = None
+
+    def __post_init__(self) -> None:
+        self.frames = tuple(self.frames)  # a list after a JSON round trip
+
+    def as_dict(self) -> dict:
+        """Plain dict (frames as a list), e.g. to send to a worker process."""
+        d = dataclasses.asdict(self)
+        d["frames"] = list(self.frames)
+        return d
+
+    @property
+    def label(self) -> str:
+        a, b = self.frames
+        rng = "" if (a, b) == (None, None) else f"[{'' if a is None else a}:{'' if b is None else b}]"
+        if self.kind == "kitti":
+            return f"kitti/{self.sequence}{rng}"
+        if self.kind == "synthetic":
+            return f"synthetic(seed={self.seed},n={self.length}){rng}"
+        if self.kind == "camera":
+            return f"camera{self.index}"
+        return f"{self.kind}:{self.path}{rng}"
 
 
 class RangeStream(StreamSource):
@@ -58,7 +93,7 @@ def _apply_range(seq: Sequence, frames: tuple[int | None, int | None]) -> Sequen
     return seq.select(a, b)
 
 
-def open_source(spec: "SourceSpec", stream: bool = False) -> Sequence | StreamSource:
+def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSource:
     """Open one source; see the module docstring."""
     kind = spec.kind
     calib = getattr(spec, "calib", None)
@@ -113,13 +148,13 @@ def open_source(spec: "SourceSpec", stream: bool = False) -> Sequence | StreamSo
     return _apply_range(seq, frames)
 
 
-def _need_path(spec: "SourceSpec") -> str:
+def _need_path(spec: SourceSpec) -> str:
     if not spec.path:
         raise UsageError(f"A {spec.kind} source needs a path.")
     return spec.path
 
 
-def open_sequences(specs: Iterable["SourceSpec"]) -> list[Sequence]:
+def open_sequences(specs: Iterable[SourceSpec]) -> list[Sequence]:
     """Open finite sequences (frame ranges applied); a live camera is a ``UsageError``."""
     out = []
     for spec in specs:

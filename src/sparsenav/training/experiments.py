@@ -37,13 +37,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sparsenav.config import RootConfig
+from sparsenav.data.sources import SourceSpec
 from sparsenav.errors import DataError, UsageError
 from sparsenav.io.atomic import atomic_write_json
 
@@ -53,43 +53,18 @@ __all__ = [
 ]
 
 
-@dataclass
-class DataSpec:
-    """A data source (same fields as ``cli.common.SourceSpec``; accepted by ``data.sources``)."""
-
-    kind: str
-    path: str | None = None
-    sequence: str | None = None
-    frames: tuple = (None, None)
-    poses: str | None = None
-    calib: str | None = None
-    length: int = 300
-    seed: int = 0
-    index: int | None = None
-
-    def __post_init__(self) -> None:
-        self.frames = tuple(self.frames)
-
-    @property
-    def label(self) -> str:
-        a, b = self.frames
-        rng = "" if (a, b) == (None, None) else f"[{'' if a is None else a}:{'' if b is None else b}]"
-        if self.kind == "kitti":
-            return f"kitti/{self.sequence}{rng}"
-        if self.kind == "synthetic":
-            return f"synthetic(seed={self.seed},n={self.length}){rng}"
-        return f"{self.kind}:{self.path}{rng}"
+#: The data-source specification of the training code is the one ``data.sources`` opens.
+DataSpec = SourceSpec
 
 
 def spec_to_dict(spec: Any) -> dict:
-    if dataclasses.is_dataclass(spec):
-        d = {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)}
-    elif isinstance(spec, dict):
-        d = dict(spec)
-    else:
-        raise UsageError(f"Not a data source specification: {spec!r}.")
-    d["frames"] = list(d.get("frames", (None, None)))
-    return {k: d[k] for k in (f.name for f in dataclasses.fields(DataSpec)) if k in d}
+    """A source spec (``SourceSpec`` or a dict of its fields) as a plain JSON-able dict."""
+    if isinstance(spec, SourceSpec):
+        return spec.as_dict()
+    if isinstance(spec, dict):
+        names = {f.name for f in dataclasses.fields(SourceSpec)}
+        return SourceSpec(**{k: v for k, v in spec.items() if k in names}).as_dict()
+    raise UsageError(f"Not a data source specification: {spec!r}.")
 
 
 def _kitti(root: str | Path, seq: str, a: int | None = None, b: int | None = None) -> DataSpec:
