@@ -47,6 +47,27 @@ __all__ = ["GSCNG"]
 
 
 @njit(cache=True, nogil=True)
+def _insert_node(W, active, fixed, x):  # pragma: no cover
+    """Place a new non-fixed node at x in the first free slot; returns its index."""
+    r = 0
+    while active[r]:
+        r += 1
+    W[r] = x
+    active[r] = True
+    fixed[r] = False
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _link(age, deg, a, b):  # pragma: no cover
+    """A new edge a-b of age 0 (the caller knows there was none)."""
+    age[a, b] = 0
+    age[b, a] = 0
+    deg[a] += 1
+    deg[b] += 1
+
+
+@njit(cache=True, nogil=True)
 def _gscng_run(X, order_seed, nu, eps_b, eps_n, eta0, eta_final, t_max, a_max, max_epochs, max_nodes, init_a, init_b):  # pragma: no cover
     N, D = X.shape
     M = max_nodes
@@ -76,19 +97,11 @@ def _gscng_run(X, order_seed, nu, eps_b, eps_n, eta0, eta_final, t_max, a_max, m
         for ii in range(N):
             x = X[order[ii]]
             if n_active < 2:
-                r = 0
-                while active[r]:
-                    r += 1
-                W[r] = x
-                active[r] = True
-                fixed[r] = False
+                r = _insert_node(W, active, fixed, x)
                 n_active += 1
                 for o in range(M):
                     if active[o] and o != r:
-                        age[r, o] = 0
-                        age[o, r] = 0
-                        deg[r] += 1
-                        deg[o] += 1
+                        _link(age, deg, r, o)
                         break
                 t += 1
                 continue
@@ -119,17 +132,9 @@ def _gscng_run(X, order_seed, nu, eps_b, eps_n, eta0, eta_final, t_max, a_max, m
             if fixed[s0]:
                 if b0 < nu:
                     if n_active < M:
-                        r = 0
-                        while active[r]:
-                            r += 1
-                        W[r] = x
-                        active[r] = True
-                        fixed[r] = False
+                        r = _insert_node(W, active, fixed, x)
                         n_active += 1
-                        age[r, s0] = 0
-                        age[s0, r] = 0
-                        deg[r] += 1
-                        deg[s0] += 1
+                        _link(age, deg, r, s0)
                     else:
                         capped += 1
             else:
