@@ -186,3 +186,32 @@ def test_three_layer1_banks_share_ring_ordered_im2col():
             ref = np.maximum(_omp_ref(ext.filters_[b], patch, 2)[0], 0)
             np.testing.assert_allclose(m0[off:off + K, y, x], ref, rtol=1e-4, atol=1e-5)
         off += K
+
+
+def test_layer1_bands_do_not_change_codes(monkeypatch):
+    # layer 1 runs in bands of rows (correlations and OMP per band, written at a column offset);
+    # a band size that leaves a short last band gives the one-band result (up to the float
+    # rounding of matrix products of another width)
+    import sparsenav.features.network as net
+
+    cfg = _tiny_cfg(layer1_kernels=[5, 3, 1], upper_max_nodes=[4, 3, 2])
+    st = _stacks(2, h=23, w=17, seed=8)
+    ext = ConvSparseExtractor(cfg, input_shape=(23, 17)).fit(st, progress=False)
+    whole = ext._layer0(st[1])
+    monkeypatch.setattr(net, "_BAND_PIXELS", 17 * 5)  # 5 rows per band: 4 bands of 5, one of 3
+    banded = ext._layer0(st[1])
+    np.testing.assert_allclose(banded, whole, rtol=1e-5, atol=1e-6)
+    assert np.count_nonzero(whole) > 0
+    # and the codes are those of the generic kernel on the whole frame's correlations
+    from sparsenav.features.omp import batch_omp_numpy
+
+    xp = np.pad(st[1], ((0, 0), (2, 2), (2, 2)))
+    off = 0
+    for b, k in enumerate([5, 3, 1]):
+        o = 2 - k // 2
+        P = np.stack([xp[:, o + y:o + y + k, o + x:o + x + k].transpose(1, 2, 0).reshape(-1)
+                      for y in range(23) for x in range(17)])
+        D = ext.filters_[b]
+        ref = np.maximum(batch_omp_numpy((P @ D.T).astype(np.float32), D @ D.T, 2), 0).T.reshape(-1, 23, 17)
+        np.testing.assert_allclose(whole[off:off + len(D)], ref, rtol=1e-4, atol=1e-5)
+        off += len(D)

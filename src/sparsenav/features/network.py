@@ -39,9 +39,10 @@ Decisions (not fixed by the paper or DESIGN.md):
 Computation: per frame, layer 1 runs in bands of rows so that its im2col matrix and the
 correlations stay in cache; one im2col of the largest kernel per band, rows ordered by ring
 around the centre, serves all layer-1 banks (the 3x3 and 1x1 patches are its first rows);
-correlations are one float32 matrix product per bank into a preallocated buffer
-(filters with permuted columns), OMP is :func:`sparsenav.features.omp.omp_encode` with the
-ReLU fused (specialised kernel for n_nonzero <= 2).
+correlations are one float32 matrix product per bank and band into a preallocated buffer
+(filters with permuted columns), and each band is OMP-coded right away, while its
+correlations are still in cache, by the specialised n_nonzero <= 2 kernel of
+:mod:`sparsenav.features.omp` (ReLU fused, codes written at the band's column offset).
 
 Complexity (``complexity_of``), multiply-adds per frame, for a layer with P output pixels,
 patch dimension d = k²·C_in, K atoms and n non-zeros::
@@ -65,13 +66,14 @@ from tqdm.auto import tqdm
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import omp_encode, omp_macs_per_pixel
+from sparsenav.features.omp import omp_encode, omp_macs_per_pixel, omp_small_into, small_omp_mode
 
 __all__ = ["ConvSparseExtractor"]
 
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
-_BAND_PIXELS = 4096
+_BAND_PIXELS = 4096  # layer-1 pixels per band: im2col + correlations stay in cache
+
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
@@ -87,7 +89,7 @@ def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
                     base = oy * wo
                     for ox in range(wo):
                         dst[base + ox] = row[ox * s + dx]
-  # layer-1 pixels per band: im2col + correlations fit in L2
+
 
 
 def _geometry(input_shape, layer1_kernels, kernels, strides):
@@ -308,32 +310,28 @@ class ConvSparseExtractor:
         C1 = m * sum(self.k2_[:len(ks)])
         out = np.empty((C1, H * W), np.float32)
         rows = max(1, min(H, _BAND_PIXELS // W))
-        buf = np.empty((len(pos) * K1, rows * W), np.float32)
-        cbuf = np.empty((max(f.shape[0] for f in pfilt), rows * W), np.float32)
+        # flat buffers, so that every band's arrays are C-contiguous (the compiled kernels
+        # vectorise only over contiguous rows), the last, shorter band included
+        buf = np.empty(len(pos) * K1 * rows * W, np.float32)
+        cbuf = np.empty(max(f.shape[0] for f in pfilt) * rows * W, np.float32)
         act, need_norm = self._omp_args()
-        # without per-patch norms, the correlations of every band are gathered and each bank
-        # is OMP-coded in one call over all pixels (one compiled pass, contiguous output)
-        corr_full = None if need_norm else [np.empty((f.shape[0], H * W), np.float32) for f in pfilt]
+        fast = None if need_norm else small_omp_mode(self.cfg.n_nonzero, act)
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
-            nr = y1 - y0
-            X = buf[:, : nr * W]
+            n = (y1 - y0) * W
+            X = buf[:len(pos) * K1 * n].reshape(len(pos) * K1, n)
             for i, (dy, dx) in enumerate(pos):
-                X[i * K1:(i + 1) * K1].reshape(K1, nr, W)[:] = xp[:, y0 + dy:y1 + dy, dx:dx + W]
+                X[i * K1:(i + 1) * K1].reshape(K1, y1 - y0, W)[:] = xp[:, y0 + dy:y1 + dy, dx:dx + W]
             off = 0
             for b in range(len(ks)):
                 Xb = X[:nrows[b]]
-                corr = np.matmul(pfilt[b], Xb, out=cbuf[:pfilt[b].shape[0], : nr * W])
-                if corr_full is None:
-                    self._omp(b, corr, Xb, act, out[:, y0 * W:y1 * W], off)
+                Kb = pfilt[b].shape[0]
+                corr = np.matmul(pfilt[b], Xb, out=cbuf[:Kb * n].reshape(Kb, n))
+                if fast is not None:  # the band's correlations are still in cache
+                    omp_small_into(corr, self._grams[b], self.cfg.n_nonzero, fast, out, off, y0 * W)
                 else:
-                    corr_full[b][:, y0 * W:y1 * W] = corr
-                off += m * pfilt[b].shape[0]
-        if corr_full is not None:
-            off = 0
-            for b in range(len(ks)):
-                self._omp(b, corr_full[b], None, act, out, off)
-                off += m * pfilt[b].shape[0]
+                    self._omp(b, corr, Xb, act, out[:, y0 * W:y1 * W], off)
+                off += m * Kb
         return out.reshape(C1, H, W)
 
     def _layer_n(self, layer: int, m_in: np.ndarray) -> np.ndarray:

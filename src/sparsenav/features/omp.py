@@ -315,23 +315,62 @@ _SIMD_BLOCK = 512
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  # pragma: no cover
-    """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked: the two argmax
-    passes run atom-outer / pixel-inner over blocks of 512 pixels, branch-free, so the
-    compiler vectorises them across pixels (a per-pixel argmax loop is dominated by branch
-    mispredictions: 2.4x slower at K = 21). Same selections (first maximum wins) and the
-    same closed-form 2x2 solve, hence the same codes.
+def _pair_tables(gram, eps):  # pragma: no cover
+    """Per-atom and per-pair constants of the closed-form 2x2 Cholesky solve, computed with
+    exactly the operations (and float types) of the per-pixel formula, so that looking them
+    up gives bit-identical codes: l00[a] = sqrt(G_aa), w[a, b] = G_ab / l00[a],
+    l11[a, b] = sqrt(G_bb - w²), ok1[a] = G_aa > 0, ok2[a, b] = (b != a and G_bb - w² > eps)."""
+    K = gram.shape[0]
+    dt = gram.dtype
+    l00 = np.ones(K, dt)
+    ok1 = np.zeros(K, np.bool_)
+    w = np.zeros((K, K), dt)
+    l11 = np.ones((K, K), dt)
+    ok2 = np.zeros((K, K), np.bool_)
+    for a in range(K):
+        if gram[a, a] <= 0:
+            continue
+        ok1[a] = True
+        la = np.sqrt(gram[a, a])
+        l00[a] = la
+        for b in range(K):
+            wb = gram[a, b] / la
+            dd = gram[b, b] - wb * wb
+            w[a, b] = wb
+            if b != a and dd > eps:
+                ok2[a, b] = True
+                l11[a, b] = np.sqrt(dd)
+    return l00, ok1, w, l11, ok2
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode, eps):  # pragma: no cover
+    """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked and branch-free:
+    every pass runs atom-outer / pixel-inner over blocks of 512 pixels so that the compiler
+    vectorises it across pixels (a per-pixel loop is dominated by branch mispredictions:
+    2.4x slower at K = 21). Passes: arg-max |c|; arg-max of the residual correlations
+    |c_k - G[k, j0] c_j0 / G_j0j0|; the closed-form 2x2 Cholesky solve with its per-pair
+    constants looked up (:func:`_pair_tables`); one dense write of the (activated) codes.
+    Same selections (first maximum wins) and the same arithmetic as the scalar formula.
     """
     K, P = corr.shape
     B = _SIMD_BLOCK
     use_scale = scale.size > 0
-    nch = 2 * K if mode == 2 else K
+    l00, ok1, wt2, l112, ok22 = _pair_tables(gram, eps)
+    wt, l11, ok2 = wt2.ravel(), l112.ravel(), ok22.ravel()
+    dt = corr.dtype
+    va = np.empty(B, np.bool_)
+    pr = np.empty(B, np.bool_)
+    la, wb, lb = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
+    c0, c1, sc = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
     best = np.empty(B, corr.dtype)
     j0 = np.empty(B, np.int32)
     x0 = np.empty(B, corr.dtype)
     best2 = np.empty(B, corr.dtype)
     j1 = np.empty(B, np.int32)
     grow = np.empty(B, corr.dtype)
+    v0 = np.empty(B, corr.dtype)
+    v1 = np.empty(B, corr.dtype)
     two = n_nonzero >= 2 and K >= 2
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
@@ -339,7 +378,7 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  
             best[q] = -1.0
             j0[q] = 0
             best2[q] = -1.0
-            j1[q] = -1
+            j1[q] = 0
         for k in range(K):
             _argmax_abs_update(corr[k, p0:p0 + nb], best, j0, k, nb)
         for q in range(nb):
@@ -352,50 +391,75 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, mode, eps):  
                 for q in range(nb):
                     grow[q] = gk[j0[q]]
                 _argmax_resid_update(corr[k, p0:p0 + nb], grow, x0, best2, j1, k, nb)
-        for k in range(nch):
-            for q in range(nb):
-                out[out_off + k, p0 + q] = 0.0
+        # the 2x2 solve: one gather pass, then pure arithmetic on contiguous arrays (vectorised)
         for q in range(nb):
-            p = p0 + q
-            a0 = j0[q]
-            b = best[q]
-            if b * b < eps or gram[a0, a0] <= 0:
-                continue
-            c0 = corr[a0, p]
-            v0 = x0[q]
-            v1 = 0.0
-            jj = j1[q]
-            ok1 = False
-            if two and best2[q] * best2[q] >= eps and jj != a0:
-                l00 = np.sqrt(gram[a0, a0])
-                w = gram[a0, jj] / l00
-                dd = gram[jj, jj] - w * w
-                if dd > eps:
-                    l11 = np.sqrt(dd)
-                    y0 = c0 / l00
-                    y1 = (corr[jj, p] - w * y0) / l11
-                    v1 = y1 / l11
-                    v0 = (y0 - w * v1) / l00
-                    ok1 = True
-            sc = scale[p] if use_scale else 1.0
-            for m in range(2):
-                if m == 0:
-                    j = a0
-                    v = v0 * sc
-                else:
-                    if not ok1:
-                        break
-                    j = jj
-                    v = v1 * sc
-                if mode == 0:
-                    out[out_off + j, p] = v
-                elif v > 0:
-                    out[out_off + j, p] = v
-                elif mode == 2:
-                    out[out_off + K + j, p] = -v
+            a = j0[q]
+            b = j1[q]
+            ab = a * K + b
+            bb = best[q]
+            b2 = best2[q]
+            valid = (bb * bb >= eps) & ok1[a]
+            va[q] = valid
+            pr[q] = two & valid & (b2 * b2 >= eps) & ok2[ab]
+            la[q] = l00[a]
+            wb[q] = wt[ab]
+            lb[q] = l11[ab]
+            c0[q] = corr[a, p0 + q]
+            c1[q] = corr[b, p0 + q]
+            sc[q] = scale[p0 + q] if use_scale else 1.0
+        for q in range(nb):
+            y0 = c0[q] / la[q]
+            y1 = (c1[q] - wb[q] * y0) / lb[q]
+            u1 = y1 / lb[q]
+            u0 = (y0 - wb[q] * u1) / la[q]
+            pair = pr[q]
+            s = np.float64(sc[q])
+            v0[q] = np.float64(u0 if pair else x0[q]) * s if va[q] else 0.0
+            v1[q] = (np.float64(u1) if pair else 0.0) * s
+        for q in range(nb):
+            j1[q] = j1[q] if pr[q] else j0[q]
+        # zero the block, then two stores per pixel (the second atom first: j1 == j0 when unused)
+        nch = 2 * K if mode == 2 else K
+        for k in range(nch):
+            row = out[out_off + k]
+            for q in range(nb):
+                row[col_off + p0 + q] = 0.0
+        for q in range(nb):
+            p = col_off + p0 + q
+            a = j0[q]
+            b = j1[q]
+            t0 = v0[q]
+            t1 = v1[q]
+            if mode == 0:
+                out[out_off + b, p] = t1
+                out[out_off + a, p] = t0
+            else:
+                out[out_off + b, p] = t1 if t1 > 0 else 0.0
+                out[out_off + a, p] = t0 if t0 > 0 else 0.0
+                if mode == 2:
+                    out[out_off + K + b, p] = -t1 if t1 < 0 else 0.0
+                    out[out_off + K + a, p] = -t0 if t0 < 0 else 0.0
 
 
 _MODES = {"none": 0, "relu": 1, "sign_split": 2}
+
+
+def small_omp_mode(n_nonzero: int, activation: str) -> int | None:
+    """The mode code of the specialised n_nonzero <= 2 kernel, or None when it does not apply."""
+    return _MODES[activation] if int(n_nonzero) <= 2 else None
+
+
+def omp_small_into(corr: np.ndarray, gram: np.ndarray, n_nonzero: int, mode: int, out: np.ndarray,
+                   out_offset: int, col_offset: int = 0) -> None:
+    """:func:`omp_encode` without tolerance or scaling for n_nonzero <= 2, with no argument
+    checks: for callers (the extractor's layer-1 bands) that already hold float32 arrays of
+    matching shapes. ``corr`` (K, P) and ``out`` (C, ≥ col_offset + P) C-contiguous; pixel p
+    goes to column ``col_offset + p`` of ``out``."""
+    _omp_small_blocked(corr, gram, n_nonzero, _NO_SCALE, out, out_offset, col_offset, mode, _EPS32)
+
+
+_NO_SCALE = np.zeros(0, np.float32)
+_EPS32 = float(np.finfo(np.float32).eps)
 
 
 def omp_encode(
@@ -446,7 +510,7 @@ def omp_encode(
         n = int(n_nonzero)
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
     if tol is None and n <= 2:
-        _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), mode,
+        _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), 0, mode,
                            float(np.finfo(corr.dtype).eps))
         return out
     _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
