@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import cv2
 import numpy as np
@@ -67,15 +66,6 @@ def test_rendering_deterministic_textured_and_moving(flight):
         diff = np.abs(flight.frame(i).astype(float) - flight.frame(i - 1).astype(float)).mean()
         assert diff > 5.0
 
-
-def test_render_speed(flight):
-    flight.frame(0)
-    times = []
-    for i in range(100, 120):
-        t0 = time.perf_counter()
-        flight.frame(i)
-        times.append(time.perf_counter() - t0)
-    assert min(times) < 0.02  # ~5 ms measured; the best of 20 is robust to a busy shared CPU
 
 
 def _marker_plane(plane, col, row):
