@@ -350,7 +350,8 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     vectorises it across pixels (a per-pixel loop is dominated by branch mispredictions:
     2.4x slower at K = 21). Passes: arg-max |c|; arg-max of the residual correlations
     |c_k - G[k, j0] c_j0 / G_j0j0|; the closed-form 2x2 Cholesky solve with its per-pair
-    constants looked up (:func:`_pair_tables`); one dense write of the (activated) codes.
+    constants looked up (:func:`_pair_tables`), gathered in one pass and computed in a
+    second, vectorised one; zeroing of the block's output and two stores per pixel.
     Same selections (first maximum wins) and the same arithmetic as the scalar formula.
     """
     K, P = corr.shape
@@ -363,14 +364,9 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     pr = np.empty(B, np.bool_)
     la, wb, lb = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
     c0, c1, sc = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
-    best = np.empty(B, corr.dtype)
-    j0 = np.empty(B, np.int32)
-    x0 = np.empty(B, corr.dtype)
-    best2 = np.empty(B, corr.dtype)
-    j1 = np.empty(B, np.int32)
-    grow = np.empty(B, corr.dtype)
-    v0 = np.empty(B, corr.dtype)
-    v1 = np.empty(B, corr.dtype)
+    best, x0, best2, grow = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
+    v0, v1 = np.empty(B, dt), np.empty(B, dt)
+    j0, j1 = np.empty(B, np.int32), np.empty(B, np.int32)
     two = n_nonzero >= 2 and K >= 2
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
