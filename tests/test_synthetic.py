@@ -67,7 +67,6 @@ def test_rendering_deterministic_textured_and_moving(flight):
         assert diff > 5.0
 
 
-
 def _marker_plane(plane, col, row):
     tex = np.full((2048, 2048), 100, np.uint8)
     tex[28:37, 28:37] = 255  # 9x9 marker centred on texture pixel (32, 32)

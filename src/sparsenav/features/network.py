@@ -91,7 +91,6 @@ def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
                         dst[base + ox] = row[ox * s + dx]
 
 
-
 def _geometry(input_shape, layer1_kernels, kernels, strides):
     """Spatial sizes [(h, w)] of the input and the 4 layer outputs; validates the configuration."""
     H, W = (int(input_shape[0]), int(input_shape[1]))

@@ -505,7 +505,7 @@ def omp_encode(
         sqn = np.ascontiguousarray(sq_norms, dtype=corr.dtype)
         n = int(n_nonzero)
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
-    if tol is None and n <= 2:
+    if tol is None and small_omp_mode(n, activation) is not None:
         _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), 0, mode,
                            float(np.finfo(corr.dtype).eps))
         return out
