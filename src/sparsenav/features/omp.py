@@ -292,23 +292,42 @@ def _omp_kernel(corr, gram, n_nonzero, sq_norms, tol, scale, out, out_off, mode,
 
 
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
-def _argmax_abs_update(row, best, idx, k, nb):  # pragma: no cover
-    """best[q], idx[q] <- running max of |row[q]| over atoms k (branch-free, SIMD across pixels)."""
+def _argmax_abs_update(row, best, idx, val, k, nb):  # pragma: no cover
+    """best[q], idx[q], val[q] <- running max of |row[q]| over atoms k, its atom and the signed
+    row value there (branch-free, SIMD across pixels)."""
     for q in range(nb):
-        a = abs(row[q])
+        r = row[q]
+        a = abs(r)
         m = a > best[q]
         idx[q] = k if m else idx[q]
+        val[q] = r if m else val[q]
         best[q] = max(a, best[q])
 
 
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
-def _argmax_resid_update(row, grow, x0, best, idx, k, nb):  # pragma: no cover
-    """Same for the residual correlations |c_k - G[k, j0] x0| of the second OMP step."""
+def _argmax_resid_update(row, grow, x0, best, idx, val, k, nb):  # pragma: no cover
+    """Same for the residual correlations |c_k - G[k, j0] x0| of the second OMP step
+    (``val`` keeps the raw c_k of the arg-max, the right-hand side of the 2x2 solve)."""
     for q in range(nb):
-        a = abs(row[q] - grow[q] * x0[q])
+        r = row[q]
+        a = abs(r - grow[q] * x0[q])
         m = a > best[q]
         idx[q] = k if m else idx[q]
+        val[q] = r if m else val[q]
         best[q] = max(a, best[q])
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _gather(table, ix, out, nb):  # pragma: no cover
+    """out[q] = table[ix[q]] with int64 indices (int32 ones cost a negative-index fix-up per load)."""
+    for q in range(nb):
+        out[q] = table[ix[q]]
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _widen(src, dst, nb):  # pragma: no cover
+    for q in range(nb):
+        dst[q] = src[q]
 
 
 _SIMD_BLOCK = 512
@@ -348,82 +367,96 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked and branch-free:
     every pass runs atom-outer / pixel-inner over blocks of 512 pixels so that the compiler
     vectorises it across pixels (a per-pixel loop is dominated by branch mispredictions:
-    2.4x slower at K = 21). Passes: arg-max |c|; arg-max of the residual correlations
-    |c_k - G[k, j0] c_j0 / G_j0j0|; the closed-form 2x2 Cholesky solve with its per-pair
-    constants looked up (:func:`_pair_tables`), gathered in one pass and computed in a
-    second, vectorised one; zeroing of the block's output and two stores per pixel.
-    Same selections (first maximum wins) and the same arithmetic as the scalar formula.
+    2.4x slower at K = 21). Passes: arg-max |c| (keeping c at the arg-max); arg-max of the
+    residual correlations |c_k - G[k, j0] c_j0 / G_j0j0| (keeping c_j1); the closed-form 2x2
+    Cholesky solve with its per-pair constants looked up (:func:`_pair_tables`) by int64
+    gathers and computed in a vectorised pass; zeroing of the block's output and two stores
+    per pixel. Same selections (first maximum wins) and the same arithmetic as the scalar
+    formula (without ``scale`` the factor 1 is not applied: the float32 result is the same).
     """
     K, P = corr.shape
     B = _SIMD_BLOCK
     use_scale = scale.size > 0
     l00, ok1, wt2, l112, ok22 = _pair_tables(gram, eps)
     wt, l11, ok2 = wt2.ravel(), l112.ravel(), ok22.ravel()
+    gdiag = np.empty(K, gram.dtype)
+    for k in range(K):
+        gdiag[k] = gram[k, k]
     dt = corr.dtype
-    va = np.empty(B, np.bool_)
-    pr = np.empty(B, np.bool_)
-    la, wb, lb = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
-    c0, c1, sc = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
+    va, pr = np.empty(B, np.bool_), np.empty(B, np.bool_)
+    o1, o2 = np.empty(B, np.bool_), np.empty(B, np.bool_)
+    la, wb, lb, gd = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
+    c0, c1 = np.empty(B, dt), np.empty(B, dt)
     best, x0, best2, grow = np.empty(B, dt), np.empty(B, dt), np.empty(B, dt), np.empty(B, dt)
     v0, v1 = np.empty(B, dt), np.empty(B, dt)
-    j0, j1 = np.empty(B, np.int32), np.empty(B, np.int32)
+    j0, j1 = np.empty(B, np.int32), np.empty(B, np.int32)  # int32 keeps the arg-max passes at full SIMD width
+    a64, b64, ab64 = np.empty(B, np.int64), np.empty(B, np.int64), np.empty(B, np.int64)
     two = n_nonzero >= 2 and K >= 2
+    nch = 2 * K if mode == 2 else K
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
         for q in range(nb):
             best[q] = -1.0
             j0[q] = 0
+            c0[q] = 0.0
             best2[q] = -1.0
             j1[q] = 0
+            c1[q] = 0.0
         for k in range(K):
-            _argmax_abs_update(corr[k, p0:p0 + nb], best, j0, k, nb)
+            _argmax_abs_update(corr[k, p0:p0 + nb], best, j0, c0, k, nb)
+        _widen(j0, a64, nb)
+        _gather(gdiag, a64, gd, nb)
         for q in range(nb):
-            j = j0[q]
-            g = gram[j, j]
-            x0[q] = corr[j, p0 + q] / g if g > 0 else 0.0
+            g = gd[q]
+            x0[q] = c0[q] / g if g > 0 else 0.0
         if two:
             for k in range(K):
-                gk = gram[k]
-                for q in range(nb):
-                    grow[q] = gk[j0[q]]
-                _argmax_resid_update(corr[k, p0:p0 + nb], grow, x0, best2, j1, k, nb)
-        # the 2x2 solve: one gather pass, then pure arithmetic on contiguous arrays (vectorised)
+                _gather(gram[k], a64, grow, nb)
+                _argmax_resid_update(corr[k, p0:p0 + nb], grow, x0, best2, j1, c1, k, nb)
+        _widen(j1, b64, nb)
         for q in range(nb):
-            a = j0[q]
-            b = j1[q]
-            ab = a * K + b
+            ab64[q] = a64[q] * K + b64[q]
+        _gather(l00, a64, la, nb)
+        _gather(ok1, a64, o1, nb)
+        _gather(wt, ab64, wb, nb)
+        _gather(l11, ab64, lb, nb)
+        _gather(ok2, ab64, o2, nb)
+        for q in range(nb):
             bb = best[q]
             b2 = best2[q]
-            valid = (bb * bb >= eps) & ok1[a]
+            valid = (bb * bb >= eps) & o1[q]
             va[q] = valid
-            pr[q] = two & valid & (b2 * b2 >= eps) & ok2[ab]
-            la[q] = l00[a]
-            wb[q] = wt[ab]
-            lb[q] = l11[ab]
-            c0[q] = corr[a, p0 + q]
-            c1[q] = corr[b, p0 + q]
-            sc[q] = scale[p0 + q] if use_scale else 1.0
+            pr[q] = two & valid & (b2 * b2 >= eps) & o2[q]
+        if use_scale:
+            for q in range(nb):
+                y0 = c0[q] / la[q]
+                y1 = (c1[q] - wb[q] * y0) / lb[q]
+                u1 = y1 / lb[q]
+                u0 = (y0 - wb[q] * u1) / la[q]
+                pair = pr[q]
+                s = np.float64(scale[p0 + q])
+                v0[q] = np.float64(u0 if pair else x0[q]) * s if va[q] else 0.0
+                v1[q] = (np.float64(u1) if pair else 0.0) * s
+        else:
+            for q in range(nb):
+                y0 = c0[q] / la[q]
+                y1 = (c1[q] - wb[q] * y0) / lb[q]
+                u1 = y1 / lb[q]
+                u0 = (y0 - wb[q] * u1) / la[q]
+                pair = pr[q]
+                v0[q] = (u0 if pair else x0[q]) if va[q] else 0.0
+                v1[q] = u1 if pair else 0.0
         for q in range(nb):
-            y0 = c0[q] / la[q]
-            y1 = (c1[q] - wb[q] * y0) / lb[q]
-            u1 = y1 / lb[q]
-            u0 = (y0 - wb[q] * u1) / la[q]
-            pair = pr[q]
-            s = np.float64(sc[q])
-            v0[q] = np.float64(u0 if pair else x0[q]) * s if va[q] else 0.0
-            v1[q] = (np.float64(u1) if pair else 0.0) * s
-        for q in range(nb):
-            j1[q] = j1[q] if pr[q] else j0[q]
+            b64[q] = b64[q] if pr[q] else a64[q]
         # zero the block, then two stores per pixel (the second atom first: j1 == j0 when unused)
-        nch = 2 * K if mode == 2 else K
         for k in range(nch):
             row = out[out_off + k]
             for q in range(nb):
                 row[col_off + p0 + q] = 0.0
         for q in range(nb):
             p = col_off + p0 + q
-            a = j0[q]
-            b = j1[q]
+            a = a64[q]
+            b = b64[q]
             t0 = v0[q]
             t1 = v1[q]
             if mode == 0:
