@@ -215,3 +215,52 @@ def test_layer1_bands_do_not_change_codes(monkeypatch):
         ref = np.maximum(batch_omp_numpy((P @ D.T).astype(np.float32), D @ D.T, 2), 0).T.reshape(-1, 23, 17)
         np.testing.assert_allclose(whole[off:off + len(D)], ref, rtol=1e-4, atol=1e-5)
         off += len(D)
+
+
+def test_reused_buffers_do_not_leak_between_frames_or_threads(tiny):
+    # forward_from keeps its scratch arrays and intermediate maps from frame to frame (per
+    # thread): results must equal freshly allocated layer-by-layer maps, in any call order
+    import threading
+
+    a, b = _stacks(3, seed=11), _stacks(2, seed=12)
+    def fresh(st):
+        out = []
+        for s in st:
+            m = s
+            for li in range(4):
+                m = tiny._run_layer(li, m)  # no out=: new arrays every layer
+            out.append(m.reshape(-1))
+        return np.stack(out)
+
+    ref_a, ref_b = fresh(a), fresh(b)
+    assert np.array_equal(tiny.transform(a), ref_a)
+    assert np.array_equal(tiny.transform(b), ref_b)
+    assert np.array_equal(tiny.transform(a[1:2]), ref_a[1:2])
+    maps = tiny.layer_outputs(b)
+    assert np.array_equal(tiny.forward_from(2, maps[1]), ref_b)
+    results = {}
+    def work(name, st):
+        results[name] = [tiny.transform(st) for _ in range(5)]
+    threads = [threading.Thread(target=work, args=(n, st)) for n, st in (("a", a), ("b", b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(np.array_equal(f, ref_a) for f in results["a"])
+    assert all(np.array_equal(f, ref_b) for f in results["b"])
+
+
+def test_finiteness_check_without_temporaries():
+    from sparsenav.features.network import _all_finite
+
+    x = np.zeros((2, 3, 4), np.float32)
+    assert _all_finite(x)
+    for bad in (np.nan, np.inf, -np.inf):
+        y = x.copy()
+        y[1, 2, 3] = bad
+        assert not _all_finite(y)
+    y = x.copy()
+    y[0, 0, 0], y[1, 1, 1] = np.inf, -np.inf  # inf - inf: the sum is NaN, still caught
+    assert not _all_finite(y)
+    big = np.full(4, np.finfo(np.float64).max)  # finite values whose sum overflows
+    assert _all_finite(big)

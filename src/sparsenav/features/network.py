@@ -57,6 +57,7 @@ ReLU, padding and patch copies are not multiply-adds. For n = 2: omp = 3 + K.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -89,6 +90,34 @@ def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
                     base = oy * wo
                     for ox in range(wo):
                         dst[base + ox] = row[ox * s + dx]
+
+
+class _Workspace:
+    """Scratch buffers reused from frame to frame (one per thread).
+
+    A fresh multi-MB array per frame costs a page fault per 4 KiB page on first touch: on the
+    benchmark VM about 1,800 faults and several ms per frame, more than the OMP of a layer.
+    ``get`` hands out a view of a buffer that only grows, so after the first frame inference
+    allocates nothing large.
+    """
+
+    def __init__(self) -> None:
+        self._bufs: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype=np.float32) -> np.ndarray:
+        size = math.prod(shape)
+        buf = self._bufs.get(name)
+        if buf is None or buf.size < size or buf.dtype != dtype:
+            buf = np.empty(max(size, 1), dtype)
+            self._bufs[name] = buf
+        return buf[:size].reshape(shape)
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() without a temporary of a's size: NaN and inf propagate through a
+    float64 sum, so a finite sum proves every element finite (an overflowing sum of finite
+    float64 values falls back to the elementwise test)."""
+    return bool(np.isfinite(np.add.reduce(a, axis=None, dtype=np.float64))) or bool(np.isfinite(a).all())
 
 
 def _geometry(input_shape, layer1_kernels, kernels, strides):
@@ -125,6 +154,23 @@ class ConvSparseExtractor:
         self.filters_: list[np.ndarray] | None = None
         self._grams: list[np.ndarray] = []
         self._l1_filters = None
+        self._local = threading.local()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_local", None)  # per-thread scratch buffers are not state
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    @property
+    def _ws(self) -> _Workspace:
+        ws = getattr(self._local, "ws", None)
+        if ws is None:
+            ws = self._local.ws = _Workspace()
+        return ws
 
     # ------------------------------------------------------------------ structure
     @property
@@ -280,7 +326,9 @@ class ConvSparseExtractor:
     def _encode(self, bank: int, X: np.ndarray, out: np.ndarray, off: int) -> None:
         """Codes of the patch columns X (d, P) over bank ``bank`` into out[off:, :]."""
         act, need_norm = self._omp_args()
-        self._omp(bank, self.filters_[bank] @ X, X if need_norm else None, act, out, off)
+        F = self.filters_[bank]
+        corr = np.matmul(F, X, out=self._ws.get("corr", (F.shape[0], X.shape[1])))
+        self._omp(bank, corr, X if need_norm else None, act, out, off)
 
     def _omp(self, bank: int, corr: np.ndarray, X: np.ndarray | None, act: str, out: np.ndarray, off: int) -> None:
         sq = scale = tol = None
@@ -293,8 +341,8 @@ class ConvSparseExtractor:
         omp_encode(corr, self._grams[bank], self.cfg.n_nonzero, activation=act, tol=tol, sq_norms=sq,
                    scale=scale, out=out, out_offset=off)
 
-    def _layer0(self, stack: np.ndarray) -> np.ndarray:
-        """Layer-1 map (C1, H, W) of one (K1, H, W) stack.
+    def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Layer-1 map (C1, H, W) of one (K1, H, W) stack (into ``out`` when given).
 
         Bands of rows; per band one im2col of the largest kernel (rows in ring order, see
         :meth:`_layer1_plan`) serves all banks: bank b correlates with its first k_b²·K1 rows.
@@ -302,17 +350,19 @@ class ConvSparseExtractor:
         K1, H, W = stack.shape
         ks = list(self.cfg.layer1_kernels)
         pad = max(ks) // 2
-        xp = np.zeros((K1, H + 2 * pad, W + 2 * pad), np.float32)
+        ws = self._ws
+        xp = ws.get("l1_padded", (K1, H + 2 * pad, W + 2 * pad))
+        xp.fill(0.0)
         xp[:, pad:pad + H, pad:pad + W] = stack
         pos, pfilt, nrows = self._layer1_plan()
         m = self._mult
         C1 = m * sum(self.k2_[:len(ks)])
-        out = np.empty((C1, H * W), np.float32)
+        out = np.empty((C1, H * W), np.float32) if out is None else out.reshape(C1, H * W)
         rows = max(1, min(H, _BAND_PIXELS // W))
         # flat buffers, so that every band's arrays are C-contiguous (the compiled kernels
         # vectorise only over contiguous rows), the last, shorter band included
-        buf = np.empty(len(pos) * K1 * rows * W, np.float32)
-        cbuf = np.empty(max(f.shape[0] for f in pfilt) * rows * W, np.float32)
+        buf = ws.get("l1_im2col", (len(pos) * K1 * rows * W,))
+        cbuf = ws.get("l1_corr", (max(f.shape[0] for f in pfilt) * rows * W,))
         act, need_norm = self._omp_args()
         fast = None if need_norm else small_omp_mode(self.cfg.n_nonzero, act)
         for y0 in range(0, H, rows):
@@ -333,22 +383,22 @@ class ConvSparseExtractor:
                 off += m * Kb
         return out.reshape(C1, H, W)
 
-    def _layer_n(self, layer: int, m_in: np.ndarray) -> np.ndarray:
-        """Map of layer ``layer`` (1..3) from its input map (C, h, w)."""
+    def _layer_n(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given)."""
         C, h, w = m_in.shape
         k = self.cfg.kernels[layer - 1]
         s = self.cfg.strides[layer - 1]
         ho, wo = (h - k) // s + 1, (w - k) // s + 1
-        X = np.empty((k * k * C, ho * wo), np.float32)
+        X = self._ws.get("im2col", (k * k * C, ho * wo))
         _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
         bank = len(self.cfg.layer1_kernels) + layer - 1
         Kout = self._mult * self.filters_[bank].shape[0]
-        out = np.empty((Kout, ho * wo), np.float32)
+        out = np.empty((Kout, ho * wo), np.float32) if out is None else out.reshape(Kout, ho * wo)
         self._encode(bank, X, out, 0)
         return out.reshape(Kout, ho, wo)
 
-    def _run_layer(self, layer: int, m_in: np.ndarray) -> np.ndarray:
-        return self._layer0(m_in) if layer == 0 else self._layer_n(layer, m_in)
+    def _run_layer(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        return self._layer0(m_in, out) if layer == 0 else self._layer_n(layer, m_in, out)
 
     def _check_maps(self, layer: int, maps: np.ndarray) -> np.ndarray:
         maps = np.asarray(maps)
@@ -358,7 +408,7 @@ class ConvSparseExtractor:
         if maps.ndim != 4 or (want is not None and tuple(maps.shape[1:]) != tuple(want)):
             what = "stacks (n, K1, H, W)" if layer == 0 else f"layer-{layer} maps (n, C, h, w)"
             raise DataError(f"Expected {what} of shape (n, {', '.join(map(str, want))}), got {maps.shape}.")
-        if not np.all(np.isfinite(maps)):
+        if not _all_finite(maps):
             raise DataError("The input maps contain NaN or infinite values.")
         return np.asarray(maps, dtype=np.float32)
 
@@ -370,7 +420,7 @@ class ConvSparseExtractor:
                             f"{want[1]}x{want[2]}), got {stacks.shape}.")
         if len(stacks) == 0:
             raise DataError("No stacks given.")
-        if not np.all(np.isfinite(stacks)):
+        if not _all_finite(stacks):
             raise DataError("The stacks contain NaN or infinite values.")
         return np.asarray(stacks, dtype=np.float32)
 
@@ -380,11 +430,13 @@ class ConvSparseExtractor:
         self._check_fitted()
         maps_in = self._check_stacks(maps_in) if layer == 0 else self._check_maps(layer, maps_in)
         feats = np.empty((len(maps_in), self.n_features_), np.float32)
+        shapes = self.map_shapes()[1:]
+        ws = self._ws
         for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
             m = maps_in[i]
-            for li in range(layer, 4):
-                m = self._run_layer(li, m)
-            feats[i] = m.reshape(-1)
+            for li in range(layer, 4):  # intermediate maps in reused buffers, the last one into feats
+                dst = feats[i].reshape(shapes[li]) if li == 3 else ws.get(f"map{li}", shapes[li])
+                m = self._run_layer(li, m, dst)
         return feats
 
     def transform(self, stacks: np.ndarray, progress: bool = False, batch_size: int = 64) -> np.ndarray:
