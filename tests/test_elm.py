@@ -154,6 +154,15 @@ def test_bad_input_and_parameters():
     m = OrthogonalIncrementalELM(max_hidden=10).fit(X, Y)
     with pytest.raises(DataError):
         m.predict(X[:, :1])
+    # one clean row skips scikit-learn's validation; bad rows still get its error
+    row = X[:1].copy()
+    np.testing.assert_allclose(m.predict(row), m.predict(X)[:1], rtol=1e-12)  # BLAS: 1 row vs 50
+    for bad in (np.nan, np.inf):
+        row[0, 1] = bad
+        with pytest.raises(DataError):
+            m.predict(row)
+    with pytest.raises(DataError):
+        m.predict(X[:0])
 
 
 def test_store_and_load_roundtrip():

@@ -30,8 +30,27 @@ def _sentence(msg: str) -> str:
     return msg if msg.endswith((".", "!", "?")) else msg + "."
 
 
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _already_valid(estimator: Any, X: Any, y: Any, reset: bool, kwargs: dict[str, Any]) -> bool:
+    """True when ``validate_data`` would return X unchanged: prediction on a finite, non-empty
+    2-D float ndarray of the fitted width, for an estimator fitted without feature names.
+    Per-frame inference calls the decision rules with one row; the full scikit-learn check
+    costs about as much as the ELM itself."""
+    return (not reset and isinstance(y, str) and y == "no_validation" and type(X) is np.ndarray
+            and set(kwargs) <= {"dtype"} and tuple(kwargs.get("dtype", ())) == tuple(_FLOATS)
+            and X.ndim == 2 and X.dtype in _FLOATS and X.shape[0] > 0
+            and X.shape[1] == getattr(estimator, "n_features_in_", -1)
+            and not hasattr(estimator, "feature_names_in_")
+            and bool(np.isfinite(np.add.reduce(X, axis=None, dtype=np.float64))))
+
+
 def check_input(estimator: Any, X: Any, y: Any = "no_validation", *, reset: bool, **kwargs: Any) -> Any:
-    """``sklearn.utils.validation.validate_data`` with its errors re-raised as ``InputError``."""
+    """``sklearn.utils.validation.validate_data`` with its errors re-raised as ``InputError``
+    (skipped, with the same result, for input it would pass through unchanged)."""
+    if _already_valid(estimator, X, y, reset, kwargs):
+        return X
     try:
         return validate_data(estimator, X, y, reset=reset, **kwargs)
     except InputError:
