@@ -264,3 +264,46 @@ def test_finiteness_check_without_temporaries():
     assert not _all_finite(y)
     big = np.full(4, np.finfo(np.float64).max)  # finite values whose sum overflows
     assert _all_finite(big)
+
+
+@pytest.mark.parametrize("sign_split", [False, True])
+def test_layer1_writing_layer2_columns_equals_the_map_path(sign_split):
+    # layer 2 with kernel == stride: layer 1's OMP stores go straight into layer 2's im2col
+    # matrix (pixels layer 2 never reads, here the last column, into a scratch block); the
+    # features must equal those computed through the layer-1 map and a separate im2col
+    cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[3, 1, 1], sign_split=sign_split)
+    st = _stacks(3, seed=21)
+    ext = ConvSparseExtractor(cfg, input_shape=(15, 13)).fit(st, progress=False)
+    assert ext._layer2_cols_plan() is not None and ext.map_shapes()[2][1:] == (5, 4)
+    maps = ext.layer_outputs(st, keep=[0])
+    via_map = ext.forward_from(1, maps[0])  # layer-1 map -> im2col -> layers 2-4
+    assert np.array_equal(ext.transform(st), via_map)
+    assert np.count_nonzero(via_map) > 0
+    cols = ext._layer0(st[0], cols=True)
+    ref = np.empty_like(cols)
+    from sparsenav.features.network import _im2col_strided
+
+    _im2col_strided(maps[0][0], 3, 3, 5, 4, ref)
+    assert np.array_equal(cols, ref)
+
+
+def test_patch_norm_path_agrees_with_the_direct_path():
+    # normalize_codes needs the patch norms, so layer 1 takes the im2col + matrix-product
+    # path; its codes must be the direct path's codes divided by the patch norm (+ 1e-6)
+    cfg = _tiny_cfg(layer1_kernels=[5, 3, 1], upper_max_nodes=[4, 3, 2])
+    st = _stacks(2, h=17, w=19, seed=31)
+    ext = ConvSparseExtractor(cfg, input_shape=(17, 19)).fit(st, progress=False)
+    norm = ConvSparseExtractor.from_arrays(cfg.model_copy(update={"normalize_codes": True}), ext.to_arrays(),
+                                           ext.metadata())
+    assert ext._fast_layer1() and not norm._fast_layer1()
+    direct, viaim2col = ext._layer0(st[1]), norm._layer0(st[1])
+    xp = np.pad(st[1], ((0, 0), (2, 2), (2, 2)))
+    off = 0
+    for b, k in enumerate([5, 3, 1]):
+        o = 2 - k // 2
+        sq = sum(xp[:, o + dy:o + dy + 17, o + dx:o + dx + 19] ** 2 for dy in range(k) for dx in range(k)).sum(0)
+        K = ext.k2_[b]
+        np.testing.assert_allclose(viaim2col[off:off + K], direct[off:off + K] / (np.sqrt(sq) + 1e-6),
+                                   rtol=1e-4, atol=1e-6)
+        off += K
+    assert np.count_nonzero(direct) > 0

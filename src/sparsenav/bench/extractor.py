@@ -3,8 +3,8 @@
 On one BLAS thread, for real KITTI stacks at 200x200: ms/frame per layer and in total,
 frames/s, multiply-adds per frame (``ConvSparseExtractor.complexity``), the GMAC/s
 achieved, the GMAC/s of a float32 matrix product on this machine (the roofline, 1024³,
-best of 5), the peak memory of inference (tracemalloc peak while transforming, plus the
-model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
+best of 5), the peak memory of inference (tracemalloc peak while a fresh copy transforms, its
+scratch buffers included, plus the model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
 called per patch on the same correlations (layer-1 5x5 bank of one frame).
 """
 
@@ -96,10 +96,11 @@ def bench_extractor(
     with threadpool_limits(1):
         per_layer = []
         m = test[0]
-        for layer in range(4):
-            m_in = m
-            per_layer.append(_best(lambda: ext._run_layer(layer, m_in), 7) * 1e3)
-            m = ext._run_layer(layer, m_in)
+        shapes = ext.map_shapes()[1:]
+        for layer in range(4):  # into a reused output map, as transform does
+            m_in, dst = m, np.empty(shapes[layer], np.float32)
+            per_layer.append(_best(lambda: ext._run_layer(layer, m_in, dst), 7) * 1e3)
+            m = dst
         total = _best(lambda: ext.transform(test), 3) / len(test)
         roof = roofline_gmacs()
         # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
@@ -145,8 +146,9 @@ def bench_extractor(
         warnings.simplefilter("ignore", RuntimeWarning)
         g100k.fit(P100k)
     gscng_100k_s = time.perf_counter() - t0
-    tracemalloc.start()
-    ext.transform(test[:4])
+    fresh = ConvSparseExtractor.from_arrays(ext.cfg, ext.to_arrays(), ext.metadata())
+    tracemalloc.start()  # a fresh copy, so that its reused scratch buffers are counted
+    fresh.transform(test[:4])
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     model_bytes = sum(f.nbytes for f in ext.filters_) + sum(g.nbytes for g in ext._grams)

@@ -113,11 +113,64 @@ class _Workspace:
         return buf[:size].reshape(shape)
 
 
+_TAPS = 5  # taps summed per pass of the direct correlation (one kernel row of a 5x5 filter)
+_ATOMS = 4  # atoms per pass: 4 x 5 weights + 5 inputs + 4 sums stay in registers
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
+    """Direct layer-1 correlation of output rows y0..y1 (no im2col):
+    out[k, (y - y0)*W + x] = sum_t wts[k, t] * xf[y*Wp + x + offs[t]].
+
+    ``xf``: the zero-padded (C, Hp, Wp) stack, flattened; tap t reads the input at the offset
+    ``offs[t]`` from the patch's top-left corner; ``wts`` (K, T) with K a multiple of 4 and T
+    of 5 (zero weights pad both). Each pass adds 5 taps to 4 atoms' sums over a whole row,
+    vectorised along the row: 20 multiply-adds per input value loaded.
+    """
+    K, T = wts.shape
+    for y in range(y0, y1):
+        rb = y * Wp
+        ob = (y - y0) * W
+        for k in range(0, K, 4):
+            d0 = out[k, ob:ob + W]
+            d1 = out[k + 1, ob:ob + W]
+            d2 = out[k + 2, ob:ob + W]
+            d3 = out[k + 3, ob:ob + W]
+            for x in range(W):
+                d0[x] = 0.0
+                d1[x] = 0.0
+                d2[x] = 0.0
+                d3[x] = 0.0
+            w0, w1, w2, w3 = wts[k], wts[k + 1], wts[k + 2], wts[k + 3]
+            for t in range(0, T, 5):
+                s0 = xf[rb + offs[t]:rb + offs[t] + W]
+                s1 = xf[rb + offs[t + 1]:rb + offs[t + 1] + W]
+                s2 = xf[rb + offs[t + 2]:rb + offs[t + 2] + W]
+                s3 = xf[rb + offs[t + 3]:rb + offs[t + 3] + W]
+                s4 = xf[rb + offs[t + 4]:rb + offs[t + 4] + W]
+                a0, a1, a2, a3, a4 = w0[t], w0[t + 1], w0[t + 2], w0[t + 3], w0[t + 4]
+                b0, b1, b2, b3, b4 = w1[t], w1[t + 1], w1[t + 2], w1[t + 3], w1[t + 4]
+                c0, c1, c2, c3, c4 = w2[t], w2[t + 1], w2[t + 2], w2[t + 3], w2[t + 4]
+                e0, e1, e2, e3, e4 = w3[t], w3[t + 1], w3[t + 2], w3[t + 3], w3[t + 4]
+                for x in range(W):
+                    v0 = s0[x]
+                    v1 = s1[x]
+                    v2 = s2[x]
+                    v3 = s3[x]
+                    v4 = s4[x]
+                    d0[x] += a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3 + a4 * v4
+                    d1[x] += b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3 + b4 * v4
+                    d2[x] += c0 * v0 + c1 * v1 + c2 * v2 + c3 * v3 + c4 * v4
+                    d3[x] += e0 * v0 + e1 * v1 + e2 * v2 + e3 * v3 + e4 * v4
+
+
 def _all_finite(a: np.ndarray) -> bool:
     """np.isfinite(a).all() without a temporary of a's size: NaN and inf propagate through a
     float64 sum, so a finite sum proves every element finite (an overflowing sum of finite
     float64 values falls back to the elementwise test)."""
-    return bool(np.isfinite(np.add.reduce(a, axis=None, dtype=np.float64))) or bool(np.isfinite(a).all())
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = np.add.reduce(a, axis=None, dtype=np.float64)
+    return bool(np.isfinite(total)) or bool(np.isfinite(a).all())
 
 
 def _geometry(input_shape, layer1_kernels, kernels, strides):
@@ -265,14 +318,51 @@ class ConvSparseExtractor:
         r = kmax // 2
         pos = sorted(((dy, dx) for dy in range(kmax) for dx in range(kmax)),
                      key=lambda q: (max(abs(q[0] - r), abs(q[1] - r)), q))
-        perm_f, nrows = [], []
+        perm_f, nrows, direct = [], [], []
+        Hp, Wp = self.input_shape[0] + 2 * r, self.input_shape[1] + 2 * r
         for b, k in enumerate(ks):
             o = r - k // 2
             cols = [((dy - o) * k + (dx - o)) * K1 + c for dy, dx in pos[:k * k] for c in range(K1)]
             perm_f.append(np.ascontiguousarray(self.filters_[b][:, cols]))
             nrows.append(k * k * K1)
-        plan = (pos, perm_f, nrows)
+            # direct correlation: taps in (channel, row, column) order, padded to 5 taps / 4 atoms
+            K, T = self.filters_[b].shape
+            offs = np.zeros(-(-T // _TAPS) * _TAPS, np.int64)
+            wts = np.zeros((-(-K // _ATOMS) * _ATOMS, len(offs)), np.float32)
+            for t, (c, dy, dx) in enumerate((c, dy, dx) for c in range(K1) for dy in range(k) for dx in range(k)):
+                offs[t] = c * Hp * Wp + (o + dy) * Wp + (o + dx)
+                wts[:K, t] = self.filters_[b][:, (dy * k + dx) * K1 + c]
+            direct.append((offs, wts))
+        plan = (pos, perm_f, nrows, direct)
         self._l1_filters = (key, plan)
+        return plan
+
+    def _layer2_cols_plan(self):
+        """Where layer 1 can write its codes straight into layer 2's im2col matrix: when layer
+        2's kernel equals its stride (3 and 3 by default) its patches do not overlap, so every
+        layer-1 output is one entry of that matrix. Returns (dest, cstride, rows, cols) with
+        dest[y*W + x] the flat index of channel 0 of pixel (y, x) in the (rows, cols) matrix
+        (row (dy*k + dx)*C1 + ch, column oy*wo + ox) and cstride = wo*ho the step per channel;
+        pixels layer 2 does not read (the last rows and columns) go to a scratch block after
+        the matrix. None when the kernel differs from the stride. Cached per map size."""
+        k, st = self.cfg.kernels[0], self.cfg.strides[0]
+        if k != st:
+            return None
+        C1 = self._mult * sum(self.k2_[:len(self.cfg.layer1_kernels)])
+        cached = getattr(self, "_cols_cache", None)
+        if cached is not None and cached[0] == C1:
+            return cached[1]
+        H, W = self.input_shape
+        ho, wo = self._sizes[2]
+        y, x = np.divmod(np.arange(H * W, dtype=np.int64), W)
+        oy, dy = np.divmod(y, k)
+        ox, dx = np.divmod(x, k)
+        valid = (oy < ho) & (ox < wo)
+        cstride = ho * wo
+        rows = k * k * C1
+        dest = np.where(valid, (dy * k + dx) * C1 * cstride + oy * wo + ox, rows * cstride).astype(np.int64)
+        plan = (np.ascontiguousarray(dest), int(cstride), int(rows), int(cstride))
+        self._cols_cache = (C1, plan)
         return plan
 
     # ------------------------------------------------------------------ complexity
@@ -341,11 +431,17 @@ class ConvSparseExtractor:
         omp_encode(corr, self._grams[bank], self.cfg.n_nonzero, activation=act, tol=tol, sq_norms=sq,
                    scale=scale, out=out, out_offset=off)
 
-    def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Layer-1 map (C1, H, W) of one (K1, H, W) stack (into ``out`` when given).
+    def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None, cols: bool = False) -> np.ndarray:
+        """Layer-1 map (C1, H, W) of one (K1, H, W) stack (into ``out`` when given); with
+        ``cols`` (default path and :meth:`_layer2_cols_plan` not None only) instead layer 2's
+        im2col matrix, written by the OMP stores themselves (a reused buffer: use it at once).
 
-        Bands of rows; per band one im2col of the largest kernel (rows in ring order, see
-        :meth:`_layer1_plan`) serves all banks: bank b correlates with its first k_b²·K1 rows.
+        Bands of rows. Default (no patch norms needed): per band and bank the direct
+        correlation :func:`_correlate_band` (no im2col; 1.2-1.3x faster than im2col + matrix
+        products on the benchmark VM), then the n <= 2 OMP kernel while the band is in cache.
+        With ``normalize_codes`` / ``omp_tol``: one im2col of the largest kernel per band
+        (rows in ring order, see :meth:`_layer1_plan`) serves all banks (bank b correlates
+        with its first k_b²·K1 rows) and gives the patch norms.
         """
         K1, H, W = stack.shape
         ks = list(self.cfg.layer1_kernels)
@@ -354,17 +450,43 @@ class ConvSparseExtractor:
         xp = ws.get("l1_padded", (K1, H + 2 * pad, W + 2 * pad))
         xp.fill(0.0)
         xp[:, pad:pad + H, pad:pad + W] = stack
-        pos, pfilt, nrows = self._layer1_plan()
+        pos, pfilt, nrows, direct = self._layer1_plan()
         m = self._mult
         C1 = m * sum(self.k2_[:len(ks)])
-        out = np.empty((C1, H * W), np.float32) if out is None else out.reshape(C1, H * W)
         rows = max(1, min(H, _BAND_PIXELS // W))
-        # flat buffers, so that every band's arrays are C-contiguous (the compiled kernels
-        # vectorise only over contiguous rows), the last, shorter band included
+        act, need_norm = self._omp_args()
+        if not cols:
+            out = np.empty((C1, H * W), np.float32) if out is None else out.reshape(C1, H * W)
+        fast = None if need_norm else small_omp_mode(self.cfg.n_nonzero, act)
+        if fast is not None:  # direct correlation + the n <= 2 OMP kernel, band by band
+            dest, cstride = None, 0
+            if cols:
+                dest, cstride, nr, nc = self._layer2_cols_plan()
+                target = ws.get("l2_cols", (1, (nr + C1) * nc))  # + the scratch block
+                target.fill(0.0)
+            else:
+                target = out
+            cbuf = ws.get("l1_corr", (max(w.shape[0] for _, w in direct) * rows * W,))
+            xf = xp.reshape(-1)
+            Wp = W + 2 * pad
+            for y0 in range(0, H, rows):
+                y1 = min(H, y0 + rows)
+                n = (y1 - y0) * W
+                off = 0
+                for b, (offs, wts) in enumerate(direct):
+                    Kb = pfilt[b].shape[0]
+                    corr = cbuf[:wts.shape[0] * n].reshape(wts.shape[0], n)
+                    _correlate_band(xf, Wp, offs, wts, y0, y1, W, corr)
+                    omp_small_into(corr[:Kb], self._grams[b], self.cfg.n_nonzero, fast, target, off, y0 * W,
+                                   dest, cstride)
+                    off += m * Kb
+            if cols:
+                return target[0, :nr * nc].reshape(nr, nc)
+            return out.reshape(C1, H, W)
+        # with patch norms (normalize_codes / omp_tol): im2col, whose columns give the norms too;
+        # flat buffers, so that every band's arrays are C-contiguous, the last, shorter band included
         buf = ws.get("l1_im2col", (len(pos) * K1 * rows * W,))
         cbuf = ws.get("l1_corr", (max(f.shape[0] for f in pfilt) * rows * W,))
-        act, need_norm = self._omp_args()
-        fast = None if need_norm else small_omp_mode(self.cfg.n_nonzero, act)
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
             n = (y1 - y0) * W
@@ -376,21 +498,21 @@ class ConvSparseExtractor:
                 Xb = X[:nrows[b]]
                 Kb = pfilt[b].shape[0]
                 corr = np.matmul(pfilt[b], Xb, out=cbuf[:Kb * n].reshape(Kb, n))
-                if fast is not None:  # the band's correlations are still in cache
-                    omp_small_into(corr, self._grams[b], self.cfg.n_nonzero, fast, out, off, y0 * W)
-                else:
-                    self._omp(b, corr, Xb, act, out[:, y0 * W:y1 * W], off)
+                self._omp(b, corr, Xb, act, out[:, y0 * W:y1 * W], off)
                 off += m * Kb
         return out.reshape(C1, H, W)
 
-    def _layer_n(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given)."""
-        C, h, w = m_in.shape
-        k = self.cfg.kernels[layer - 1]
-        s = self.cfg.strides[layer - 1]
-        ho, wo = (h - k) // s + 1, (w - k) // s + 1
-        X = self._ws.get("im2col", (k * k * C, ho * wo))
-        _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
+    def _layer_n(self, layer: int, m_in: np.ndarray | None, out: np.ndarray | None = None,
+                 X: np.ndarray | None = None) -> np.ndarray:
+        """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given),
+        or from its im2col matrix ``X`` when given."""
+        ho, wo = self._sizes[layer + 1]
+        if X is None:
+            C, h, w = m_in.shape
+            k = self.cfg.kernels[layer - 1]
+            s = self.cfg.strides[layer - 1]
+            X = self._ws.get("im2col", (k * k * C, ho * wo))
+            _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
         bank = len(self.cfg.layer1_kernels) + layer - 1
         Kout = self._mult * self.filters_[bank].shape[0]
         out = np.empty((Kout, ho * wo), np.float32) if out is None else out.reshape(Kout, ho * wo)
@@ -432,12 +554,23 @@ class ConvSparseExtractor:
         feats = np.empty((len(maps_in), self.n_features_), np.float32)
         shapes = self.map_shapes()[1:]
         ws = self._ws
+        # layer 1 writes layer 2's im2col matrix directly when it can (no layer-1 map is kept)
+        fused = layer == 0 and self._fast_layer1() and self._layer2_cols_plan() is not None
         for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
             m = maps_in[i]
-            for li in range(layer, 4):  # intermediate maps in reused buffers, the last one into feats
+            li = layer
+            if fused:
+                m = self._layer_n(1, None, ws.get("map1", shapes[1]), X=self._layer0(m, cols=True))
+                li = 2
+            for li in range(li, 4):  # intermediate maps in reused buffers, the last one into feats
                 dst = feats[i].reshape(shapes[li]) if li == 3 else ws.get(f"map{li}", shapes[li])
                 m = self._run_layer(li, m, dst)
         return feats
+
+    def _fast_layer1(self) -> bool:
+        """Layer 1 takes the direct-correlation path (no patch norms, n_nonzero <= 2)."""
+        act, need_norm = self._omp_args()
+        return not need_norm and small_omp_mode(self.cfg.n_nonzero, act) is not None
 
     def transform(self, stacks: np.ndarray, progress: bool = False, batch_size: int = 64) -> np.ndarray:
         """Features (n, F) float32 of K1-frame stacks (n, K1, H, W) in [0, 1].

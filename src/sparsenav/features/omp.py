@@ -363,7 +363,7 @@ def _pair_tables(gram, eps):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode, eps):  # pragma: no cover
+def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode, eps, dest, cstride):  # pragma: no cover
     """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked and branch-free:
     every pass runs atom-outer / pixel-inner over blocks of 512 pixels so that the compiler
     vectorises it across pixels (a per-pixel loop is dominated by branch mispredictions:
@@ -373,6 +373,11 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     gathers and computed in a vectorised pass; zeroing of the block's output and two stores
     per pixel. Same selections (first maximum wins) and the same arithmetic as the scalar
     formula (without ``scale`` the factor 1 is not applied: the float32 result is the same).
+
+    Destinations: with an empty ``dest``, pixel p's channel ch goes to out[ch, col_off + p]
+    (the block is zeroed first). Otherwise ``out`` is (1, N), pre-zeroed by the caller, and it
+    goes to out[0, dest[col_off + p] + ch * cstride]: any layout, e.g. the next layer's
+    im2col matrix (see ``ConvSparseExtractor``).
     """
     K, P = corr.shape
     B = _SIMD_BLOCK
@@ -393,6 +398,7 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     a64, b64, ab64 = np.empty(B, np.int64), np.empty(B, np.int64), np.empty(B, np.int64)
     two = n_nonzero >= 2 and K >= 2
     nch = 2 * K if mode == 2 else K
+    scatter = dest.size > 0
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
         for q in range(nb):
@@ -448,6 +454,23 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
                 v1[q] = u1 if pair else 0.0
         for q in range(nb):
             b64[q] = b64[q] if pr[q] else a64[q]
+        if scatter:  # two stores per pixel at its own destination (the output is pre-zeroed)
+            for q in range(nb):
+                base = dest[col_off + p0 + q]
+                ia = base + (out_off + a64[q]) * cstride
+                ib = base + (out_off + b64[q]) * cstride
+                t0 = v0[q]
+                t1 = v1[q]
+                if mode == 0:
+                    out[0, ib] = t1
+                    out[0, ia] = t0
+                else:
+                    out[0, ib] = t1 if t1 > 0 else 0.0
+                    out[0, ia] = t0 if t0 > 0 else 0.0
+                    if mode == 2:
+                        out[0, ib + K * cstride] = -t1 if t1 < 0 else 0.0
+                        out[0, ia + K * cstride] = -t0 if t0 < 0 else 0.0
+            continue
         # zero the block, then two stores per pixel (the second atom first: j1 == j0 when unused)
         for k in range(nch):
             row = out[out_off + k]
@@ -479,15 +502,18 @@ def small_omp_mode(n_nonzero: int, activation: str) -> int | None:
 
 
 def omp_small_into(corr: np.ndarray, gram: np.ndarray, n_nonzero: int, mode: int, out: np.ndarray,
-                   out_offset: int, col_offset: int = 0) -> None:
+                   out_offset: int, col_offset: int = 0, dest: np.ndarray | None = None, cstride: int = 0) -> None:
     """:func:`omp_encode` without tolerance or scaling for n_nonzero <= 2, with no argument
     checks: for callers (the extractor's layer-1 bands) that already hold float32 arrays of
     matching shapes. ``corr`` (K, P) and ``out`` (C, ≥ col_offset + P) C-contiguous; pixel p
-    goes to column ``col_offset + p`` of ``out``."""
-    _omp_small_blocked(corr, gram, n_nonzero, _NO_SCALE, out, out_offset, col_offset, mode, _EPS32)
+    goes to column ``col_offset + p`` of ``out``. With ``dest`` (int64 per pixel), ``out`` is a
+    pre-zeroed (1, N) array and channel ch of pixel p goes to ``dest[col_offset + p] + ch * cstride``."""
+    _omp_small_blocked(corr, gram, n_nonzero, _NO_SCALE, out, out_offset, col_offset, mode, _EPS32,
+                       _NO_DEST if dest is None else dest, cstride)
 
 
 _NO_SCALE = np.zeros(0, np.float32)
+_NO_DEST = np.zeros(0, np.int64)
 _EPS32 = float(np.finfo(np.float32).eps)
 
 
@@ -540,7 +566,7 @@ def omp_encode(
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
     if tol is None and small_omp_mode(n, activation) is not None:
         _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), 0, mode,
-                           float(np.finfo(corr.dtype).eps))
+                           float(np.finfo(corr.dtype).eps), _NO_DEST, 0)
         return out
     _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
     return out

@@ -42,8 +42,12 @@ def _already_valid(estimator: Any, X: Any, y: Any, reset: bool, kwargs: dict[str
             and set(kwargs) <= {"dtype"} and tuple(kwargs.get("dtype", ())) == tuple(_FLOATS)
             and X.ndim == 2 and X.dtype in _FLOATS and X.shape[0] > 0
             and X.shape[1] == getattr(estimator, "n_features_in_", -1)
-            and not hasattr(estimator, "feature_names_in_")
-            and bool(np.isfinite(np.add.reduce(X, axis=None, dtype=np.float64))))
+            and not hasattr(estimator, "feature_names_in_") and _finite_sum(X))
+
+
+def _finite_sum(X: np.ndarray) -> bool:
+    with np.errstate(invalid="ignore", over="ignore"):
+        return bool(np.isfinite(np.add.reduce(X, axis=None, dtype=np.float64)))
 
 
 def check_input(estimator: Any, X: Any, y: Any = "no_validation", *, reset: bool, **kwargs: Any) -> Any:
