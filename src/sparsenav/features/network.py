@@ -67,13 +67,15 @@ from tqdm.auto import tqdm
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import omp_encode, omp_macs_per_pixel, omp_small_into, small_omp_mode
+from sparsenav.features.omp import (_NO_DEST, _NO_SCALE, _omp_small_blocked, omp_encode, omp_macs_per_pixel,
+                                   small_omp_mode)
 
 __all__ = ["ConvSparseExtractor"]
 
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
 _BAND_PIXELS = 4096  # layer-1 pixels per band: im2col + correlations stay in cache
+_EPS32 = float(np.finfo(np.float32).eps)
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -123,15 +125,17 @@ def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
     out[k, (y - y0)*W + x] = sum_t wts[k, t] * xf[y*Wp + x + offs[t]].
 
     ``xf``: the zero-padded (C, Hp, Wp) stack, flattened; tap t reads the input at the offset
-    ``offs[t]`` from the patch's top-left corner; ``wts`` (K, T) with K a multiple of 4 and T
-    of 5 (zero weights pad both). Each pass adds 5 taps to 4 atoms' sums over a whole row,
-    vectorised along the row: 20 multiply-adds per input value loaded.
+    ``offs[t]`` from the patch's top-left corner; ``wts`` (K, T) with T a multiple of 5 (zero
+    weights pad it). Each pass adds 5 taps to 4 atoms' sums over a whole row, vectorised
+    along the row: 20 multiply-adds per 5 input values loaded; the K mod 4 last atoms take
+    one atom per pass.
     """
     K, T = wts.shape
+    K4 = K - K % 4
     for y in range(y0, y1):
         rb = y * Wp
         ob = (y - y0) * W
-        for k in range(0, K, 4):
+        for k in range(0, K4, 4):
             d0 = out[k, ob:ob + W]
             d1 = out[k + 1, ob:ob + W]
             d2 = out[k + 2, ob:ob + W]
@@ -162,14 +166,46 @@ def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
                     d1[x] += b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3 + b4 * v4
                     d2[x] += c0 * v0 + c1 * v1 + c2 * v2 + c3 * v3 + c4 * v4
                     d3[x] += e0 * v0 + e1 * v1 + e2 * v2 + e3 * v3 + e4 * v4
+        for k in range(K4, K):
+            d0 = out[k, ob:ob + W]
+            for x in range(W):
+                d0[x] = 0.0
+            w0 = wts[k]
+            for t in range(0, T, 5):
+                s0 = xf[rb + offs[t]:rb + offs[t] + W]
+                s1 = xf[rb + offs[t + 1]:rb + offs[t + 1] + W]
+                s2 = xf[rb + offs[t + 2]:rb + offs[t + 2] + W]
+                s3 = xf[rb + offs[t + 3]:rb + offs[t + 3] + W]
+                s4 = xf[rb + offs[t + 4]:rb + offs[t + 4] + W]
+                a0, a1, a2, a3, a4 = w0[t], w0[t + 1], w0[t + 2], w0[t + 3], w0[t + 4]
+                for x in range(W):
+                    d0[x] += a0 * s0[x] + a1 * s1[x] + a2 * s2[x] + a3 * s3[x] + a4 * s4[x]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _layer1_codes(xf, Wp, H, W, rows, offs, wts, grams, chan_off, n_nonzero, mode, eps, out, dest, cstride,
+                  cbuf):  # pragma: no cover
+    """All of layer 1 in one call: per band of ``rows`` rows and per bank b, the direct
+    correlation (:func:`_correlate_band`) into ``cbuf``, then the n <= 2 OMP kernel while the
+    band is in cache, codes to channels ``chan_off[b]``.. of ``out`` (or to ``dest``)."""
+    for y0 in range(0, H, rows):
+        y1 = min(H, y0 + rows)
+        n = (y1 - y0) * W
+        for b in range(len(wts)):
+            w = wts[b]
+            K = w.shape[0]
+            corr = cbuf[:K * n].reshape((K, n))
+            _correlate_band(xf, Wp, offs[b], w, y0, y1, W, corr)
+            _omp_small_blocked(corr, grams[b], n_nonzero, _NO_SCALE, out, chan_off[b], y0 * W, mode, eps, dest,
+                               cstride)
 
 
 def _all_finite(a: np.ndarray) -> bool:
     """np.isfinite(a).all() without a temporary of a's size: NaN and inf propagate through a
-    float64 sum, so a finite sum proves every element finite (an overflowing sum of finite
-    float64 values falls back to the elementwise test)."""
+    sum, so a finite sum proves every element finite (a sum of finite values that overflows
+    falls back to the elementwise test)."""
     with np.errstate(invalid="ignore", over="ignore"):
-        total = np.add.reduce(a, axis=None, dtype=np.float64)
+        total = np.add.reduce(np.ravel(a))
     return bool(np.isfinite(total)) or bool(np.isfinite(a).all())
 
 
@@ -328,11 +364,14 @@ class ConvSparseExtractor:
             # direct correlation: taps in (channel, row, column) order, padded to 5 taps / 4 atoms
             K, T = self.filters_[b].shape
             offs = np.zeros(-(-T // _TAPS) * _TAPS, np.int64)
-            wts = np.zeros((-(-K // _ATOMS) * _ATOMS, len(offs)), np.float32)
+            wts = np.zeros((K, len(offs)), np.float32)
             for t, (c, dy, dx) in enumerate((c, dy, dx) for c in range(K1) for dy in range(k) for dx in range(k)):
                 offs[t] = c * Hp * Wp + (o + dy) * Wp + (o + dx)
                 wts[:K, t] = self.filters_[b][:, (dy * k + dx) * K1 + c]
             direct.append((offs, wts))
+        chan = np.cumsum([0] + [self._mult * f.shape[0] for f in self.filters_[:len(ks)]])[:-1].astype(np.int64)
+        direct = (tuple(o for o, _ in direct), tuple(w for _, w in direct),
+                  tuple(np.ascontiguousarray(g) for g in self._grams[:len(ks)]), chan)
         plan = (pos, perm_f, nrows, direct)
         self._l1_filters = (key, plan)
         return plan
@@ -448,7 +487,11 @@ class ConvSparseExtractor:
         pad = max(ks) // 2
         ws = self._ws
         xp = ws.get("l1_padded", (K1, H + 2 * pad, W + 2 * pad))
-        xp.fill(0.0)
+        if pad:  # zero only the border: the interior is overwritten
+            xp[:, :pad] = 0.0
+            xp[:, H + pad:] = 0.0
+            xp[:, pad:H + pad, :pad] = 0.0
+            xp[:, pad:H + pad, W + pad:] = 0.0
         xp[:, pad:pad + H, pad:pad + W] = stack
         pos, pfilt, nrows, direct = self._layer1_plan()
         m = self._mult
@@ -463,23 +506,13 @@ class ConvSparseExtractor:
             if cols:
                 dest, cstride, nr, nc = self._layer2_cols_plan()
                 target = ws.get("l2_cols", (1, (nr + C1) * nc))  # + the scratch block
-                target.fill(0.0)
+                target[0, :nr * nc].fill(0.0)
             else:
                 target = out
-            cbuf = ws.get("l1_corr", (max(w.shape[0] for _, w in direct) * rows * W,))
-            xf = xp.reshape(-1)
-            Wp = W + 2 * pad
-            for y0 in range(0, H, rows):
-                y1 = min(H, y0 + rows)
-                n = (y1 - y0) * W
-                off = 0
-                for b, (offs, wts) in enumerate(direct):
-                    Kb = pfilt[b].shape[0]
-                    corr = cbuf[:wts.shape[0] * n].reshape(wts.shape[0], n)
-                    _correlate_band(xf, Wp, offs, wts, y0, y1, W, corr)
-                    omp_small_into(corr[:Kb], self._grams[b], self.cfg.n_nonzero, fast, target, off, y0 * W,
-                                   dest, cstride)
-                    off += m * Kb
+            offs, wts, grams, chan = direct
+            cbuf = ws.get("l1_corr", (max(w.shape[0] for w in wts) * rows * W,))
+            _layer1_codes(xp.reshape(-1), W + 2 * pad, H, W, rows, offs, wts, grams, chan, int(self.cfg.n_nonzero),
+                          fast, _EPS32, target, _NO_DEST if dest is None else dest, cstride, cbuf)
             if cols:
                 return target[0, :nr * nc].reshape(nr, nc)
             return out.reshape(C1, H, W)
@@ -551,6 +584,10 @@ class ConvSparseExtractor:
         (the stacks for 0, ``layer_outputs(...)[layer - 1]`` otherwise)."""
         self._check_fitted()
         maps_in = self._check_stacks(maps_in) if layer == 0 else self._check_maps(layer, maps_in)
+        return self._forward(layer, maps_in, progress)
+
+    def _forward(self, layer: int, maps_in: np.ndarray, progress: bool = False) -> np.ndarray:
+        """:meth:`forward_from` on already checked float32 input."""
         feats = np.empty((len(maps_in), self.n_features_), np.float32)
         shapes = self.map_shapes()[1:]
         ws = self._ws
@@ -585,7 +622,7 @@ class ConvSparseExtractor:
         with tqdm(total=len(stacks), desc="features", unit="frame", disable=not progress, leave=False) as bar:
             for a in range(0, len(stacks), bs):
                 b = min(len(stacks), a + bs)
-                feats[a:b] = self.forward_from(0, stacks[a:b])
+                feats[a:b] = self._forward(0, stacks[a:b])
                 bar.update(b - a)
         return feats
 
