@@ -185,3 +185,22 @@ def test_store_and_load_roundtrip():
 @parametrize_with_checks([OrthogonalIncrementalELM(max_hidden=30)])
 def test_sklearn_estimator_checks(estimator, check):
     check(estimator)
+
+
+def test_clean_rows_skip_sklearn_validation():
+    # per-frame inference: a clean float row must not go through validate_data (its cost is
+    # the size of the ELM itself); anything else must
+    from unittest import mock
+
+    import sparsenav.models._common as common
+    from sparsenav.models import BoostedInformationExtremeClassifier
+
+    X, Y = _smooth(80, 3)
+    elm = OrthogonalIncrementalELM(max_hidden=8).fit(X, Y)
+    clf = BoostedInformationExtremeClassifier(n_estimators=3).fit(X, (X[:, 0] > np.median(X[:, 0])).astype(int))
+    with mock.patch.object(common, "validate_data", side_effect=AssertionError("validate_data called")):
+        for dt in (np.float32, np.float64):
+            elm.predict(X[:1].astype(dt))
+            clf.predict_proba(X[:2].astype(dt))
+        with pytest.raises(AssertionError):
+            elm.predict(X[:1].tolist())  # a list is not a clean ndarray

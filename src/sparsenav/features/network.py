@@ -460,6 +460,11 @@ class ConvSparseExtractor:
         self._omp(bank, corr, X if need_norm else None, act, out, off)
 
     def _omp(self, bank: int, corr: np.ndarray, X: np.ndarray | None, act: str, out: np.ndarray, off: int) -> None:
+        fast = small_omp_mode(self.cfg.n_nonzero, act)
+        if X is None and fast is not None:  # float32, C-contiguous, shapes known: no argument checks
+            _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, out, off, 0, fast,
+                               _EPS32, _NO_DEST, 0)
+            return
         sq = scale = tol = None
         if X is not None:
             sq = np.einsum("dp,dp->p", X, X)

@@ -39,7 +39,7 @@ def _already_valid(estimator: Any, X: Any, y: Any, reset: bool, kwargs: dict[str
     Per-frame inference calls the decision rules with one row; the full scikit-learn check
     costs about as much as the ELM itself."""
     return (not reset and isinstance(y, str) and y == "no_validation" and type(X) is np.ndarray
-            and set(kwargs) <= {"dtype"} and tuple(kwargs.get("dtype", ())) == tuple(_FLOATS)
+            and set(kwargs) <= {"dtype"} and {np.dtype(d) for d in kwargs.get("dtype", ())} == set(_FLOATS)
             and X.ndim == 2 and X.dtype in _FLOATS and X.shape[0] > 0
             and X.shape[1] == getattr(estimator, "n_features_in_", -1)
             and not hasattr(estimator, "feature_names_in_") and _finite_sum(X))
