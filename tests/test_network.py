@@ -60,7 +60,8 @@ def test_shapes_padding_and_strides(tiny):
         patch = m1[:, 2 * i:2 * i + 3, 2 * j:2 * j + 3].transpose(1, 2, 0).reshape(1, -1)
         ref = np.maximum(_omp_ref(F[2], patch, 2)[0], 0)
         np.testing.assert_allclose(maps[1][1, :, i, j], ref, rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(tiny.transform(st), maps[3].reshape(2, -1), rtol=1e-6)
+    # transform correlates layer 2 from code lists: the same sums in another order
+    np.testing.assert_allclose(tiny.transform(st), maps[3].reshape(2, -1), rtol=1e-5, atol=1e-6)
 
 
 def test_forward_from_cached_layers(tiny):
@@ -267,24 +268,37 @@ def test_finiteness_check_without_temporaries():
 
 
 @pytest.mark.parametrize("sign_split", [False, True])
-def test_layer1_writing_layer2_columns_equals_the_map_path(sign_split):
-    # layer 2 with kernel == stride: layer 1's OMP stores go straight into layer 2's im2col
-    # matrix (pixels layer 2 never reads, here the last column, into a scratch block); the
-    # features must equal those computed through the layer-1 map and a separate im2col
-    cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[3, 1, 1], sign_split=sign_split)
-    st = _stacks(3, seed=21)
-    ext = ConvSparseExtractor(cfg, input_shape=(15, 13)).fit(st, progress=False)
-    assert ext._layer2_cols_plan() is not None and ext.map_shapes()[2][1:] == (5, 4)
-    maps = ext.layer_outputs(st, keep=[0])
-    via_map = ext.forward_from(1, maps[0])  # layer-1 map -> im2col -> layers 2-4
-    assert np.array_equal(ext.transform(st), via_map)
-    assert np.count_nonzero(via_map) > 0
-    cols = ext._layer0(st[0], cols=True)
-    ref = np.empty_like(cols)
+@pytest.mark.parametrize("stride", [3, 2])
+def test_layer1_code_lists_and_sparse_layer2_equal_the_map_path(sign_split, stride):
+    # transform keeps layer 1's codes as (channel, value) lists and correlates layer 2 from
+    # them; the lists must hold exactly the map's codes; the features must equal those from
+    # the dense layer-1 map (the same lists rebuilt from it) bit for bit, and those of the
+    # dense im2col + matrix product up to the summation order
     from sparsenav.features.network import _im2col_strided
 
-    _im2col_strided(maps[0][0], 3, 3, 5, 4, ref)
-    assert np.array_equal(cols, ref)
+    cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[stride, 1, 1], sign_split=sign_split)
+    st = _stacks(3, seed=21)
+    ext = ConvSparseExtractor(cfg, input_shape=(15, 13)).fit(st, progress=False)
+    maps = ext.layer_outputs(st, keep=[0])
+    via_map = ext.forward_from(1, maps[0])
+    assert np.array_equal(ext.transform(st), via_map)
+    assert np.count_nonzero(via_map) > 0
+    ho, wo = ext.map_shapes()[2][1:]
+    X = np.empty((9 * maps[0].shape[1], ho * wo), np.float32)
+    _im2col_strided(maps[0][0], 3, stride, ho, wo, X)
+    dense_corr = ext.filters_[2] @ X  # the matrix-product correlations agree to rounding
+    lists = ext._layer0(st[0], lists=True)
+    from sparsenav.features.network import _sparse_correlate
+
+    sparse_corr = np.empty_like(dense_corr)
+    _sparse_correlate(lists[0], lists[1], 2 * len(cfg.layer1_kernels), 13, np.ascontiguousarray(ext.filters_[2].T),
+                      3, stride, ho, wo, sparse_corr)
+    np.testing.assert_allclose(sparse_corr, dense_corr, rtol=1e-5, atol=1e-6)
+    ch, val = ext._layer0(st[0], lists=True)
+    S = 2 * len(cfg.layer1_kernels)
+    dense = np.zeros((15 * 13, maps[0].shape[1]), np.float32)
+    np.add.at(dense, (np.repeat(np.arange(15 * 13), S), ch[:15 * 13 * S]), val[:15 * 13 * S])
+    assert np.array_equal(dense.T.reshape(maps[0][0].shape), maps[0][0])
 
 
 def test_patch_norm_path_agrees_with_the_direct_path():

@@ -67,7 +67,7 @@ from tqdm.auto import tqdm
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import (_NO_DEST, _NO_SCALE, _omp_small_blocked, omp_encode, omp_macs_per_pixel,
+from sparsenav.features.omp import (_NO_LIST_CH, _NO_LIST_VAL, _NO_SCALE, _omp_small_blocked, omp_encode, omp_macs_per_pixel,
                                    small_omp_mode)
 
 __all__ = ["ConvSparseExtractor"]
@@ -183,11 +183,13 @@ def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _layer1_codes(xf, Wp, H, W, rows, offs, wts, grams, chan_off, n_nonzero, mode, eps, out, dest, cstride,
+def _layer1_codes(xf, Wp, H, W, rows, offs, wts, grams, chan_off, n_nonzero, mode, eps, out, lst_ch, lst_val,
                   cbuf):  # pragma: no cover
     """All of layer 1 in one call: per band of ``rows`` rows and per bank b, the direct
     correlation (:func:`_correlate_band`) into ``cbuf``, then the n <= 2 OMP kernel while the
-    band is in cache, codes to channels ``chan_off[b]``.. of ``out`` (or to ``dest``)."""
+    band is in cache, codes to channels ``chan_off[b]``.. of ``out``, or (non-empty
+    ``lst_ch``) as 2 (channel, value) entries per bank and pixel, 2·n_banks per pixel."""
+    S = 2 * len(wts)
     for y0 in range(0, H, rows):
         y1 = min(H, y0 + rows)
         n = (y1 - y0) * W
@@ -196,8 +198,59 @@ def _layer1_codes(xf, Wp, H, W, rows, offs, wts, grams, chan_off, n_nonzero, mod
             K = w.shape[0]
             corr = cbuf[:K * n].reshape((K, n))
             _correlate_band(xf, Wp, offs[b], w, y0, y1, W, corr)
-            _omp_small_blocked(corr, grams[b], n_nonzero, _NO_SCALE, out, chan_off[b], y0 * W, mode, eps, dest,
-                               cstride)
+            _omp_small_blocked(corr, grams[b], n_nonzero, _NO_SCALE, out, chan_off[b], y0 * W, mode, eps, lst_ch,
+                               lst_val, S, 2 * b)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _map_to_lists(m, S, lst_ch, lst_val):  # pragma: no cover
+    """The code lists of a dense (C, P) map: per pixel its non-zero channels in ascending order,
+    padded with (0, 0.0) to S entries, the order :func:`_layer1_codes` writes (so the sparse
+    correlation adds the same terms in the same order). False when a pixel has more than S."""
+    C, P = m.shape
+    for e in range(P * S):
+        lst_ch[e] = 0
+        lst_val[e] = 0.0
+    cnt = np.zeros(P, np.int64)
+    for c in range(C):  # channel-outer: contiguous reads, ascending channel per pixel
+        row = m[c]
+        for p in range(P):
+            v = row[p]
+            if v != 0.0:
+                n = cnt[p]
+                if n >= S:
+                    return False
+                lst_ch[p * S + n] = c
+                lst_val[p * S + n] = v
+                cnt[p] = n + 1
+    return True
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _sparse_correlate(lst_ch, lst_val, S, W, FT, k, st, ho, wo, out):  # pragma: no cover
+    """Correlations of the next layer from the code lists of :func:`_layer1_codes` (no dense
+    map, no im2col): out[j, oy*wo + ox] = sum over the k x k input pixels (st*oy + dy,
+    st*ox + dx) and their S (channel c, value v) entries of v * FT[(dy*k + dx)*C + c, j].
+    ``FT`` is the (k²·C, K) transposed filter bank; a pixel's zero codes cost nothing."""
+    K = FT.shape[1]
+    C = FT.shape[0] // (k * k)
+    acc = np.empty(K, np.float32)
+    for oy in range(ho):
+        for ox in range(wo):
+            for j in range(K):
+                acc[j] = 0.0
+            for dy in range(k):
+                for dx in range(k):
+                    e0 = ((st * oy + dy) * W + st * ox + dx) * S
+                    r0 = (dy * k + dx) * C
+                    for e in range(e0, e0 + S):
+                        v = lst_val[e]
+                        row = FT[r0 + lst_ch[e]]
+                        for j in range(K):
+                            acc[j] += v * row[j]
+            p = oy * wo + ox
+            for j in range(K):
+                out[j, p] = acc[j]
 
 
 def _all_finite(a: np.ndarray) -> bool:
@@ -376,34 +429,6 @@ class ConvSparseExtractor:
         self._l1_filters = (key, plan)
         return plan
 
-    def _layer2_cols_plan(self):
-        """Where layer 1 can write its codes straight into layer 2's im2col matrix: when layer
-        2's kernel equals its stride (3 and 3 by default) its patches do not overlap, so every
-        layer-1 output is one entry of that matrix. Returns (dest, cstride, rows, cols) with
-        dest[y*W + x] the flat index of channel 0 of pixel (y, x) in the (rows, cols) matrix
-        (row (dy*k + dx)*C1 + ch, column oy*wo + ox) and cstride = wo*ho the step per channel;
-        pixels layer 2 does not read (the last rows and columns) go to a scratch block after
-        the matrix. None when the kernel differs from the stride. Cached per map size."""
-        k, st = self.cfg.kernels[0], self.cfg.strides[0]
-        if k != st:
-            return None
-        C1 = self._mult * sum(self.k2_[:len(self.cfg.layer1_kernels)])
-        cached = getattr(self, "_cols_cache", None)
-        if cached is not None and cached[0] == C1:
-            return cached[1]
-        H, W = self.input_shape
-        ho, wo = self._sizes[2]
-        y, x = np.divmod(np.arange(H * W, dtype=np.int64), W)
-        oy, dy = np.divmod(y, k)
-        ox, dx = np.divmod(x, k)
-        valid = (oy < ho) & (ox < wo)
-        cstride = ho * wo
-        rows = k * k * C1
-        dest = np.where(valid, (dy * k + dx) * C1 * cstride + oy * wo + ox, rows * cstride).astype(np.int64)
-        plan = (np.ascontiguousarray(dest), int(cstride), int(rows), int(cstride))
-        self._cols_cache = (C1, plan)
-        return plan
-
     # ------------------------------------------------------------------ complexity
     @staticmethod
     def complexity_of(
@@ -463,7 +488,7 @@ class ConvSparseExtractor:
         fast = small_omp_mode(self.cfg.n_nonzero, act)
         if X is None and fast is not None:  # float32, C-contiguous, shapes known: no argument checks
             _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, out, off, 0, fast,
-                               _EPS32, _NO_DEST, 0)
+                               _EPS32, _NO_LIST_CH, _NO_LIST_VAL, 0, 0)
             return
         sq = scale = tol = None
         if X is not None:
@@ -475,10 +500,10 @@ class ConvSparseExtractor:
         omp_encode(corr, self._grams[bank], self.cfg.n_nonzero, activation=act, tol=tol, sq_norms=sq,
                    scale=scale, out=out, out_offset=off)
 
-    def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None, cols: bool = False) -> np.ndarray:
+    def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None, lists: bool = False):
         """Layer-1 map (C1, H, W) of one (K1, H, W) stack (into ``out`` when given); with
-        ``cols`` (default path and :meth:`_layer2_cols_plan` not None only) instead layer 2's
-        im2col matrix, written by the OMP stores themselves (a reused buffer: use it at once).
+        ``lists`` (direct path only, see :meth:`_fast_layer1`) instead the codes as lists
+        ``(channels, values)``, 2 entries per bank and pixel (reused buffers: use them at once).
 
         Bands of rows. Default (no patch norms needed): per band and bank the direct
         correlation :func:`_correlate_band` (no im2col; 1.2-1.3x faster than im2col + matrix
@@ -503,24 +528,21 @@ class ConvSparseExtractor:
         C1 = m * sum(self.k2_[:len(ks)])
         rows = max(1, min(H, _BAND_PIXELS // W))
         act, need_norm = self._omp_args()
-        if not cols:
+        if not lists:
             out = np.empty((C1, H * W), np.float32) if out is None else out.reshape(C1, H * W)
         fast = None if need_norm else small_omp_mode(self.cfg.n_nonzero, act)
         if fast is not None:  # direct correlation + the n <= 2 OMP kernel, band by band
-            dest, cstride = None, 0
-            if cols:
-                dest, cstride, nr, nc = self._layer2_cols_plan()
-                target = ws.get("l2_cols", (1, (nr + C1) * nc))  # + the scratch block
-                target[0, :nr * nc].fill(0.0)
-            else:
-                target = out
             offs, wts, grams, chan = direct
             cbuf = ws.get("l1_corr", (max(w.shape[0] for w in wts) * rows * W,))
+            if lists:
+                S = 2 * len(wts)
+                lst_ch, lst_val = ws.get("l1_list_ch", (H * W * S,), np.int32), ws.get("l1_list_val", (H * W * S,))
+                target = ws.get("l1_unused", (1, 1))
+            else:
+                lst_ch, lst_val, target = _NO_LIST_CH, _NO_LIST_VAL, out
             _layer1_codes(xp.reshape(-1), W + 2 * pad, H, W, rows, offs, wts, grams, chan, int(self.cfg.n_nonzero),
-                          fast, _EPS32, target, _NO_DEST if dest is None else dest, cstride, cbuf)
-            if cols:
-                return target[0, :nr * nc].reshape(nr, nc)
-            return out.reshape(C1, H, W)
+                          fast, _EPS32, target, lst_ch, lst_val, cbuf)
+            return (lst_ch, lst_val) if lists else out.reshape(C1, H, W)
         # with patch norms (normalize_codes / omp_tol): im2col, whose columns give the norms too;
         # flat buffers, so that every band's arrays are C-contiguous, the last, shorter band included
         buf = ws.get("l1_im2col", (len(pos) * K1 * rows * W,))
@@ -540,17 +562,24 @@ class ConvSparseExtractor:
                 off += m * Kb
         return out.reshape(C1, H, W)
 
-    def _layer_n(self, layer: int, m_in: np.ndarray | None, out: np.ndarray | None = None,
-                 X: np.ndarray | None = None) -> np.ndarray:
-        """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given),
-        or from its im2col matrix ``X`` when given."""
+    def _layer_n(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given).
+
+        Layer 2 from a layer-1 map with at most 2 codes per bank and pixel (every map layer 1
+        makes, when :meth:`_fast_layer1`) goes through the code lists and the sparse
+        correlation, as :meth:`transform` does, so both give the same features bit for bit."""
         ho, wo = self._sizes[layer + 1]
-        if X is None:
-            C, h, w = m_in.shape
-            k = self.cfg.kernels[layer - 1]
-            s = self.cfg.strides[layer - 1]
-            X = self._ws.get("im2col", (k * k * C, ho * wo))
-            _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
+        C, h, w = m_in.shape
+        if layer == 1 and self._fast_layer1():
+            S = 2 * len(self.cfg.layer1_kernels)
+            lst = (self._ws.get("l1_list_ch", (h * w * S,), np.int32), self._ws.get("l1_list_val", (h * w * S,)))
+            if _map_to_lists(np.ascontiguousarray(m_in, dtype=np.float32).reshape(C, h * w), S, *lst):
+                Kout = self._mult * self.filters_[len(self.cfg.layer1_kernels)].shape[0]
+                return self._layer2_from_lists(lst, np.empty((Kout, ho, wo), np.float32) if out is None else out)
+        k = self.cfg.kernels[layer - 1]
+        s = self.cfg.strides[layer - 1]
+        X = self._ws.get("im2col", (k * k * C, ho * wo))
+        _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
         bank = len(self.cfg.layer1_kernels) + layer - 1
         Kout = self._mult * self.filters_[bank].shape[0]
         out = np.empty((Kout, ho * wo), np.float32) if out is None else out.reshape(Kout, ho * wo)
@@ -596,18 +625,35 @@ class ConvSparseExtractor:
         feats = np.empty((len(maps_in), self.n_features_), np.float32)
         shapes = self.map_shapes()[1:]
         ws = self._ws
-        # layer 1 writes layer 2's im2col matrix directly when it can (no layer-1 map is kept)
-        fused = layer == 0 and self._fast_layer1() and self._layer2_cols_plan() is not None
+        # layer 1 keeps its codes as lists and layer 2 correlates them sparsely (no layer-1 map)
+        fused = layer == 0 and self._fast_layer1()
         for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
             m = maps_in[i]
             li = layer
             if fused:
-                m = self._layer_n(1, None, ws.get("map1", shapes[1]), X=self._layer0(m, cols=True))
+                m = self._layer2_from_lists(self._layer0(m, lists=True), ws.get("map1", shapes[1]))
                 li = 2
             for li in range(li, 4):  # intermediate maps in reused buffers, the last one into feats
                 dst = feats[i].reshape(shapes[li]) if li == 3 else ws.get(f"map{li}", shapes[li])
                 m = self._run_layer(li, m, dst)
         return feats
+
+    def _layer2_from_lists(self, lists, out: np.ndarray) -> np.ndarray:
+        """Layer-2 map from layer 1's code lists: :func:`_sparse_correlate`, then its OMP."""
+        lst_ch, lst_val = lists
+        bank = len(self.cfg.layer1_kernels)
+        F = self.filters_[bank]
+        key = getattr(self, "_ft_cache", None)
+        if key is None or key[0] is not F:
+            self._ft_cache = key = (F, np.ascontiguousarray(F.T))
+        ho, wo = self._sizes[2]
+        corr = self._ws.get("corr", (F.shape[0], ho * wo))
+        _sparse_correlate(lst_ch, lst_val, 2 * len(self.cfg.layer1_kernels), self.input_shape[1], key[1],
+                          int(self.cfg.kernels[0]), int(self.cfg.strides[0]), ho, wo, corr)
+        Kout = self._mult * F.shape[0]
+        out = out.reshape(Kout, ho * wo)
+        self._omp(bank, corr, None, self._omp_args()[0], out, 0)
+        return out.reshape(Kout, ho, wo)
 
     def _fast_layer1(self) -> bool:
         """Layer 1 takes the direct-correlation path (no patch norms, n_nonzero <= 2)."""

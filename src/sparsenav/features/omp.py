@@ -363,7 +363,8 @@ def _pair_tables(gram, eps):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode, eps, dest, cstride):  # pragma: no cover
+def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode, eps, lst_ch, lst_val, stride,
+                       slot):  # pragma: no cover
     """Batch-OMP for n_nonzero in {1, 2} without tolerance, pixel-blocked and branch-free:
     every pass runs atom-outer / pixel-inner over blocks of 512 pixels so that the compiler
     vectorises it across pixels (a per-pixel loop is dominated by branch mispredictions:
@@ -374,10 +375,12 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     per pixel. Same selections (first maximum wins) and the same arithmetic as the scalar
     formula (without ``scale`` the factor 1 is not applied: the float32 result is the same).
 
-    Destinations: with an empty ``dest``, pixel p's channel ch goes to out[ch, col_off + p]
-    (the block is zeroed first). Otherwise ``out`` is (1, N), pre-zeroed by the caller, and it
-    goes to out[0, dest[col_off + p] + ch * cstride]: any layout, e.g. the next layer's
-    im2col matrix (see ``ConvSparseExtractor``).
+    Output: with an empty ``lst_ch``, pixel p's channel ch goes to out[ch, col_off + p] (the
+    block is zeroed first). Otherwise the codes are kept as a list instead (``out`` unused):
+    the two (channel, value) pairs of pixel p (channel counted from ``out_off``, after the
+    activation, value 0 when unused; lower channel first) go to entries
+    ``(col_off + p)*stride + slot`` and ``+ 1`` of ``lst_ch`` / ``lst_val``: the next layer's
+    sparse correlation reads them (``ConvSparseExtractor``).
     """
     K, P = corr.shape
     B = _SIMD_BLOCK
@@ -398,7 +401,7 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     a64, b64, ab64 = np.empty(B, np.int64), np.empty(B, np.int64), np.empty(B, np.int64)
     two = n_nonzero >= 2 and K >= 2
     nch = 2 * K if mode == 2 else K
-    scatter = dest.size > 0
+    listed = lst_ch.size > 0
     for p0 in range(0, P, B):
         nb = min(B, P - p0)
         for q in range(nb):
@@ -454,22 +457,28 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
                 v1[q] = u1 if pair else 0.0
         for q in range(nb):
             b64[q] = b64[q] if pr[q] else a64[q]
-        if scatter:  # two stores per pixel at its own destination (the output is pre-zeroed)
+        if listed:  # two (channel, value) entries per pixel, in ascending channel order
             for q in range(nb):
-                base = dest[col_off + p0 + q]
-                ia = base + (out_off + a64[q]) * cstride
-                ib = base + (out_off + b64[q]) * cstride
+                e = (col_off + p0 + q) * stride + slot
                 t0 = v0[q]
                 t1 = v1[q]
-                if mode == 0:
-                    out[0, ib] = t1
-                    out[0, ia] = t0
+                if mode == 2:  # sign split: the negative part is channel K + atom
+                    ca = out_off + a64[q] + (K if t0 < 0 else 0)
+                    cb = out_off + b64[q] + (K if t1 < 0 else 0)
+                    t0 = abs(t0)
+                    t1 = abs(t1)
                 else:
-                    out[0, ib] = t1 if t1 > 0 else 0.0
-                    out[0, ia] = t0 if t0 > 0 else 0.0
-                    if mode == 2:
-                        out[0, ib + K * cstride] = -t1 if t1 < 0 else 0.0
-                        out[0, ia + K * cstride] = -t0 if t0 < 0 else 0.0
+                    ca = out_off + a64[q]
+                    cb = out_off + b64[q]
+                    if mode == 1:
+                        t0 = t0 if t0 > 0 else 0.0
+                        t1 = t1 if t1 > 0 else 0.0
+                if cb < ca:
+                    ca, cb, t0, t1 = cb, ca, t1, t0
+                lst_ch[e] = ca
+                lst_val[e] = t0
+                lst_ch[e + 1] = cb
+                lst_val[e + 1] = t1
             continue
         # zero the block, then two stores per pixel (the second atom first: j1 == j0 when unused)
         for k in range(nch):
@@ -502,18 +511,18 @@ def small_omp_mode(n_nonzero: int, activation: str) -> int | None:
 
 
 def omp_small_into(corr: np.ndarray, gram: np.ndarray, n_nonzero: int, mode: int, out: np.ndarray,
-                   out_offset: int, col_offset: int = 0, dest: np.ndarray | None = None, cstride: int = 0) -> None:
+                   out_offset: int, col_offset: int = 0) -> None:
     """:func:`omp_encode` without tolerance or scaling for n_nonzero <= 2, with no argument
     checks: for callers (the extractor's layer-1 bands) that already hold float32 arrays of
     matching shapes. ``corr`` (K, P) and ``out`` (C, ≥ col_offset + P) C-contiguous; pixel p
-    goes to column ``col_offset + p`` of ``out``. With ``dest`` (int64 per pixel), ``out`` is a
-    pre-zeroed (1, N) array and channel ch of pixel p goes to ``dest[col_offset + p] + ch * cstride``."""
+    goes to column ``col_offset + p`` of ``out``."""
     _omp_small_blocked(corr, gram, n_nonzero, _NO_SCALE, out, out_offset, col_offset, mode, _EPS32,
-                       _NO_DEST if dest is None else dest, cstride)
+                       _NO_LIST_CH, _NO_LIST_VAL, 0, 0)
 
 
 _NO_SCALE = np.zeros(0, np.float32)
-_NO_DEST = np.zeros(0, np.int64)
+_NO_LIST_CH = np.zeros(0, np.int32)
+_NO_LIST_VAL = np.zeros(0, np.float32)
 _EPS32 = float(np.finfo(np.float32).eps)
 
 
@@ -566,7 +575,7 @@ def omp_encode(
     sc = np.zeros(0, corr.dtype) if scale is None else np.ascontiguousarray(scale, dtype=corr.dtype)
     if tol is None and small_omp_mode(n, activation) is not None:
         _omp_small_blocked(np.ascontiguousarray(corr), gram, n, sc, out, int(out_offset), 0, mode,
-                           float(np.finfo(corr.dtype).eps), _NO_DEST, 0)
+                           float(np.finfo(corr.dtype).eps), _NO_LIST_CH, np.zeros(0, corr.dtype), 0, 0)
         return out
     _omp_kernel(corr, gram, n, sqn, tol_a, sc, out, int(out_offset), mode, float(np.finfo(corr.dtype).eps))
     return out
