@@ -536,7 +536,7 @@ class ConvSparseExtractor:
             cbuf = ws.get("l1_corr", (max(w.shape[0] for w in wts) * rows * W,))
             if lists:
                 S = 2 * len(wts)
-                lst_ch, lst_val = ws.get("l1_list_ch", (H * W * S,), np.int32), ws.get("l1_list_val", (H * W * S,))
+                lst_ch, lst_val = ws.get("list_ch0", (H * W * S,), np.int32), ws.get("list_val0", (H * W * S,))
                 target = ws.get("l1_unused", (1, 1))
             else:
                 lst_ch, lst_val, target = _NO_LIST_CH, _NO_LIST_VAL, out
@@ -565,25 +565,55 @@ class ConvSparseExtractor:
     def _layer_n(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Map of layer ``layer`` (1..3) from its input map (C, h, w) (into ``out`` when given).
 
-        Layer 2 from a layer-1 map with at most 2 codes per bank and pixel (every map layer 1
-        makes, when :meth:`_fast_layer1`) goes through the code lists and the sparse
-        correlation, as :meth:`transform` does, so both give the same features bit for bit."""
+        When the OMP is the n <= 2 kernel (:meth:`_fast_layer1`), every map the layer below
+        makes has at most 2 codes per bank and pixel: it is turned into code lists and
+        correlated sparsely, as :meth:`transform` does, so both give the same features bit
+        for bit. Other maps (or configurations): im2col and one matrix product."""
         ho, wo = self._sizes[layer + 1]
         C, h, w = m_in.shape
-        if layer == 1 and self._fast_layer1():
-            S = 2 * len(self.cfg.layer1_kernels)
-            lst = (self._ws.get("l1_list_ch", (h * w * S,), np.int32), self._ws.get("l1_list_val", (h * w * S,)))
-            if _map_to_lists(np.ascontiguousarray(m_in, dtype=np.float32).reshape(C, h * w), S, *lst):
-                Kout = self._mult * self.filters_[len(self.cfg.layer1_kernels)].shape[0]
-                return self._layer2_from_lists(lst, np.empty((Kout, ho, wo), np.float32) if out is None else out)
+        bank = len(self.cfg.layer1_kernels) + layer - 1
+        Kout = self._mult * self.filters_[bank].shape[0]
+        if self._fast_layer1():
+            lst = self._dense_to_lists(layer - 1, m_in)
+            if lst is not None:
+                return self._layer_from_lists(layer, lst, np.empty((Kout, ho, wo), np.float32) if out is None else out)
         k = self.cfg.kernels[layer - 1]
         s = self.cfg.strides[layer - 1]
         X = self._ws.get("im2col", (k * k * C, ho * wo))
         _im2col_strided(np.ascontiguousarray(m_in, dtype=np.float32), k, s, ho, wo, X)
-        bank = len(self.cfg.layer1_kernels) + layer - 1
-        Kout = self._mult * self.filters_[bank].shape[0]
         out = np.empty((Kout, ho * wo), np.float32) if out is None else out.reshape(Kout, ho * wo)
         self._encode(bank, X, out, 0)
+        return out.reshape(Kout, ho, wo)
+
+    def _list_stride(self, layer: int) -> int:
+        """Code-list entries per pixel of layer ``layer``'s output (0-based): 2 per bank."""
+        return 2 * (len(self.cfg.layer1_kernels) if layer == 0 else 1)
+
+    def _layer_from_lists(self, layer: int, lists, out: np.ndarray | None):
+        """Layer ``layer`` (1..3) from the code lists of the layer below: :func:`_sparse_correlate`,
+        then the OMP into the map ``out``, or, with ``out=None``, into code lists of its own."""
+        lst_ch, lst_val = lists
+        bank = len(self.cfg.layer1_kernels) + layer - 1
+        F = self.filters_[bank]
+        cache = self.__dict__.setdefault("_ft_cache", {})
+        ft = cache.get(bank)
+        if ft is None or ft[0] is not F:
+            cache[bank] = ft = (F, np.ascontiguousarray(F.T))
+        ho, wo = self._sizes[layer + 1]
+        corr = self._ws.get("corr", (F.shape[0], ho * wo))
+        _sparse_correlate(lst_ch, lst_val, self._list_stride(layer - 1), self._sizes[layer][1], ft[1],
+                          int(self.cfg.kernels[layer - 1]), int(self.cfg.strides[layer - 1]), ho, wo, corr)
+        mode = small_omp_mode(self.cfg.n_nonzero, self._omp_args()[0])
+        if out is None:
+            S = self._list_stride(layer)
+            res = (self._ws.get(f"list_ch{layer}", (ho * wo * S,), np.int32), self._ws.get(f"list_val{layer}", (ho * wo * S,)))
+            _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, self._ws.get("unused", (1, 1)),
+                               0, 0, mode, _EPS32, res[0], res[1], S, 0)
+            return res
+        Kout = self._mult * F.shape[0]
+        out = out.reshape(Kout, ho * wo)
+        _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, out, 0, 0, mode, _EPS32,
+                           _NO_LIST_CH, _NO_LIST_VAL, 0, 0)
         return out.reshape(Kout, ho, wo)
 
     def _run_layer(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -625,35 +655,29 @@ class ConvSparseExtractor:
         feats = np.empty((len(maps_in), self.n_features_), np.float32)
         shapes = self.map_shapes()[1:]
         ws = self._ws
-        # layer 1 keeps its codes as lists and layer 2 correlates them sparsely (no layer-1 map)
-        fused = layer == 0 and self._fast_layer1()
+        # with the n <= 2 OMP every layer keeps its codes as lists and the next one correlates
+        # them sparsely: no dense map below layer 4 and no im2col
+        fused = self._fast_layer1()
         for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
             m = maps_in[i]
-            li = layer
             if fused:
-                m = self._layer2_from_lists(self._layer0(m, lists=True), ws.get("map1", shapes[1]))
-                li = 2
-            for li in range(li, 4):  # intermediate maps in reused buffers, the last one into feats
+                lists = self._layer0(m, lists=True) if layer == 0 else self._dense_to_lists(layer - 1, m)
+                if lists is not None:
+                    for li in range(max(layer, 1), 4):
+                        lists = self._layer_from_lists(li, lists, feats[i].reshape(shapes[3]) if li == 3 else None)
+                    continue
+            for li in range(layer, 4):  # intermediate maps in reused buffers, the last one into feats
                 dst = feats[i].reshape(shapes[li]) if li == 3 else ws.get(f"map{li}", shapes[li])
                 m = self._run_layer(li, m, dst)
         return feats
 
-    def _layer2_from_lists(self, lists, out: np.ndarray) -> np.ndarray:
-        """Layer-2 map from layer 1's code lists: :func:`_sparse_correlate`, then its OMP."""
-        lst_ch, lst_val = lists
-        bank = len(self.cfg.layer1_kernels)
-        F = self.filters_[bank]
-        key = getattr(self, "_ft_cache", None)
-        if key is None or key[0] is not F:
-            self._ft_cache = key = (F, np.ascontiguousarray(F.T))
-        ho, wo = self._sizes[2]
-        corr = self._ws.get("corr", (F.shape[0], ho * wo))
-        _sparse_correlate(lst_ch, lst_val, 2 * len(self.cfg.layer1_kernels), self.input_shape[1], key[1],
-                          int(self.cfg.kernels[0]), int(self.cfg.strides[0]), ho, wo, corr)
-        Kout = self._mult * F.shape[0]
-        out = out.reshape(Kout, ho * wo)
-        self._omp(bank, corr, None, self._omp_args()[0], out, 0)
-        return out.reshape(Kout, ho, wo)
+    def _dense_to_lists(self, layer: int, m: np.ndarray):
+        """Code lists of a dense output map of layer ``layer`` (0-based), or None when a pixel
+        has more codes than that layer's OMP makes."""
+        C, h, w = m.shape
+        S = self._list_stride(layer)
+        lst = (self._ws.get(f"list_ch{layer}", (h * w * S,), np.int32), self._ws.get(f"list_val{layer}", (h * w * S,)))
+        return lst if _map_to_lists(np.ascontiguousarray(m, dtype=np.float32).reshape(C, h * w), S, *lst) else None
 
     def _fast_layer1(self) -> bool:
         """Layer 1 takes the direct-correlation path (no patch norms, n_nonzero <= 2)."""
