@@ -473,12 +473,11 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
                     if mode == 1:
                         t0 = t0 if t0 > 0 else 0.0
                         t1 = t1 if t1 > 0 else 0.0
-                if cb < ca:
-                    ca, cb, t0, t1 = cb, ca, t1, t0
-                lst_ch[e] = ca
-                lst_val[e] = t0
-                lst_ch[e + 1] = cb
-                lst_val[e + 1] = t1
+                sw = cb < ca  # selects, not a branch: the order is data-dependent
+                lst_ch[e] = cb if sw else ca
+                lst_val[e] = t1 if sw else t0
+                lst_ch[e + 1] = ca if sw else cb
+                lst_val[e + 1] = t0 if sw else t1
             continue
         # zero the block, then two stores per pixel (the second atom first: j1 == j0 when unused)
         for k in range(nch):
