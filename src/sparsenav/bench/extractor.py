@@ -3,8 +3,8 @@
 On one BLAS thread, for real KITTI stacks at 200x200: ms/frame per layer and in total,
 frames/s, multiply-adds per frame (``ConvSparseExtractor.complexity``), the GMAC/s
 achieved, the GMAC/s of a float32 matrix product on this machine (the roofline, 1024³,
-best of 5), the peak memory of inference (tracemalloc peak while a fresh copy transforms, its
-scratch buffers included, plus the model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
+best of 5), the peak memory of inference (tracemalloc peak while a fresh copy
+transforms, its scratch buffers included, plus the model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
 called per patch on the same correlations (layer-1 5x5 bank of one frame).
 """
 
@@ -97,10 +97,19 @@ def bench_extractor(
         per_layer = []
         m = test[0]
         shapes = ext.map_shapes()[1:]
-        for layer in range(4):  # into a reused output map, as transform does
-            m_in, dst = m, np.empty(shapes[layer], np.float32)
-            per_layer.append(_best(lambda: ext._run_layer(layer, m_in, dst), 7) * 1e3)
-            m = dst
+        if ext._fast_layer1():  # the path transform takes: code lists between the layers
+            per_layer.append(_best(lambda: ext._layer0(m, lists=True), 7) * 1e3)
+            lists = ext._layer0(m, lists=True)
+            for layer in (1, 2, 3):
+                dst = np.empty(shapes[3], np.float32) if layer == 3 else None
+                lin = lists
+                per_layer.append(_best(lambda: ext._layer_from_lists(layer, lin, dst), 7) * 1e3)
+                lists = ext._layer_from_lists(layer, lin, dst)
+        else:
+            for layer in range(4):  # into a reused output map, as transform does
+                m_in, dst = m, np.empty(shapes[layer], np.float32)
+                per_layer.append(_best(lambda: ext._run_layer(layer, m_in, dst), 7) * 1e3)
+                m = dst
         total = _best(lambda: ext.transform(test), 3) / len(test)
         roof = roofline_gmacs()
         # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
