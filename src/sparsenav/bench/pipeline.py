@@ -12,7 +12,8 @@ one at a time from the source exactly as ``sparsenav run`` does:
 - the peak resident memory of the streaming process (``peak_mb``: each mode streams in
   its own fresh subprocess, so training or other work never inflates the figure).
 
-Decisions: frames before the first full K1 stack (no prediction yet) are not timed;
+Decisions: frames before the first full K1 stack (no prediction yet) are not timed; a
+warm-up pass over the first K1 + 1 frames loads the compiled kernels before timing;
 reading/decoding the frame from disk is not part of the latency (a camera delivers it);
 without ``--model`` the two models are trained first on the source's frames at the
 paper's optimum configuration: K1 = 5 and the default nu, which this implementation calibrates to
@@ -101,6 +102,13 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"mode": model.mode, "frames": n, "peak_mb_after_imports": peak_imports,
                            "peak_mb_after_load": _peak_mb()}
     passes = [("same_thread", False)] + ([("threaded", True)] if model.mode == "corrector" else [])
+    # warm-up: the first frames load the compiled kernels (about a second), which is start-up
+    # time, not per-frame latency
+    warm = Navigator(model, seq.camera, RuntimeConfig(orb_thread=False))
+    for i in range(min(n, model.k1 + 1)):
+        warm.process(seq.frame(i), float(seq.timestamps[i]), i)
+    warm.close()
+    out["peak_mb_after_warmup"] = _peak_mb()
     for name, threaded in passes:
         nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
         orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
@@ -199,9 +207,11 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
     res.update({
         "standalone_frames_per_s": sa["same_thread"]["frames_per_s"],
         "standalone_ms_per_frame": sa["same_thread"]["ms_per_frame"],
+        "standalone_p50_ms": sa["same_thread"]["p50_ms"],
         "standalone_p95_ms": sa["same_thread"]["p95_ms"],
         "corrector_frames_per_s": co["same_thread"]["frames_per_s"],
         "corrector_ms_per_frame": co["same_thread"]["ms_per_frame"],
+        "corrector_p50_ms": co["same_thread"]["p50_ms"],
         "corrector_p95_ms": co["same_thread"]["p95_ms"],
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
         "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
@@ -239,9 +249,11 @@ def format_results(r: dict[str, Any]) -> str:
     ok = r.get("meets_targets", {})
     lines = [
         f"source: {r['source'].get('kind')} {r['source'].get('sequence') or ''}  config: {r.get('config')}",
-        f"standalone  {f(r['standalone_ms_per_frame'], 2)} ms/frame  {f(r['standalone_frames_per_s'])} frames/s  "
+        f"standalone  {f(r['standalone_ms_per_frame'], 2)} ms/frame (median {f(r.get('standalone_p50_ms'), 2)})  "
+        f"{f(r['standalone_frames_per_s'])} frames/s  "
         f"(target >= 60: {'met' if ok.get('standalone_frames_per_s') else 'NOT met'})",
-        f"corrector   {f(r['corrector_ms_per_frame'], 2)} ms/frame  {f(r['corrector_frames_per_s'])} frames/s  "
+        f"corrector   {f(r['corrector_ms_per_frame'], 2)} ms/frame (median {f(r.get('corrector_p50_ms'), 2)})  "
+        f"{f(r['corrector_frames_per_s'])} frames/s  "
         f"(target >= 40: {'met' if ok.get('corrector_frames_per_s') else 'NOT met'}); ORB in a thread: "
         f"{f(r.get('corrector_threaded_frames_per_s'))} frames/s",
         f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame",
