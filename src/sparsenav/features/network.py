@@ -36,13 +36,20 @@ Decisions (not fixed by the paper or DESIGN.md):
   usual nu: their K2 is set by ``upper_max_nodes`` (default 32, 32, 16, each capped by
   ``gscng.max_nodes``), giving 225 x 16 = 3600 features; ``upper_nu`` optionally sets their nu.
 
-Computation: per frame, layer 1 runs in bands of rows so that its im2col matrix and the
-correlations stay in cache; one im2col of the largest kernel per band, rows ordered by ring
-around the centre, serves all layer-1 banks (the 3x3 and 1x1 patches are its first rows);
-correlations are one float32 matrix product per bank and band into a preallocated buffer
-(filters with permuted columns), and each band is OMP-coded right away, while its
-correlations are still in cache, by the specialised n_nonzero <= 2 kernel of
-:mod:`sparsenav.features.omp` (ReLU fused, codes written at the band's column offset).
+Computation (default: n_nonzero <= 2, no patch norms), per frame: layer 1 in bands of rows,
+one compiled call (:func:`_layer1_codes`): for every bank the direct correlation
+(:func:`_correlate_band`, no im2col), then the specialised n <= 2 OMP kernel of
+:mod:`sparsenav.features.omp` while the band is in cache, with the activation fused. Its
+codes are kept as lists, 2 (channel, value) entries per bank and pixel (lower channel
+first), and layer 2 correlates them sparsely (:func:`_sparse_correlate`: 54 x 32
+multiply-adds per output pixel instead of the dense 315 x 32); layers 3 and 4 likewise, so
+no dense map exists below layer 4. The non-zero terms are added in the im2col row order, so
+the correlations equal the dense matrix product's. Dense maps given to :meth:`forward_from`
+(or made by :meth:`layer_outputs`) are turned into the same lists (:func:`_map_to_lists`);
+every path gives the same features. With ``normalize_codes`` / ``omp_tol``: im2col (the
+largest kernel's, rows ordered by ring around the centre, so the 3x3 and 1x1 patches are
+its first rows) and one float32 matrix product per bank and band, which also give the
+patch norms. Scratch buffers are reused per thread (:class:`_Workspace`).
 
 Complexity (``complexity_of``), multiply-adds per frame, for a layer with P output pixels,
 patch dimension d = k²·C_in, K atoms and n non-zeros::
