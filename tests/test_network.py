@@ -267,16 +267,16 @@ def test_finiteness_check_without_temporaries():
     assert _all_finite(big)
 
 
-@pytest.mark.parametrize("sign_split", [False, True])
-@pytest.mark.parametrize("stride", [3, 2])
-def test_layer1_code_lists_and_sparse_layer2_equal_the_map_path(sign_split, stride):
+@pytest.mark.parametrize("sign_split,stride,n_nonzero", [(False, 3, 2), (True, 3, 2), (False, 2, 2), (True, 2, 2),
+                                                         (False, 3, 1)])
+def test_layer1_code_lists_and_sparse_layer2_equal_the_map_path(sign_split, stride, n_nonzero):
     # transform keeps layer 1's codes as (channel, value) lists and correlates layer 2 from
     # them; the lists must hold exactly the map's codes; the features must equal those from
     # the dense layer-1 map (the same lists rebuilt from it) bit for bit, and those of the
     # dense im2col + matrix product up to the summation order
     from sparsenav.features.network import _im2col_strided
 
-    cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[stride, 1, 1], sign_split=sign_split)
+    cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[stride, 1, 1], sign_split=sign_split, n_nonzero=n_nonzero)
     st = _stacks(3, seed=21)
     ext = ConvSparseExtractor(cfg, input_shape=(15, 13)).fit(st, progress=False)
     maps = ext.layer_outputs(st, keep=[0])
