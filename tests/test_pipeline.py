@@ -136,6 +136,21 @@ def test_corrector_mode(flight, tmp_path):
     outs = [m.step(f, geometric_motion=unit[i]) for i, f in enumerate(flight.images[:14])]
     np.testing.assert_allclose(np.array([o.motion for o in outs[2:]]), a[0][2:14], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(outs[10].geometric, outs[9].geometric)
+    # a callable geometric motion (an odometry running in another thread) is asked for once,
+    # after the features, and gives the same numbers
+    m.reset()
+    calls = []
+    def later(i):
+        def get():
+            calls.append(i)
+            return unit[i]
+        return get
+    outs2 = [m.step(f, geometric_motion=later(i)) for i, f in enumerate(flight.images[:14])]
+    assert calls == list(range(14))
+    for o, o2 in zip(outs, outs2):
+        assert (o is None) == (o2 is None)
+        if o is not None:
+            np.testing.assert_array_equal(o.motion, o2.motion)
     with pytest.raises(UsageError, match="Corrector mode needs"):
         NavigationModel(tiny_cfg("training.mode=corrector")).fit([flight], progress=False)
 

@@ -10,7 +10,7 @@ class RuntimeConfig(BaseModel):
 
     realtime: bool = Field(False, description="pace file sources at their frame rate, dropping frames when behind")
     jsonl: str | None = Field(None, description="write per-frame JSON lines here instead of stdout")
-    orb_thread: bool = Field(True, description="corrector mode: run ORB in a worker thread beside preprocessing")
+    orb_thread: bool = Field(True, description="corrector mode: run ORB in a worker thread beside preprocessing and the feature extractor")
     threads: int = Field(
         1, ge=0, description="BLAS/numba/OpenCV threads while navigating (per-frame work is small: 1 is fastest); 0 keeps the defaults"
     )

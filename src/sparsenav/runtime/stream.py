@@ -25,7 +25,8 @@ Decisions (not fixed by the paper / DESIGN.md):
   more than ``late_frames`` periods late is dropped unprocessed and counted
   (``n_dropped``). Live cameras are paced by the camera itself (no waiting needed).
 - In corrector mode the ORB step runs in one worker thread while the frame is
-  preprocessed (OpenCV releases the GIL); the model step waits for both.
+  preprocessed and its features are computed (OpenCV and the compiled kernels release the
+  GIL); only the decision rules wait for ORB, since the features do not depend on it.
 - Threads: the per-frame work (one K1 stack) is too small for BLAS / numba / OpenCV
   thread pools, whose overhead multiplied the latency ~4x on 2 cores; the navigator
   limits them to ``RuntimeConfig.threads`` (default 1) and restores them on ``close()``.
@@ -307,15 +308,14 @@ class Navigator:
             geometric = np.asarray(geometric, float).reshape(3)
             out = self.model.step(self.preprocessor(gray), geometric_motion=geometric)
         elif self.orb is not None:
-            if self._pool is not None:
+            if self._pool is not None:  # ORB runs beside preprocessing and the features
                 fut = self._pool.submit(self.orb.step, gray)
-                small = self.preprocessor(gray)
-                step = fut.result()
+                out = self.model.step(self.preprocessor(gray), geometric_motion=lambda: orb_unit_motion(fut.result()))
+                geometric = orb_unit_motion(fut.result())
             else:
                 step = self.orb.step(gray)
-                small = self.preprocessor(gray)
-            geometric = orb_unit_motion(step)
-            out = self.model.step(small, geometric_motion=geometric)
+                geometric = orb_unit_motion(step)
+                out = self.model.step(self.preprocessor(gray), geometric_motion=geometric)
         else:
             geometric = None
             out = self.model.step(self.preprocessor(gray))

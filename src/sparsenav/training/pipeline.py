@@ -685,11 +685,13 @@ class NavigationModel:
         """Forget the buffered frames (start of a new stream)."""
         self._reset_buffers()
 
-    def step(self, frame: np.ndarray, geometric_motion: np.ndarray | None = None) -> StepResult | None:
+    def step(self, frame: np.ndarray, geometric_motion: Any = None) -> StepResult | None:
         """Feed one preprocessed uint8 frame; None until K1 frames are buffered.
 
         ``geometric_motion``: this frame's ORB unit motion (3,) in corrector mode; None,
-        non-finite or zero translation reuses the previous g.
+        non-finite or zero translation reuses the previous g. It may also be a callable
+        returning it: it is called once the features are computed, so that a geometric
+        odometry can run in another thread meanwhile (the features do not depend on it).
         """
         self._check_fitted()
         f = np.asarray(frame)
@@ -700,18 +702,21 @@ class NavigationModel:
         self._buf.append(f.astype(np.float32) / 255.0 if f.dtype == np.uint8 else f.astype(np.float32))
         index = self._count
         self._count += 1
+        F = None
+        if len(self._buf) >= self.k1:
+            F = np.asarray(self.extractor_.transform(np.stack(self._buf)[None]), np.float32)
         g = None
         if self.mode == "corrector":
+            if callable(geometric_motion):
+                geometric_motion = geometric_motion()
             prev = self._last_g if self._last_g is not None else np.array([0.0, 1.0, 0.0])
             gm = None if geometric_motion is None else np.asarray(geometric_motion, float).reshape(3)
             ok = gm is not None and bool(_geometric_ok(gm[None], self._max_geo_yaw)[0])
             unit = gm if ok else prev
             self._last_g = unit
             g = _fill_geometric(unit[None], self.mean_speed_)
-        if len(self._buf) < self.k1:
+        if F is None:
             return None
-        stack = np.stack(self._buf)[None]
-        F = np.asarray(self.extractor_.transform(stack), np.float32)
         p = self._decide(F, g)
         t = int(p.turn[0])
         return StepResult(index=index, motion=p.motions[0], turn=t, turn_name=TURN_NAMES[t],
