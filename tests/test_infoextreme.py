@@ -109,6 +109,15 @@ def test_decision_paths_equal_sklearn_decision_path():
     np.testing.assert_array_equal(clf.encode(X), tree.decision_path(X.astype(np.float32)).toarray())
 
 
+def test_compiled_paths_of_all_trees_equal_the_numpy_walk():
+    X, y = _blobs(200, 5)
+    clf = BoostedInformationExtremeClassifier(n_estimators=6, max_depth=4, random_state=1).fit(X, y)
+    assert len(clf._trees) > 1
+    ref = np.concatenate([clf._tree_bits(X.astype(np.float32), t) for t in range(len(clf._trees))], axis=1)
+    np.testing.assert_array_equal(clf.encode(X), ref)
+    np.testing.assert_array_equal(clf.encode(X[3:4].astype(np.float64)), ref[3:4])
+
+
 def test_boosting_beats_single_round_on_interleaved_classes():
     rng = np.random.default_rng(0)
     X = rng.uniform(0, 1, (800, 2))

@@ -46,6 +46,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.tree import DecisionTreeClassifier
 from sklearn.utils.multiclass import check_classification_targets
@@ -63,6 +64,22 @@ def information_criterion(alpha: Any, beta: Any, zeta: float = 1e-2) -> np.ndarr
     s = np.asarray(alpha, dtype=np.float64) + np.asarray(beta, dtype=np.float64)
     norm = np.log2(2.0 + zeta) - np.log2(zeta)
     return (1.0 - s) / norm * np.log2((2.0 - s + zeta) / (s + zeta))
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _decision_paths(X32, feat, thr, left, right, offs, bits):  # pragma: no cover
+    """bits[i, offs[t] + node] = True for every node on sample i's root-to-leaf path in tree t
+    (trees concatenated; child indices local to their tree, -1 at leaves)."""
+    for i in range(X32.shape[0]):
+        for t in range(offs.shape[0] - 1):
+            o = offs[t]
+            node = 0
+            while True:
+                bits[i, o + node] = True
+                child = left[o + node]
+                if child < 0:
+                    break
+                node = child if X32[i, feat[o + node]] <= thr[o + node] else right[o + node]
 
 
 def pack_bits(bits: np.ndarray) -> np.ndarray:
@@ -132,10 +149,28 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
             node = np.where(inner, np.where(go_left, left[node], right[node]), node)
 
     def _encode(self, X: np.ndarray) -> np.ndarray:
-        X32 = np.asarray(X, dtype=np.float32)
+        """Decision-path bits of all trees, concatenated (the compiled form of :meth:`_tree_bits`)."""
+        X32 = np.ascontiguousarray(X, dtype=np.float32)
         if not self._trees:
             return np.zeros((X32.shape[0], 0), dtype=bool)
-        return np.concatenate([self._tree_bits(X32, t) for t in range(len(self._trees))], axis=1)
+        feat, thr, left, right, offs = self._flat_trees()
+        bits = np.zeros((X32.shape[0], int(offs[-1])), dtype=bool)
+        _decision_paths(X32, feat, thr, left, right, offs, bits)
+        return bits
+
+    def _flat_trees(self):
+        """The trees' arrays concatenated: the copy made when fitting / loading ended while
+        ``_trees`` still holds the same arrays (prediction leaves the estimator unchanged)."""
+        cached = getattr(self, "_flat_cache", None)
+        if cached is not None and len(cached[0]) == len(self._trees) and all(
+                a is t[0] for a, t in zip(cached[0], self._trees)):
+            return cached[1]
+        cat = lambda i, dt: np.ascontiguousarray(np.concatenate([t[i] for t in self._trees]), dtype=dt)  # noqa: E731
+        offs = np.concatenate([[0], np.cumsum([t[2].shape[0] for t in self._trees])]).astype(np.int64)
+        return (cat(0, np.int64), cat(1, np.float64), cat(2, np.int64), cat(3, np.int64), offs)
+
+    def _cache_trees(self) -> None:
+        self._flat_cache = ([t[0] for t in self._trees], self._flat_trees()) if self._trees else None
 
     def refit_rules(self, X, y) -> "BoostedInformationExtremeClassifier":
         """Re-build the decision rules (eq. 13-15) for new features, the trees kept.
@@ -269,6 +304,7 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
         self.false_negative_rates_ = rules["fnr"]
         self.n_bits_ = int(self.support_vectors_.shape[1])
         self.tree_sizes_ = np.array([t[2].shape[0] for t in self._trees], dtype=np.int64)
+        self._cache_trees()
 
     # ------------------------------------------------------------------ inference
     def encode(self, X: Any) -> np.ndarray:
