@@ -436,25 +436,19 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
             valid = (bb * bb >= eps) & o1[q]
             va[q] = valid
             pr[q] = two & valid & (b2 * b2 >= eps) & o2[q]
-        if use_scale:
+        for q in range(nb):
+            y0 = c0[q] / la[q]
+            y1 = (c1[q] - wb[q] * y0) / lb[q]
+            u1 = y1 / lb[q]
+            u0 = (y0 - wb[q] * u1) / la[q]
+            pair = pr[q]
+            v0[q] = (u0 if pair else x0[q]) if va[q] else 0.0
+            v1[q] = u1 if pair else 0.0
+        if use_scale:  # in float64, rounded once to float32
             for q in range(nb):
-                y0 = c0[q] / la[q]
-                y1 = (c1[q] - wb[q] * y0) / lb[q]
-                u1 = y1 / lb[q]
-                u0 = (y0 - wb[q] * u1) / la[q]
-                pair = pr[q]
                 s = np.float64(scale[p0 + q])
-                v0[q] = np.float64(u0 if pair else x0[q]) * s if va[q] else 0.0
-                v1[q] = (np.float64(u1) if pair else 0.0) * s
-        else:
-            for q in range(nb):
-                y0 = c0[q] / la[q]
-                y1 = (c1[q] - wb[q] * y0) / lb[q]
-                u1 = y1 / lb[q]
-                u0 = (y0 - wb[q] * u1) / la[q]
-                pair = pr[q]
-                v0[q] = (u0 if pair else x0[q]) if va[q] else 0.0
-                v1[q] = u1 if pair else 0.0
+                v0[q] = np.float64(v0[q]) * s
+                v1[q] = np.float64(v1[q]) * s
         for q in range(nb):
             b64[q] = b64[q] if pr[q] else a64[q]
         if listed:  # two (channel, value) entries per pixel, in ascending channel order
