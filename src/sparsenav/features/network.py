@@ -126,6 +126,14 @@ _TAPS = 5  # taps summed per pass of the direct correlation (one kernel row of a
 _ATOMS = 4  # atoms per pass: 4 x 5 weights + 5 inputs + 4 sums stay in registers
 
 
+@njit(cache=True, nogil=True, inline="always", boundscheck=False)
+def _five_taps(xf, rb, offs, t, W):  # pragma: no cover
+    """The input rows (length W) that taps t..t+4 read for output row base ``rb``."""
+    return (xf[rb + offs[t]:rb + offs[t] + W], xf[rb + offs[t + 1]:rb + offs[t + 1] + W],
+            xf[rb + offs[t + 2]:rb + offs[t + 2] + W], xf[rb + offs[t + 3]:rb + offs[t + 3] + W],
+            xf[rb + offs[t + 4]:rb + offs[t + 4] + W])
+
+
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
 def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
     """Direct layer-1 correlation of output rows y0..y1 (no im2col):
@@ -154,11 +162,7 @@ def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
                 d3[x] = 0.0
             w0, w1, w2, w3 = wts[k], wts[k + 1], wts[k + 2], wts[k + 3]
             for t in range(0, T, 5):
-                s0 = xf[rb + offs[t]:rb + offs[t] + W]
-                s1 = xf[rb + offs[t + 1]:rb + offs[t + 1] + W]
-                s2 = xf[rb + offs[t + 2]:rb + offs[t + 2] + W]
-                s3 = xf[rb + offs[t + 3]:rb + offs[t + 3] + W]
-                s4 = xf[rb + offs[t + 4]:rb + offs[t + 4] + W]
+                s0, s1, s2, s3, s4 = _five_taps(xf, rb, offs, t, W)
                 a0, a1, a2, a3, a4 = w0[t], w0[t + 1], w0[t + 2], w0[t + 3], w0[t + 4]
                 b0, b1, b2, b3, b4 = w1[t], w1[t + 1], w1[t + 2], w1[t + 3], w1[t + 4]
                 c0, c1, c2, c3, c4 = w2[t], w2[t + 1], w2[t + 2], w2[t + 3], w2[t + 4]
@@ -179,11 +183,7 @@ def _correlate_band(xf, Wp, offs, wts, y0, y1, W, out):  # pragma: no cover
                 d0[x] = 0.0
             w0 = wts[k]
             for t in range(0, T, 5):
-                s0 = xf[rb + offs[t]:rb + offs[t] + W]
-                s1 = xf[rb + offs[t + 1]:rb + offs[t + 1] + W]
-                s2 = xf[rb + offs[t + 2]:rb + offs[t + 2] + W]
-                s3 = xf[rb + offs[t + 3]:rb + offs[t + 3] + W]
-                s4 = xf[rb + offs[t + 4]:rb + offs[t + 4] + W]
+                s0, s1, s2, s3, s4 = _five_taps(xf, rb, offs, t, W)
                 a0, a1, a2, a3, a4 = w0[t], w0[t + 1], w0[t + 2], w0[t + 3], w0[t + 4]
                 for x in range(W):
                     d0[x] += a0 * s0[x] + a1 * s1[x] + a2 * s2[x] + a3 * s3[x] + a4 * s4[x]
