@@ -74,15 +74,14 @@ from tqdm.auto import tqdm
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import (_NO_LIST_CH, _NO_LIST_VAL, _NO_SCALE, _omp_small_blocked, omp_encode, omp_macs_per_pixel,
-                                   small_omp_mode)
+from sparsenav.features.omp import (_EPS32, _NO_LIST_CH, _NO_LIST_VAL, _NO_SCALE, _omp_small_blocked, omp_encode,
+                                   omp_macs_per_pixel, small_omp_mode)
 
 __all__ = ["ConvSparseExtractor"]
 
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
 _BAND_PIXELS = 4096  # layer-1 pixels per band: im2col + correlations stay in cache
-_EPS32 = float(np.finfo(np.float32).eps)
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -610,17 +609,16 @@ class ConvSparseExtractor:
         corr = self._ws.get("corr", (F.shape[0], ho * wo))
         _sparse_correlate(lst_ch, lst_val, self._list_stride(layer - 1), self._sizes[layer][1], ft[1],
                           int(self.cfg.kernels[layer - 1]), int(self.cfg.strides[layer - 1]), ho, wo, corr)
-        mode = small_omp_mode(self.cfg.n_nonzero, self._omp_args()[0])
         if out is None:
             S = self._list_stride(layer)
             res = (self._ws.get(f"list_ch{layer}", (ho * wo * S,), np.int32), self._ws.get(f"list_val{layer}", (ho * wo * S,)))
+            mode = small_omp_mode(self.cfg.n_nonzero, self._omp_args()[0])
             _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, self._ws.get("unused", (1, 1)),
                                0, 0, mode, _EPS32, res[0], res[1], S, 0)
             return res
         Kout = self._mult * F.shape[0]
         out = out.reshape(Kout, ho * wo)
-        _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, out, 0, 0, mode, _EPS32,
-                           _NO_LIST_CH, _NO_LIST_VAL, 0, 0)
+        self._omp(bank, corr, None, self._omp_args()[0], out, 0)
         return out.reshape(Kout, ho, wo)
 
     def _run_layer(self, layer: int, m_in: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -503,16 +503,6 @@ def small_omp_mode(n_nonzero: int, activation: str) -> int | None:
     return _MODES[activation] if int(n_nonzero) <= 2 else None
 
 
-def omp_small_into(corr: np.ndarray, gram: np.ndarray, n_nonzero: int, mode: int, out: np.ndarray,
-                   out_offset: int, col_offset: int = 0) -> None:
-    """:func:`omp_encode` without tolerance or scaling for n_nonzero <= 2, with no argument
-    checks: for callers (the extractor's layer-1 bands) that already hold float32 arrays of
-    matching shapes. ``corr`` (K, P) and ``out`` (C, ≥ col_offset + P) C-contiguous; pixel p
-    goes to column ``col_offset + p`` of ``out``."""
-    _omp_small_blocked(corr, gram, n_nonzero, _NO_SCALE, out, out_offset, col_offset, mode, _EPS32,
-                       _NO_LIST_CH, _NO_LIST_VAL, 0, 0)
-
-
 _NO_SCALE = np.zeros(0, np.float32)
 _NO_LIST_CH = np.zeros(0, np.int32)
 _NO_LIST_VAL = np.zeros(0, np.float32)
