@@ -252,19 +252,19 @@ def test_reused_buffers_do_not_leak_between_frames_or_threads(tiny):
 
 
 def test_finiteness_check_without_temporaries():
-    from sparsenav.features.network import _all_finite
+    from sparsenav.checks import all_finite
 
     x = np.zeros((2, 3, 4), np.float32)
-    assert _all_finite(x)
+    assert all_finite(x)
     for bad in (np.nan, np.inf, -np.inf):
         y = x.copy()
         y[1, 2, 3] = bad
-        assert not _all_finite(y)
+        assert not all_finite(y)
     y = x.copy()
     y[0, 0, 0], y[1, 1, 1] = np.inf, -np.inf  # inf - inf: the sum is NaN, still caught
-    assert not _all_finite(y)
+    assert not all_finite(y)
     big = np.full(4, np.finfo(np.float64).max)  # finite values whose sum overflows
-    assert _all_finite(big)
+    assert all_finite(big)
 
 
 @pytest.mark.parametrize("sign_split,stride,n_nonzero", [(False, 3, 2), (True, 3, 2), (False, 2, 2), (True, 2, 2),

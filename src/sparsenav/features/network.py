@@ -71,6 +71,7 @@ import numpy as np
 from numba import njit
 from tqdm.auto import tqdm
 
+from sparsenav.checks import all_finite
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
@@ -257,15 +258,6 @@ def _sparse_correlate(lst_ch, lst_val, S, W, FT, k, st, ho, wo, out):  # pragma:
             p = oy * wo + ox
             for j in range(K):
                 out[j, p] = acc[j]
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """np.isfinite(a).all() without a temporary of a's size: NaN and inf propagate through a
-    sum, so a finite sum proves every element finite (a sum of finite values that overflows
-    falls back to the elementwise test)."""
-    with np.errstate(invalid="ignore", over="ignore"):
-        total = np.add.reduce(np.ravel(a))
-    return bool(np.isfinite(total)) or bool(np.isfinite(a).all())
 
 
 def _geometry(input_shape, layer1_kernels, kernels, strides):
@@ -632,7 +624,7 @@ class ConvSparseExtractor:
         if maps.ndim != 4 or (want is not None and tuple(maps.shape[1:]) != tuple(want)):
             what = "stacks (n, K1, H, W)" if layer == 0 else f"layer-{layer} maps (n, C, h, w)"
             raise DataError(f"Expected {what} of shape (n, {', '.join(map(str, want))}), got {maps.shape}.")
-        if not _all_finite(maps):
+        if not all_finite(maps):
             raise DataError("The input maps contain NaN or infinite values.")
         return np.asarray(maps, dtype=np.float32)
 
@@ -644,7 +636,7 @@ class ConvSparseExtractor:
                             f"{want[1]}x{want[2]}), got {stacks.shape}.")
         if len(stacks) == 0:
             raise DataError("No stacks given.")
-        if not _all_finite(stacks):
+        if not all_finite(stacks):
             raise DataError("The stacks contain NaN or infinite values.")
         return np.asarray(stacks, dtype=np.float32)
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from sklearn.utils.validation import validate_data
 
+from sparsenav.checks import all_finite
 from sparsenav.errors import DataError, ModelFileError
 
 FORMAT_VERSION = 1
@@ -42,12 +43,7 @@ def _already_valid(estimator: Any, X: Any, y: Any, reset: bool, kwargs: dict[str
             and set(kwargs) <= {"dtype"} and {np.dtype(d) for d in kwargs.get("dtype", ())} == set(_FLOATS)
             and X.ndim == 2 and X.dtype in _FLOATS and X.shape[0] > 0
             and X.shape[1] == getattr(estimator, "n_features_in_", -1)
-            and not hasattr(estimator, "feature_names_in_") and _finite_sum(X))
-
-
-def _finite_sum(X: np.ndarray) -> bool:
-    with np.errstate(invalid="ignore", over="ignore"):
-        return bool(np.isfinite(np.add.reduce(X, axis=None, dtype=np.float64)))
+            and not hasattr(estimator, "feature_names_in_") and all_finite(X))
 
 
 def check_input(estimator: Any, X: Any, y: Any = "no_validation", *, reset: bool, **kwargs: Any) -> Any:
