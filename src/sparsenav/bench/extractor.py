@@ -4,8 +4,9 @@ On one BLAS thread, for real KITTI stacks at 200x200: ms/frame per layer and in 
 frames/s, multiply-adds per frame (``ConvSparseExtractor.complexity``), the GMAC/s
 achieved, the GMAC/s of a float32 matrix product on this machine (the roofline, 1024³,
 best of 5), the peak memory of inference (tracemalloc peak while a fresh copy
-transforms, its scratch buffers included, plus the model) and the speed-up of the batched OMP over scikit-learn's ``orthogonal_mp_gram``
-called per patch on the same correlations (layer-1 5x5 bank of one frame).
+transforms, its scratch buffers included, plus the model) and the speed-up of the batched
+OMP over scikit-learn's ``orthogonal_mp_gram`` called per patch on the same correlations
+(layer-1 5x5 bank of one frame).
 """
 
 from __future__ import annotations

@@ -123,7 +123,6 @@ class _Workspace:
 
 
 _TAPS = 5  # taps summed per pass of the direct correlation (one kernel row of a 5x5 filter)
-_ATOMS = 4  # atoms per pass: 4 x 5 weights + 5 inputs + 4 sums stay in registers
 
 
 @njit(cache=True, nogil=True, inline="always", boundscheck=False)
@@ -238,7 +237,8 @@ def _sparse_correlate(lst_ch, lst_val, S, W, FT, k, st, ho, wo, out):  # pragma:
     """Correlations of the next layer from the code lists of :func:`_layer1_codes` (no dense
     map, no im2col): out[j, oy*wo + ox] = sum over the k x k input pixels (st*oy + dy,
     st*ox + dx) and their S (channel c, value v) entries of v * FT[(dy*k + dx)*C + c, j].
-    ``FT`` is the (k²·C, K) transposed filter bank; a pixel's zero codes cost nothing."""
+    ``FT`` is the (k²·C, K) transposed filter bank; only the S listed channels of a pixel cost
+    multiply-adds, not all C."""
     K = FT.shape[1]
     C = FT.shape[0] // (k * k)
     acc = np.empty(K, np.float32)
@@ -412,13 +412,13 @@ class ConvSparseExtractor:
             cols = [((dy - o) * k + (dx - o)) * K1 + c for dy, dx in pos[:k * k] for c in range(K1)]
             perm_f.append(np.ascontiguousarray(self.filters_[b][:, cols]))
             nrows.append(k * k * K1)
-            # direct correlation: taps in (channel, row, column) order, padded to 5 taps / 4 atoms
+            # direct correlation: taps in (channel, row, column) order, zero-weight taps pad T to 5s
             K, T = self.filters_[b].shape
             offs = np.zeros(-(-T // _TAPS) * _TAPS, np.int64)
             wts = np.zeros((K, len(offs)), np.float32)
             for t, (c, dy, dx) in enumerate((c, dy, dx) for c in range(K1) for dy in range(k) for dx in range(k)):
                 offs[t] = c * Hp * Wp + (o + dy) * Wp + (o + dx)
-                wts[:K, t] = self.filters_[b][:, (dy * k + dx) * K1 + c]
+                wts[:, t] = self.filters_[b][:, (dy * k + dx) * K1 + c]
             direct.append((offs, wts))
         chan = np.cumsum([0] + [self._mult * f.shape[0] for f in self.filters_[:len(ks)]])[:-1].astype(np.int64)
         direct = (tuple(o for o, _ in direct), tuple(w for _, w in direct),
@@ -504,7 +504,7 @@ class ConvSparseExtractor:
         ``(channels, values)``, 2 entries per bank and pixel (reused buffers: use them at once).
 
         Bands of rows. Default (no patch norms needed): per band and bank the direct
-        correlation :func:`_correlate_band` (no im2col; 1.2-1.3x faster than im2col + matrix
+        correlation :func:`_correlate_band` (no im2col; 5-22 % less time than im2col + matrix
         products on the benchmark VM), then the n <= 2 OMP kernel while the band is in cache.
         With ``normalize_codes`` / ``omp_tol``: one im2col of the largest kernel per band
         (rows in ring order, see :meth:`_layer1_plan`) serves all banks (bank b correlates
@@ -533,9 +533,7 @@ class ConvSparseExtractor:
             offs, wts, grams, chan = direct
             cbuf = ws.get("l1_corr", (max(w.shape[0] for w in wts) * rows * W,))
             if lists:
-                S = 2 * len(wts)
-                lst_ch, lst_val = ws.get("list_ch0", (H * W * S,), np.int32), ws.get("list_val0", (H * W * S,))
-                target = ws.get("l1_unused", (1, 1))
+                (lst_ch, lst_val), target = self._list_buffers(0, H * W), ws.get("unused", (1, 1))
             else:
                 lst_ch, lst_val, target = _NO_LIST_CH, _NO_LIST_VAL, out
             _layer1_codes(xp.reshape(-1), W + 2 * pad, H, W, rows, offs, wts, grams, chan, int(self.cfg.n_nonzero),
@@ -587,6 +585,11 @@ class ConvSparseExtractor:
         """Code-list entries per pixel of layer ``layer``'s output (0-based): 2 per bank."""
         return 2 * (len(self.cfg.layer1_kernels) if layer == 0 else 1)
 
+    def _list_buffers(self, layer: int, n_pixels: int):
+        """The reused (channels, values) code-list buffers of layer ``layer``'s output (0-based)."""
+        n = n_pixels * self._list_stride(layer)
+        return self._ws.get(f"list_ch{layer}", (n,), np.int32), self._ws.get(f"list_val{layer}", (n,))
+
     def _layer_from_lists(self, layer: int, lists, out: np.ndarray | None):
         """Layer ``layer`` (1..3) from the code lists of the layer below: :func:`_sparse_correlate`,
         then the OMP into the map ``out``, or, with ``out=None``, into code lists of its own."""
@@ -602,11 +605,10 @@ class ConvSparseExtractor:
         _sparse_correlate(lst_ch, lst_val, self._list_stride(layer - 1), self._sizes[layer][1], ft[1],
                           int(self.cfg.kernels[layer - 1]), int(self.cfg.strides[layer - 1]), ho, wo, corr)
         if out is None:
-            S = self._list_stride(layer)
-            res = (self._ws.get(f"list_ch{layer}", (ho * wo * S,), np.int32), self._ws.get(f"list_val{layer}", (ho * wo * S,)))
+            res = self._list_buffers(layer, ho * wo)
             mode = small_omp_mode(self.cfg.n_nonzero, self._omp_args()[0])
             _omp_small_blocked(corr, self._grams[bank], int(self.cfg.n_nonzero), _NO_SCALE, self._ws.get("unused", (1, 1)),
-                               0, 0, mode, _EPS32, res[0], res[1], S, 0)
+                               0, 0, mode, _EPS32, res[0], res[1], self._list_stride(layer), 0)
             return res
         Kout = self._mult * F.shape[0]
         out = out.reshape(Kout, ho * wo)
@@ -672,9 +674,9 @@ class ConvSparseExtractor:
         """Code lists of a dense output map of layer ``layer`` (0-based), or None when a pixel
         has more codes than that layer's OMP makes."""
         C, h, w = m.shape
-        S = self._list_stride(layer)
-        lst = (self._ws.get(f"list_ch{layer}", (h * w * S,), np.int32), self._ws.get(f"list_val{layer}", (h * w * S,)))
-        return lst if _map_to_lists(np.ascontiguousarray(m, dtype=np.float32).reshape(C, h * w), S, *lst) else None
+        lst = self._list_buffers(layer, h * w)
+        ok = _map_to_lists(np.ascontiguousarray(m, dtype=np.float32).reshape(C, h * w), self._list_stride(layer), *lst)
+        return lst if ok else None
 
     def _fast_layer1(self) -> bool:
         """Layer 1 takes the direct-correlation path (no patch norms, n_nonzero <= 2)."""

@@ -373,7 +373,7 @@ def _omp_small_blocked(corr, gram, n_nonzero, scale, out, out_off, col_off, mode
     Cholesky solve with its per-pair constants looked up (:func:`_pair_tables`) by int64
     gathers and computed in a vectorised pass; zeroing of the block's output and two stores
     per pixel. Same selections (first maximum wins) and the same arithmetic as the scalar
-    formula (without ``scale`` the factor 1 is not applied: the float32 result is the same).
+    formula (``scale``, when given, multiplies the codes in float64 after the solve).
 
     Output: with an empty ``lst_ch``, pixel p's channel ch goes to out[ch, col_off + p] (the
     block is zeroed first). Otherwise the codes are kept as a list instead (``out`` unused):
