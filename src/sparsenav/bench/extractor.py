@@ -3,10 +3,16 @@
 On one BLAS thread, for real KITTI stacks at 200x200: ms/frame per layer and in total,
 frames/s, multiply-adds per frame (``ConvSparseExtractor.complexity``), the GMAC/s
 achieved, the GMAC/s of a float32 matrix product on this machine (the roofline, 1024³,
-best of 5), the peak memory of inference (tracemalloc peak while a fresh copy
+best of 5 before and 5 after the timed frames, or the fastest probe if that is faster), the peak memory of inference (tracemalloc peak while a fresh copy
 transforms, its scratch buffers included, plus the model) and the speed-up of the batched
 OMP over scikit-learn's ``orthogonal_mp_gram`` called per patch on the same correlations
 (layer-1 5x5 bank of one frame).
+
+The whole extractor is timed frame by frame (``transform`` of one stack, 4 passes over the
+test stacks), each frame between two machine-state probes (:mod:`sparsenav.bench.machine`):
+``frames_per_s`` / ``ms_per_frame`` are the mean over the uncontended frames (all frames
+when fewer than 5 were), with the all-frames and contended figures and the best whole pass
+(the figure of earlier versions) beside them. The per-layer times are best of 7.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sparsenav.bench.machine import SpeedProbe, split_timings
 from sparsenav.errors import DataError
 from sparsenav.features.config import ExtractorConfig, GSCNGConfig
 from sparsenav.features.gscng import GSCNG
@@ -72,6 +79,7 @@ def bench_extractor(
     max_nodes: int | None = None,
     n_nonzero: int = 2,
     progress: bool = True,
+    n_passes: int = 4,
 ) -> dict:
     """Defaults: the configuration specified by the paper's optimum (K1 = 5, the calibrated
     default nu of GSCNGConfig, default node caps), KITTI 07 from ../shared/data."""
@@ -111,8 +119,22 @@ def bench_extractor(
                 m_in, dst = m, np.empty(shapes[layer], np.float32)
                 per_layer.append(_best(lambda: ext._run_layer(layer, m_in, dst), 7) * 1e3)
                 m = dst
-        total = _best(lambda: ext.transform(test), 3) / len(test)
-        roof = roofline_gmacs()
+        best_pass = _best(lambda: ext.transform(test), 3) / len(test)
+        roof_before = roofline_gmacs()
+        probe = SpeedProbe()
+        probes, ms = [probe()], []
+        for _ in range(n_passes):  # every frame between two machine-state probes (bench.machine)
+            for i in range(len(test)):
+                one = test[i:i + 1]
+                t = time.perf_counter()
+                ext.transform(one)
+                ms.append((time.perf_counter() - t) * 1e3)
+                probes.append(probe())
+        timing = split_timings(ms, probes)
+        total = timing["ms_per_frame"] / 1e3
+        # the machine's uncontended rate: the best of both samplings and of the probes (a
+        # sampling that falls in a contended second alone would inflate the fraction)
+        roof = max(roof_before, roofline_gmacs(), timing["probe_gmacs_max"])
         # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
         k = cfg.layer1_kernels[0]
         pad = max(cfg.layer1_kernels) // 2
@@ -180,13 +202,22 @@ def bench_extractor(
         "gscng_100k_patches_epochs": int(g100k.n_epochs_),
         "ms_per_layer": [round(x, 3) for x in per_layer],
         **{f"ms_layer{i + 1}": round(x, 3) for i, x in enumerate(per_layer)},
-        "timing": "best of several repeats (shared machine)",
+        "timing": ("layers: best of 7; whole extractor: mean over the frames the machine-state probe "
+                   "finds uncontended (sparsenav.bench.machine), all frames beside it"),
         "ms_per_frame": round(total * 1e3, 3),
         "frames_per_s": round(1.0 / total, 2),
+        "machine_state": timing["machine_state"],
+        "frames_timed": timing["frames"],
+        "frames_uncontended": timing["frames_uncontended"],
+        "frames_per_s_all_frames": round(timing["frames_per_s_all_frames"], 2),
+        "frames_per_s_contended": round(timing["frames_per_s_contended"], 2),
+        "frames_per_s_best_pass": round(1.0 / best_pass, 2),
+        "probe_gmacs_min_median_max": [round(timing[f"probe_gmacs_{k}"], 1) for k in ("min", "median", "max")],
         "macs_per_frame": int(macs),
         "gmacs": round(macs / total / 1e9, 3),
         "roofline_gmacs": round(roof, 2),
         "fraction_of_roofline": round(macs / total / 1e9 / roof, 4),
+        "fraction_of_roofline_all_frames": round(macs / (timing["ms_per_frame_all_frames"] / 1e3) / 1e9 / roof, 4),
         "omp_ms_per_frame_5x5_bank": round(ours * 1e3, 3),
         "sklearn_omp_ms_per_frame_5x5_bank": round(sk_per_patch * H * W * 1e3, 1),
         "omp_speedup_vs_sklearn": round(sk_per_patch * H * W / ours, 1),

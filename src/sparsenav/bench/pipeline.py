@@ -9,6 +9,11 @@ one at a time from the source exactly as ``sparsenav run`` does:
   ORB in the same thread (``corrector_frames_per_s``) and, for information, in its
   worker thread (``corrector_threaded_frames_per_s``);
 - the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run;
+- every timed frame between two machine-state probes (:mod:`sparsenav.bench.machine`): the
+  headline figures are the mean over the frames the probes find uncontended (another
+  tenant's work on the shared core halves the speed of a development VM within seconds),
+  the ``*_all_frames`` figures beside them count every frame; fewer than 5 uncontended
+  frames and the headline is all frames (``machine_state`` says which);
 - the peak resident memory of the streaming process (``peak_mb``: each mode streams in
   its own fresh subprocess, so training or other work never inflates the figure).
 
@@ -80,13 +85,19 @@ def _open(spec: dict[str, Any]):
     return open_source(SourceSpec(**spec))
 
 
-def _stats(ms: list[float]) -> dict[str, float]:
+def _stats(ms: list[float], probes: list[float]) -> dict[str, Any]:
+    """Per-frame statistics; ``probes`` has one machine-state probe more than ``ms`` (the
+    one before the first frame, then one after each): :func:`bench.machine.split_timings`."""
+    from sparsenav.bench.machine import split_timings
+
     a = np.asarray(ms, float)
     if not len(a):
-        return {"ms_per_frame": float("nan"), "p50_ms": float("nan"), "p95_ms": float("nan"), "frames_per_s": float("nan"), "n": 0}
-    mean = float(a.mean())
-    return {"ms_per_frame": mean, "p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
-            "frames_per_s": 1000.0 / mean if mean > 0 else float("inf"), "n": int(len(a))}
+        nan = float("nan")
+        return {"ms_per_frame": nan, "p50_ms": nan, "p95_ms": nan, "frames_per_s": nan, "n": 0,
+                "ms_per_frame_all_frames": nan, "frames_per_s_all_frames": nan, "frames_uncontended": 0}
+    out = split_timings(a, probes)
+    out.update({"p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)), "n": int(len(a))})
+    return out
 
 
 def _worker(args: dict[str, Any]) -> dict[str, Any]:
@@ -115,25 +126,41 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     # collection inside the timed frames (one took 100 ms in a profiled run; in steady state
     # 150 frames triggered none)
     gc.collect()
+    from sparsenav.bench.machine import SpeedProbe
+
+    probe = SpeedProbe()
     for name, threaded in passes:
         nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
         orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
-        ms, orb_ms = [], []
+        ms, orb_ms, probes, orb_probes = [], [], [], []
+        last = probe()
         for i in range(n):
             frame = seq.frame(i)
             t0 = time.perf_counter()
             r = nav.process(frame, float(seq.timestamps[i]), i)
             dt = (time.perf_counter() - t0) * 1000.0
+            after = probe()
             if r.ready:
+                if not ms:
+                    probes.append(last)
                 ms.append(dt)
+                probes.append(after)
+            last = after
             if orb is not None:
                 st = orb.step(frame)
+                after = probe()
                 if i > 0:
+                    if not orb_ms:
+                        orb_probes.append(last)
                     orb_ms.append(st.ms)
+                    orb_probes.append(after)
+                last = after
         nav.close()
-        out[name] = _stats(ms)
+        out[name] = _stats(ms, probes)
         if orb is not None:
-            out["orb_ms_per_frame"] = float(np.mean(orb_ms)) if orb_ms else float("nan")
+            orb_t = _stats(orb_ms, orb_probes)
+            out["orb_ms_per_frame"] = orb_t["ms_per_frame"]
+            out["orb_ms_per_frame_all_frames"] = orb_t["ms_per_frame_all_frames"]
     out["peak_mb"] = _peak_mb()
     return out
 
@@ -221,6 +248,16 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         "corrector_p95_ms": co["same_thread"]["p95_ms"],
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
         "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
+        "timing": ("mean over the frames the machine-state probe finds uncontended (sparsenav.bench.machine); "
+                   "*_all_frames: every frame"),
+        "standalone_frames_per_s_all_frames": sa["same_thread"]["frames_per_s_all_frames"],
+        "standalone_frames_uncontended": sa["same_thread"]["frames_uncontended"],
+        "corrector_frames_per_s_all_frames": co["same_thread"]["frames_per_s_all_frames"],
+        "corrector_frames_uncontended": co["same_thread"]["frames_uncontended"],
+        "corrector_threaded_frames_per_s_all_frames": co.get("threaded", {}).get("frames_per_s_all_frames"),
+        "orb_ms_per_frame_all_frames": sa.get("orb_ms_per_frame_all_frames"),
+        "machine_state": {k: v["same_thread"].get("machine_state") for k, v in (("standalone", sa), ("corrector", co))},
+        "probe_gmacs_min_median_max": [sa["same_thread"].get(f"probe_gmacs_{q}") for q in ("min", "median", "max")],
         "peak_mb": max(sa["peak_mb"], co["peak_mb"]),
         "peak_mb_standalone": sa["peak_mb"],
         "peak_mb_corrector": co["peak_mb"],
@@ -263,6 +300,10 @@ def format_results(r: dict[str, Any]) -> str:
         f"(target >= 40: {'met' if ok.get('corrector_frames_per_s') else 'NOT met'}); ORB in a thread: "
         f"{f(r.get('corrector_threaded_frames_per_s'))} frames/s",
         f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame",
+        f"all frames (contended ones included): standalone {f(r.get('standalone_frames_per_s_all_frames'))}, "
+        f"corrector {f(r.get('corrector_frames_per_s_all_frames'))} frames/s, ORB-100 "
+        f"{f(r.get('orb_ms_per_frame_all_frames'), 2)} ms/frame; uncontended frames: standalone "
+        f"{r.get('standalone_frames_uncontended')} of {r.get('frames_timed')}, corrector {r.get('corrector_frames_uncontended')}",
         f"peak memory {f(r['peak_mb'])} MB while streaming (target < 300: {'met' if ok.get('peak_mb') else 'NOT met'})",
     ]
     return "\n".join(lines)

@@ -1,0 +1,60 @@
+"""The benchmarks' machine-state probe and the split of frame timings (sparsenav.bench.machine)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sparsenav.bench.machine import MIN_UNCONTENDED, SpeedProbe, split_timings, uncontended_mask
+from sparsenav.bench.pipeline import _stats
+
+
+def test_probe_measures_a_positive_rate():
+    p = SpeedProbe(n=64, repeat=2)
+    rates = [p() for _ in range(3)]
+    assert all(math.isfinite(r) and r > 0 for r in rates)
+    with pytest.raises(ValueError):
+        SpeedProbe(n=4)
+
+
+def test_a_frame_is_uncontended_only_when_both_neighbouring_probes_are_fast():
+    # probes: before frame 0, between 0/1, 1/2, 2/3, after frame 3; max 40, threshold 32
+    probes = [40, 39, 20, 35, 33]
+    assert uncontended_mask(probes).tolist() == [True, False, False, True]
+    assert uncontended_mask(probes, threshold=0.5).tolist() == [True, True, True, True]
+    with pytest.raises(ValueError):
+        uncontended_mask([40])
+    with pytest.raises(ValueError):
+        uncontended_mask(probes, threshold=0.0)
+
+
+def test_split_timings_hand_computed():
+    ms = [10, 10, 20, 30, 10, 10, 10, 10]
+    probes = [40, 40, 40, 20, 20, 40, 40, 40, 40]
+    # uncontended: frames 0, 1, 5, 6, 7 (both neighbours 40); contended: 2, 3, 4
+    r = split_timings(ms, probes)
+    assert r["frames"] == 8 and r["frames_uncontended"] == 5 == MIN_UNCONTENDED
+    assert r["ms_per_frame_uncontended"] == pytest.approx(10.0)
+    assert r["ms_per_frame_contended"] == pytest.approx(20.0)
+    assert r["ms_per_frame_all_frames"] == pytest.approx(110 / 8)
+    assert r["ms_per_frame"] == r["ms_per_frame_uncontended"] and r["frames_per_s"] == pytest.approx(100.0)
+    assert r["machine_state"] == "uncontended frames"
+    assert (r["probe_gmacs_min"], r["probe_gmacs_max"]) == (20, 40)
+    with pytest.raises(ValueError):
+        split_timings(ms, probes[:-1])
+
+
+def test_too_few_uncontended_frames_fall_back_to_all_frames():
+    ms = [10, 20, 20, 20]
+    probes = [40, 40, 20, 20, 20]  # only frame 0 is uncontended
+    r = split_timings(ms, probes)
+    assert r["frames_uncontended"] == 1
+    assert r["ms_per_frame"] == pytest.approx(17.5) and r["machine_state"].startswith("contended throughout")
+
+
+def test_pipeline_stats_carry_the_split_and_percentiles():
+    ms = list(np.linspace(10, 20, 11))
+    s = _stats(ms, [30.0] * 12)  # a steady machine: every frame uncontended
+    assert s["n"] == 11 and s["frames_uncontended"] == 11
+    assert s["ms_per_frame"] == pytest.approx(15.0) and s["p50_ms"] == pytest.approx(15.0)
+    assert _stats([], [30.0])["n"] == 0
