@@ -105,6 +105,20 @@ def test_prefix_prediction_and_holdout_curve():
         m.predict(Xv, n_nodes=m.n_hidden_ + 1)
 
 
+def test_prefix_predictions_in_one_pass_equal_predict():
+    X, Y = _smooth(200, 6)
+    Xv, _ = _smooth(40, 7)
+    m = OrthogonalIncrementalELM(max_hidden=40, e0=0.0).fit(X, Y)
+    ks = [0, 3, 17, m.n_hidden_]
+    got = m.predict_prefixes(Xv, {k: m.equivalent_weights(k) for k in ks})
+    assert sorted(got) == sorted(ks)
+    for k in ks:
+        np.testing.assert_allclose(got[k], m.predict(Xv, n_nodes=k), rtol=1e-12, atol=1e-12)
+    assert m.predict_prefixes(Xv, {}) == {}
+    with pytest.raises(UsageError):
+        m.predict_prefixes(Xv, {5: m.equivalent_weights(4)})
+
+
 def test_seeded_determinism_and_seed_matters():
     X, Y = _smooth(100, 8)
     a = OrthogonalIncrementalELM(max_hidden=30, random_state=3).fit(X, Y)

@@ -24,9 +24,13 @@ reading/decoding the frame from disk is not part of the latency (a camera delive
 without ``--model`` the two models are trained first on the source's frames at the
 paper's optimum configuration: K1 = 5 and the default nu, which this implementation calibrates to
 the paper's optimum K2 = 21 (the paper's nu = 0.7; see ``features.config``), annealing off — the filters' number
-and so the per-frame cost are the same with or without annealing. The dictionaries are grown on the first 40
-frames, as in ``bench extractor``: GSCNG grows more atoms from more varied patches (nu = 0.45 gives K2 = 20 on
-40 frames of KITTI 07 but 35 on all 160), and the benchmark is meant to time the K2 ~ 21 configuration.
+and so the per-frame cost are the same with or without annealing. The models train on the first 60 frames: a
+model grows its dictionaries on its training part only (the last ``elm.holdout_fraction`` of the frames is held
+out), so this is about the 40 stacks ``bench extractor`` grows them on. GSCNG grows more atoms from more varied
+patches (nu = 0.45 gives K2 = 20 on 40 stacks of KITTI 07 but 35 on all 160), and the benchmark is meant to
+time the K2 ~ 21 configuration: 60 frames give K2 = 19 / 10 / 6 (171 M multiply-adds per frame, against
+175 M in ``bench extractor``); 40 frames gave 15 / 7 / 4 (133 M), the figure of the benchmarks before
+2026-12-16 night. ``config.k2`` and ``config.complexity_madds`` in the results say what was timed.
 """
 
 from __future__ import annotations
@@ -196,7 +200,7 @@ def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progr
 
 
 def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Path | None = None,
-                   source: dict[str, Any] | None = None, frames: int = 150, train_frames: int = 40,
+                   source: dict[str, Any] | None = None, frames: int = 150, train_frames: int = 60,
                    progress: bool = True, quick: bool = False) -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready results (see module docstring).
 

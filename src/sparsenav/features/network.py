@@ -661,7 +661,8 @@ class ConvSparseExtractor:
         # with the n <= 2 OMP every layer keeps its codes as lists and the next one correlates
         # them sparsely: no dense map below layer 4 and no im2col
         fused = self._fast_layer1()
-        for i in tqdm(range(len(maps_in)), desc="features", disable=not progress, leave=False):
+        # a disabled tqdm still costs about 0.1 ms to make: per-frame streaming calls skip it
+        for i in (tqdm(range(len(maps_in)), desc="features", leave=False) if progress else range(len(maps_in))):
             m = maps_in[i]
             if fused:
                 lists = self._layer0(m, lists=True) if layer == 0 else self._dense_to_lists(layer - 1, m)
@@ -695,9 +696,11 @@ class ConvSparseExtractor:
         """
         self._check_fitted()
         stacks = self._check_stacks(stacks)
-        feats = np.empty((len(stacks), self.n_features_), np.float32)
         bs = max(1, int(batch_size))
-        with tqdm(total=len(stacks), desc="features", unit="frame", disable=not progress, leave=False) as bar:
+        if not progress or len(stacks) <= bs:  # one batch (a streamed frame): no progress bar to make
+            return self._forward(0, stacks, progress)
+        feats = np.empty((len(stacks), self.n_features_), np.float32)
+        with tqdm(total=len(stacks), desc="features", unit="frame", leave=False) as bar:
             for a in range(0, len(stacks), bs):
                 b = min(len(stacks), a + bs)
                 feats[a:b] = self._forward(0, stacks[a:b])

@@ -221,6 +221,27 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return self
 
     # ------------------------------------------------------------------ inference
+    def equivalent_weights(self, n_nodes: int | None = None) -> np.ndarray:
+        """Output weights beta (eq. 1) of the first ``n_nodes`` kept nodes (all by default): the
+        leading block of ``R beta = C``. A caller predicting often with the same prefixes can
+        keep them and use :meth:`predict_prefixes`."""
+        check_is_fitted(self, "output_weights_")
+        k = self._n_nodes(n_nodes)
+        return self.output_weights_ if k == self.n_hidden_ else self._equivalent(k)
+
+    def predict_prefixes(self, X: Any, betas: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """:meth:`predict` for several node counts at once, ``{k: beta_k}`` with beta_k from
+        :meth:`equivalent_weights`: the hidden outputs are computed once, for the largest k."""
+        check_is_fitted(self, "output_weights_")
+        if not betas:
+            return {}
+        ks = [self._n_nodes(k) for k in betas]
+        for k, b in zip(ks, betas.values()):
+            if np.shape(b)[0] != k:
+                raise UsageError(f"The output weights for {k} nodes have {np.shape(b)[0]} rows.")
+        H = self.hidden_outputs(X, max(ks))
+        return {k: self._unscale(H[:, :k] @ b) for k, b in zip(ks, betas.values())}
+
     def _equivalent(self, k: int) -> np.ndarray:
         """Equivalent weights of the first k nodes: the leading k-block of ``R beta = C``."""
         if k == 0:

@@ -615,9 +615,15 @@ class NavigationModel:
     def _decide(self, F: np.ndarray, g: np.ndarray | None) -> Prediction:
         X = self._inputs(F.astype(np.float32), g)
         y = np.empty((len(X), len(self.n_nodes_)))
-        for n in sorted(set(self.n_nodes_)):  # each output with its own held-out node count
+        # each output with its own held-out node count: one hidden-layer pass for all of them,
+        # and their output weights kept until the ELM changes (a streamed frame is one row)
+        cache = self.__dict__.get("_betas")
+        if cache is None or cache[0] is not self.elm_ or cache[1] != tuple(self.n_nodes_):
+            betas = {n: self.elm_.equivalent_weights(n) for n in sorted(set(self.n_nodes_))}
+            cache = self._betas = (self.elm_, tuple(self.n_nodes_), betas)
+        for n, yn in self.elm_.predict_prefixes(X, cache[2]).items():
             cols = [k for k, m in enumerate(self.n_nodes_) if m == n]
-            y[:, cols] = self.elm_.predict(X, n_nodes=n)[:, cols]
+            y[:, cols] = yn[:, cols]
         y = y * self._t_sd + self._t_mu
         if g is not None and self.mode == "corrector":
             y = y + g
