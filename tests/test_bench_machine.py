@@ -58,3 +58,18 @@ def test_pipeline_stats_carry_the_split_and_percentiles():
     assert s["n"] == 11 and s["frames_uncontended"] == 11
     assert s["ms_per_frame"] == pytest.approx(15.0) and s["p50_ms"] == pytest.approx(15.0)
     assert _stats([], [30.0])["n"] == 0
+
+
+def test_pipeline_summary_names_both_figures_and_the_state():
+    from sparsenav.bench.pipeline import format_results
+
+    r = {"source": {"kind": "synthetic"}, "config": {}, "standalone_ms_per_frame": 16.0, "standalone_p50_ms": 15.0,
+         "standalone_frames_per_s": 62.5, "corrector_ms_per_frame": 30.0, "corrector_p50_ms": 29.0,
+         "corrector_frames_per_s": 33.3, "corrector_threaded_frames_per_s": None, "orb_ms_per_frame": 12.0,
+         "standalone_frames_per_s_all_frames": 50.0, "corrector_frames_per_s_all_frames": float("nan"),
+         "orb_ms_per_frame_all_frames": 14.0, "standalone_frames_uncontended": 7, "frames_timed": 10,
+         "corrector_frames_uncontended": 3, "machine_state": {"standalone": "uncontended frames"}, "peak_mb": 250.0,
+         "meets_targets": {"standalone_frames_per_s": True, "corrector_frames_per_s": False, "peak_mb": True}}
+    text = format_results(r)
+    assert "62.5 frames/s  (target >= 60: met)" in text and "33.3 frames/s  (target >= 40: NOT met)" in text
+    assert "standalone 50.0, corrector –" in text and "7 of 10" in text and "uncontended frames" in text

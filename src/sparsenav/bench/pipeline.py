@@ -308,6 +308,7 @@ def format_results(r: dict[str, Any]) -> str:
         f"corrector {f(r.get('corrector_frames_per_s_all_frames'))} frames/s, ORB-100 "
         f"{f(r.get('orb_ms_per_frame_all_frames'), 2)} ms/frame; uncontended frames: standalone "
         f"{r.get('standalone_frames_uncontended')} of {r.get('frames_timed')}, corrector {r.get('corrector_frames_uncontended')}",
+        f"headline figures from: {r.get('machine_state')}",
         f"peak memory {f(r['peak_mb'])} MB while streaming (target < 300: {'met' if ok.get('peak_mb') else 'NOT met'})",
     ]
     return "\n".join(lines)
