@@ -8,6 +8,12 @@ for 5 turn classes, simulated-annealing fine-tuning of the complex criterion J,
 and a geometric ORB odometry as baseline and as partner in corrector mode.
 """
 
+from sparsenav._jit_cache import drop_stale_caches as _drop_stale_caches
+
 __version__ = "0.1.0"
 
 __all__ = ["__version__"]
+
+# before any kernel module is imported: numba's caches of kernels that call kernels of
+# other modules go stale when only the callee's file changes (see sparsenav._jit_cache)
+_drop_stale_caches()
