@@ -8,11 +8,13 @@ transforms, its scratch buffers included, plus the model) and the speed-up of th
 OMP over scikit-learn's ``orthogonal_mp_gram`` called per patch on the same correlations
 (layer-1 5x5 bank of one frame).
 
-The whole extractor is timed frame by frame (``transform`` of one stack, 4 passes over the
-test stacks), each frame between two machine-state probes (:mod:`sparsenav.bench.machine`):
+The whole extractor is timed frame by frame (``transform`` of one stack, passes over the test
+stacks for at least 10 s and until 20 frames ran uncontended, at most 60 s), each frame
+between two machine-state probes (:mod:`sparsenav.bench.machine`):
 ``frames_per_s`` / ``ms_per_frame`` are the mean over the uncontended frames (all frames
 when fewer than 5 were), with the all-frames and contended figures and the best whole pass
-(the figure of earlier versions) beside them. The per-layer times are best of 7.
+(the figure of earlier versions) beside them. The per-layer times are the mean over the
+uncontended ones of 60 probed calls each.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsenav.bench.machine import SpeedProbe, split_timings
+from sparsenav.bench.machine import SpeedProbe, split_timings, uncontended_mask
 from sparsenav.errors import DataError
 from sparsenav.features.config import ExtractorConfig, GSCNGConfig
 from sparsenav.features.gscng import GSCNG
@@ -63,6 +65,19 @@ def _best(fn, repeat: int) -> float:
     return min(ts)
 
 
+def _probed(fn, probe: SpeedProbe, n: int = 60) -> float:
+    """ms per call of ``fn``: the mean over the calls the machine-state probes around them
+    find uncontended (:func:`bench.machine.split_timings`), after one warm-up call."""
+    fn()
+    probes, ms = [probe()], []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ms.append((time.perf_counter() - t) * 1e3)
+        probes.append(probe())
+    return split_timings(ms, probes)["ms_per_frame"]
+
+
 def roofline_gmacs(n: int = 1024, repeat: int = 5) -> float:
     a = np.random.default_rng(0).random((n, n), dtype=np.float32)
     return n ** 3 / _best(lambda: a @ a, repeat) / 1e9
@@ -80,6 +95,8 @@ def bench_extractor(
     n_nonzero: int = 2,
     progress: bool = True,
     n_passes: int = 4,
+    min_timing_s: float = 10.0,
+    max_timing_s: float = 60.0,
 ) -> dict:
     """Defaults: the configuration specified by the paper's optimum (K1 = 5, the calibrated
     default nu of GSCNGConfig, default node caps), KITTI 07 from ../shared/data."""
@@ -103,33 +120,42 @@ def bench_extractor(
     fit_s = time.perf_counter() - t0
     test = stacks[:n_frames]
     with threadpool_limits(1):
+        probe = SpeedProbe()
         per_layer = []
         m = test[0]
         shapes = ext.map_shapes()[1:]
         if ext._fast_layer1():  # the path transform takes: code lists between the layers
-            per_layer.append(_best(lambda: ext._layer0(m, lists=True), 7) * 1e3)
+            per_layer.append(_probed(lambda: ext._layer0(m, lists=True), probe))
             lists = ext._layer0(m, lists=True)
             for layer in (1, 2, 3):
                 dst = np.empty(shapes[3], np.float32) if layer == 3 else None
                 lin = lists
-                per_layer.append(_best(lambda: ext._layer_from_lists(layer, lin, dst), 7) * 1e3)
+                per_layer.append(_probed(lambda: ext._layer_from_lists(layer, lin, dst), probe))
                 lists = ext._layer_from_lists(layer, lin, dst)
         else:
             for layer in range(4):  # into a reused output map, as transform does
                 m_in, dst = m, np.empty(shapes[layer], np.float32)
-                per_layer.append(_best(lambda: ext._run_layer(layer, m_in, dst), 7) * 1e3)
+                per_layer.append(_probed(lambda: ext._run_layer(layer, m_in, dst), probe))
                 m = dst
         best_pass = _best(lambda: ext.transform(test), 3) / len(test)
         roof_before = roofline_gmacs()
-        probe = SpeedProbe()
         probes, ms = [probe()], []
-        for _ in range(n_passes):  # every frame between two machine-state probes (bench.machine)
+        # every frame between two machine-state probes (bench.machine); passes go on for at
+        # least min_timing_s, and beyond until 20 frames ran uncontended (at most max_timing_s),
+        # so that a run sees the machine's fast state when it has one within a minute
+        t_start, passes = time.perf_counter(), 0
+        while True:
             for i in range(len(test)):
                 one = test[i:i + 1]
                 t = time.perf_counter()
                 ext.transform(one)
                 ms.append((time.perf_counter() - t) * 1e3)
                 probes.append(probe())
+            passes += 1
+            elapsed = time.perf_counter() - t_start
+            if passes >= n_passes and elapsed >= min_timing_s and (
+                    int(uncontended_mask(probes).sum()) >= 20 or elapsed >= max_timing_s):
+                break
         timing = split_timings(ms, probes)
         total = timing["ms_per_frame"] / 1e3
         # the machine's uncontended rate: the best of both samplings and of the probes (a
@@ -202,12 +228,13 @@ def bench_extractor(
         "gscng_100k_patches_epochs": int(g100k.n_epochs_),
         "ms_per_layer": [round(x, 3) for x in per_layer],
         **{f"ms_layer{i + 1}": round(x, 3) for i, x in enumerate(per_layer)},
-        "timing": ("layers: best of 7; whole extractor: mean over the frames the machine-state probe "
-                   "finds uncontended (sparsenav.bench.machine), all frames beside it"),
+        "timing": ("layers and whole extractor: mean over the calls the machine-state probe finds "
+                   "uncontended (sparsenav.bench.machine); all frames beside it for the whole extractor"),
         "ms_per_frame": round(total * 1e3, 3),
         "frames_per_s": round(1.0 / total, 2),
         "machine_state": timing["machine_state"],
         "frames_timed": timing["frames"],
+        "timing_s": round(elapsed, 1),
         "frames_uncontended": timing["frames_uncontended"],
         "frames_per_s_all_frames": round(timing["frames_per_s_all_frames"], 2),
         "frames_per_s_contended": round(timing["frames_per_s_contended"], 2),
