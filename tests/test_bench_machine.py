@@ -44,6 +44,14 @@ def test_split_timings_hand_computed():
         split_timings(ms, probes[:-1])
 
 
+def test_a_series_contended_throughout_is_found_against_a_run_wide_reference():
+    probes = [20, 21, 20, 21]  # a short series that never saw the machine's 40 GMAC/s
+    assert uncontended_mask(probes).all()
+    assert not uncontended_mask(probes, reference=40.0).any()
+    r = split_timings([20, 21, 20], probes, reference=40.0)
+    assert r["frames_uncontended"] == 0 and r["machine_state"].startswith("contended throughout")
+
+
 def test_too_few_uncontended_frames_fall_back_to_all_frames():
     ms = [10, 20, 20, 20]
     probes = [40, 40, 20, 20, 20]  # only frame 0 is uncontended

@@ -14,7 +14,7 @@ between two machine-state probes (:mod:`sparsenav.bench.machine`):
 ``frames_per_s`` / ``ms_per_frame`` are the mean over the uncontended frames (all frames
 when fewer than 5 were), with the all-frames and contended figures and the best whole pass
 (the figure of earlier versions) beside them. The per-layer times are the mean over the
-uncontended ones of 60 probed calls each.
+uncontended ones of 60 probed calls each, judged against the fastest probe of the whole run.
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ def _best(fn, repeat: int) -> float:
     return min(ts)
 
 
-def _probed(fn, probe: SpeedProbe, n: int = 60) -> float:
-    """ms per call of ``fn``: the mean over the calls the machine-state probes around them
-    find uncontended (:func:`bench.machine.split_timings`), after one warm-up call."""
+def _probed(fn, probe: SpeedProbe, n: int = 60) -> tuple[list[float], list[float]]:
+    """ms of ``n`` calls of ``fn`` (after one warm-up call) and the machine-state probes
+    around them, for :func:`bench.machine.split_timings`."""
     fn()
     probes, ms = [probe()], []
     for _ in range(n):
@@ -75,7 +75,7 @@ def _probed(fn, probe: SpeedProbe, n: int = 60) -> float:
         fn()
         ms.append((time.perf_counter() - t) * 1e3)
         probes.append(probe())
-    return split_timings(ms, probes)["ms_per_frame"]
+    return ms, probes
 
 
 def roofline_gmacs(n: int = 1024, repeat: int = 5) -> float:
@@ -157,6 +157,11 @@ def bench_extractor(
                     int(uncontended_mask(probes).sum()) >= 20 or elapsed >= max_timing_s):
                 break
         timing = split_timings(ms, probes)
+        # each layer's calls judged against the fastest probe of the whole run (a layer's
+        # second of timing alone may have been contended throughout)
+        ref = max([timing["probe_gmacs_max"]] + [max(p) for _, p in per_layer])
+        layer_t = [split_timings(t, p, reference=ref) for t, p in per_layer]
+        per_layer = [lt["ms_per_frame"] for lt in layer_t]
         total = timing["ms_per_frame"] / 1e3
         # the machine's uncontended rate: the best of both samplings and of the probes (a
         # sampling that falls in a contended second alone would inflate the fraction)
@@ -228,6 +233,7 @@ def bench_extractor(
         "gscng_100k_patches_epochs": int(g100k.n_epochs_),
         "ms_per_layer": [round(x, 3) for x in per_layer],
         **{f"ms_layer{i + 1}": round(x, 3) for i, x in enumerate(per_layer)},
+        "layer_calls_uncontended": [lt["frames_uncontended"] for lt in layer_t],
         "timing": ("layers and whole extractor: mean over the calls the machine-state probe finds "
                    "uncontended (sparsenav.bench.machine); all frames beside it for the whole extractor"),
         "ms_per_frame": round(total * 1e3, 3),

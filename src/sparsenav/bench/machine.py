@@ -48,29 +48,33 @@ class SpeedProbe:
         return self.n ** 3 / max(best, 1e-12) / 1e9
 
 
-def uncontended_mask(probes: Sequence[float], threshold: float = 0.8) -> np.ndarray:
+def uncontended_mask(probes: Sequence[float], threshold: float = 0.8, reference: float | None = None) -> np.ndarray:
     """Which frames ran uncontended. ``probes[i]`` ran just before frame i (and just after
     frame i - 1), so there is one probe more than frames: frame i is uncontended when
-    ``probes[i]`` and ``probes[i + 1]`` both reach ``threshold`` x max(probes)."""
+    ``probes[i]`` and ``probes[i + 1]`` both reach ``threshold`` x ``reference`` (default
+    max(probes); pass the fastest probe of a whole benchmark for a short series that may
+    have run contended throughout)."""
     p = np.asarray(probes, float)
     if p.ndim != 1 or len(p) < 2:
         raise ValueError("uncontended_mask needs one probe more than frames (at least 2).")
     if not 0.0 < threshold <= 1.0:
         raise ValueError("threshold must be in (0, 1].")
-    fast = p >= threshold * np.max(p)
+    ref = float(np.max(p)) if reference is None else max(float(reference), float(np.max(p)))
+    fast = p >= threshold * ref
     return fast[:-1] & fast[1:]
 
 
-def split_timings(ms: Sequence[float], probes: Sequence[float], threshold: float = 0.8) -> dict:
+def split_timings(ms: Sequence[float], probes: Sequence[float], threshold: float = 0.8,
+                  reference: float | None = None) -> dict:
     """Mean ms/frame and frames/s of all, uncontended and contended frames, and the probe's
-    range (GMAC/s). ``ms[i]`` is frame i's time; ``probes`` as in :func:`uncontended_mask`.
-    The ``headline`` figures are the uncontended ones when there are at least
-    :data:`MIN_UNCONTENDED` such frames, else all frames (``machine_state`` says which)."""
+    range (GMAC/s). ``ms[i]`` is frame i's time; ``probes`` and ``reference`` as in
+    :func:`uncontended_mask`. The headline figures are the uncontended ones when there are
+    at least :data:`MIN_UNCONTENDED` such frames, else all frames (``machine_state`` says which)."""
     a = np.asarray(ms, float)
     p = np.asarray(probes, float)
     if len(p) != len(a) + 1:
         raise ValueError(f"need one probe more than frames, got {len(p)} probes for {len(a)} frames")
-    fast = uncontended_mask(p, threshold) if len(a) else np.zeros(0, bool)
+    fast = uncontended_mask(p, threshold, reference) if len(a) else np.zeros(0, bool)
 
     def mean_ms(x: np.ndarray) -> float:
         return float(x.mean()) if len(x) else float("nan")
