@@ -15,7 +15,9 @@ one at a time from the source exactly as ``sparsenav run`` does:
   the ``*_all_frames`` figures beside them count every frame; fewer than 5 uncontended
   frames and the headline is all frames (``machine_state`` says which);
 - the peak resident memory of the streaming process (``peak_mb``: each mode streams in
-  its own fresh subprocess, so training or other work never inflates the figure).
+  its own fresh subprocess, so training or other work never inflates the figure; a short
+  run of each mode before it fills numba's on-disk cache, so that the figure is the steady
+  state of an installed system, not a first run's one-off compilation).
 
 Decisions: frames before the first full K1 stack (no prediction yet) are not timed; a
 warm-up pass over the first K1 + 1 frames loads the compiled kernels before timing, and
@@ -226,6 +228,13 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
             _train(source, mode, p, train_frames, progress, quick)
             res[f"{mode}_train_s"] = time.perf_counter() - t
             paths[mode] = str(p)
+        # a short run of each mode in its own process first: it fills numba's on-disk cache, so
+        # that the measured processes load the compiled kernels instead of compiling them (a
+        # cold-cache compile raised the streaming process's peak by about 20 MB)
+        if progress:
+            print("filling the compiled-kernel cache ...", file=sys.stderr)
+        for mode in ("standalone", "corrector"):
+            _run_worker({"model": paths[mode], "source": source, "frames": min(frames, 12)})
         if progress:
             print("streaming (standalone) ...", file=sys.stderr)
         sa = _run_worker({"model": paths["standalone"], "source": source, "frames": frames})
