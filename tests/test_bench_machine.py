@@ -52,6 +52,16 @@ def test_a_series_contended_throughout_is_found_against_a_run_wide_reference():
     assert r["frames_uncontended"] == 0 and r["machine_state"].startswith("contended throughout")
 
 
+def test_split_timings_with_a_probe_pair_per_frame():
+    ms = [10, 30, 10, 10, 10, 10]
+    pairs = [(40, 40), (40, 20), (38, 39), (40, 33), (36, 40), (40, 40)]  # frame 1 contended
+    r = split_timings(ms, pairs)
+    assert r["frames_uncontended"] == 5 and r["ms_per_frame"] == pytest.approx(10.0)
+    assert r["ms_per_frame_contended"] == pytest.approx(30.0)
+    with pytest.raises(ValueError):
+        split_timings(ms, pairs[:-1])
+
+
 def test_too_few_uncontended_frames_fall_back_to_all_frames():
     ms = [10, 20, 20, 20]
     probes = [40, 40, 20, 20, 20]  # only frame 0 is uncontended

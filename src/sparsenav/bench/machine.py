@@ -68,13 +68,24 @@ def split_timings(ms: Sequence[float], probes: Sequence[float], threshold: float
                   reference: float | None = None) -> dict:
     """Mean ms/frame and frames/s of all, uncontended and contended frames, and the probe's
     range (GMAC/s). ``ms[i]`` is frame i's time; ``probes`` and ``reference`` as in
-    :func:`uncontended_mask`. The headline figures are the uncontended ones when there are
+    :func:`uncontended_mask`, or ``probes`` an (n, 2) array of each frame's (before, after)
+    probes when other work runs between the frames. The headline figures are the uncontended ones when there are
     at least :data:`MIN_UNCONTENDED` such frames, else all frames (``machine_state`` says which)."""
     a = np.asarray(ms, float)
     p = np.asarray(probes, float)
-    if len(p) != len(a) + 1:
-        raise ValueError(f"need one probe more than frames, got {len(p)} probes for {len(a)} frames")
-    fast = uncontended_mask(p, threshold, reference) if len(a) else np.zeros(0, bool)
+    if p.ndim == 2:  # explicit (before, after) probes per frame
+        if p.shape != (len(a), 2):
+            raise ValueError(f"need a (before, after) probe pair per frame, got shape {p.shape} for {len(a)} frames")
+        if not 0.0 < threshold <= 1.0:
+            raise ValueError("threshold must be in (0, 1].")
+        ref = max(float(reference or 0.0), float(p.max()) if p.size else 0.0)
+        fast = (p >= threshold * ref).all(axis=1)
+        if not len(a):
+            p = np.full(1, np.nan)
+    else:
+        if len(p) != len(a) + 1:
+            raise ValueError(f"need one probe more than frames, got {len(p)} probes for {len(a)} frames")
+        fast = uncontended_mask(p, threshold, reference) if len(a) else np.zeros(0, bool)
 
     def mean_ms(x: np.ndarray) -> float:
         return float(x.mean()) if len(x) else float("nan")

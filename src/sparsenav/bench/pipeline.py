@@ -13,7 +13,9 @@ one at a time from the source exactly as ``sparsenav run`` does:
   headline figures are the mean over the frames the probes find uncontended (another
   tenant's work on the shared core halves the speed of a development VM within seconds),
   the ``*_all_frames`` figures beside them count every frame; fewer than 5 uncontended
-  frames and the headline is all frames (``machine_state`` says which);
+  frames and the headline is all frames (``machine_state`` says which). Each pass streams
+  the frames again (a fresh ``Navigator``) until 40 frames ran uncontended or a minute has
+  passed (``*_stream_rounds`` in the results);
 - the peak resident memory of the streaming process (``peak_mb``: each mode streams in
   its own fresh subprocess, so training or other work never inflates the figure; a short
   run of each mode before it fills numba's on-disk cache, so that the figure is the steady
@@ -91,9 +93,9 @@ def _open(spec: dict[str, Any]):
     return open_source(SourceSpec(**spec))
 
 
-def _stats(ms: list[float], probes: list[float]) -> dict[str, Any]:
-    """Per-frame statistics; ``probes`` has one machine-state probe more than ``ms`` (the
-    one before the first frame, then one after each): :func:`bench.machine.split_timings`."""
+def _stats(ms: list[float], probes: Any) -> dict[str, Any]:
+    """Per-frame statistics; ``probes``: each frame's (before, after) machine-state probes,
+    or one probe more than ``ms`` in a chain (:func:`bench.machine.split_timings`)."""
     from sparsenav.bench.machine import split_timings
 
     a = np.asarray(ms, float)
@@ -118,6 +120,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     model = NavigationModel.load(args["model"])
     seq = _open(args["source"])
     n = min(len(seq), int(args["frames"]))
+    min_uncontended, max_s = int(args.get("min_uncontended", 40)), float(args.get("max_s", 60.0))
     out: dict[str, Any] = {"mode": model.mode, "frames": n, "peak_mb_after_imports": peak_imports,
                            "peak_mb_after_load": _peak_mb()}
     passes = [("same_thread", False)] + ([("threaded", True)] if model.mode == "corrector" else [])
@@ -136,35 +139,41 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
 
     probe = SpeedProbe()
     for name, threaded in passes:
-        nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
-        orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
-        ms, orb_ms, probes, orb_probes = [], [], [], []
-        last = probe()
-        for i in range(n):
-            frame = seq.frame(i)
-            t0 = time.perf_counter()
-            r = nav.process(frame, float(seq.timestamps[i]), i)
-            dt = (time.perf_counter() - t0) * 1000.0
-            after = probe()
-            if r.ready:
-                if not ms:
-                    probes.append(last)
-                ms.append(dt)
-                probes.append(after)
-            last = after
-            if orb is not None:
-                st = orb.step(frame)
+        ms, orb_ms, pairs, orb_pairs = [], [], [], []
+        t_start, rounds = time.perf_counter(), 0
+        # the stream runs again (a fresh Navigator) until 40 frames ran uncontended or a minute
+        # has passed, so that a run sees the machine's fast state when it has one
+        while True:
+            nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
+            orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
+            last = probe()
+            for i in range(n):
+                frame = seq.frame(i)
+                t0 = time.perf_counter()
+                r = nav.process(frame, float(seq.timestamps[i]), i)
+                dt = (time.perf_counter() - t0) * 1000.0
                 after = probe()
-                if i > 0:
-                    if not orb_ms:
-                        orb_probes.append(last)
-                    orb_ms.append(st.ms)
-                    orb_probes.append(after)
+                if r.ready:
+                    ms.append(dt)
+                    pairs.append((last, after))
                 last = after
-        nav.close()
-        out[name] = _stats(ms, probes)
+                if orb is not None:
+                    st = orb.step(frame)
+                    after = probe()
+                    if i > 0:
+                        orb_ms.append(st.ms)
+                        orb_pairs.append((last, after))
+                    last = after
+            nav.close()
+            rounds += 1
+            p = np.asarray(pairs, float).reshape(-1, 2)
+            fast = int((p >= 0.8 * p.max()).all(axis=1).sum()) if len(p) else 0
+            if fast >= min_uncontended or time.perf_counter() - t_start >= max_s or not len(p):
+                break
+        out[f"{name}_stream_rounds"] = rounds
+        out[name] = _stats(ms, np.asarray(pairs, float).reshape(-1, 2))
         if orb is not None:
-            orb_t = _stats(orb_ms, orb_probes)
+            orb_t = _stats(orb_ms, np.asarray(orb_pairs, float).reshape(-1, 2))
             out["orb_ms_per_frame"] = orb_t["ms_per_frame"]
             out["orb_ms_per_frame_all_frames"] = orb_t["ms_per_frame_all_frames"]
     out["peak_mb"] = _peak_mb()
@@ -234,7 +243,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         if progress:
             print("filling the compiled-kernel cache ...", file=sys.stderr)
         for mode in ("standalone", "corrector"):
-            _run_worker({"model": paths[mode], "source": source, "frames": min(frames, 12)})
+            _run_worker({"model": paths[mode], "source": source, "frames": min(frames, 12), "max_s": 0.0})
         if progress:
             print("streaming (standalone) ...", file=sys.stderr)
         sa = _run_worker({"model": paths["standalone"], "source": source, "frames": frames})
@@ -277,6 +286,8 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         "peak_mb_after_imports": sa.get("peak_mb_after_imports"),
         "peak_mb_after_model_load": sa.get("peak_mb_after_load"),
         "frames_timed": sa["same_thread"]["n"],
+        "stream_rounds": {"standalone": sa.get("same_thread_stream_rounds"), "corrector": co.get("same_thread_stream_rounds"),
+                          "corrector_threaded": co.get("threaded_stream_rounds")},
         "machine": machine_info(),
         "wall_s": time.perf_counter() - t_all,
     })
