@@ -156,16 +156,16 @@ def bench_extractor(
             if passes >= n_passes and elapsed >= min_timing_s and (
                     int(uncontended_mask(probes).sum()) >= 20 or elapsed >= max_timing_s):
                 break
-        timing = split_timings(ms, probes)
-        # each layer's calls judged against the fastest probe of the whole run (a layer's
-        # second of timing alone may have been contended throughout)
-        ref = max([timing["probe_gmacs_max"]] + [max(p) for _, p in per_layer])
+        # the frames and each layer's calls judged against the fastest probe of the whole run
+        # (a layer's second of timing alone may have been contended throughout)
+        ref = max([max(probes)] + [max(p) for _, p in per_layer])
+        timing = split_timings(ms, probes, reference=ref)
         layer_t = [split_timings(t, p, reference=ref) for t, p in per_layer]
         per_layer = [lt["ms_per_frame"] for lt in layer_t]
         total = timing["ms_per_frame"] / 1e3
         # the machine's uncontended rate: the best of both samplings and of the probes (a
         # sampling that falls in a contended second alone would inflate the fraction)
-        roof = max(roof_before, roofline_gmacs(), timing["probe_gmacs_max"])
+        roof = max(roof_before, roofline_gmacs(), ref)
         # OMP alone vs scikit-learn per patch, on the layer-1 5x5 bank's correlations of one frame
         k = cfg.layer1_kernels[0]
         pad = max(cfg.layer1_kernels) // 2

@@ -48,44 +48,43 @@ class SpeedProbe:
         return self.n ** 3 / max(best, 1e-12) / 1e9
 
 
-def uncontended_mask(probes: Sequence[float], threshold: float = 0.8, reference: float | None = None) -> np.ndarray:
-    """Which frames ran uncontended. ``probes[i]`` ran just before frame i (and just after
-    frame i - 1), so there is one probe more than frames: frame i is uncontended when
-    ``probes[i]`` and ``probes[i + 1]`` both reach ``threshold`` x ``reference`` (default
-    max(probes); pass the fastest probe of a whole benchmark for a short series that may
-    have run contended throughout)."""
+def uncontended_mask(probes: Sequence[float] | np.ndarray, threshold: float = 0.8,
+                     reference: float | None = None) -> np.ndarray:
+    """Which frames ran uncontended: both probes around a frame reach ``threshold`` x
+    ``reference`` (default max(probes); pass the fastest probe of a whole benchmark for a
+    short series that may have run contended throughout).
+
+    ``probes`` is either a chain, one probe more than frames (``probes[i]`` ran just before
+    frame i and just after frame i - 1), or an (n, 2) array of each frame's (before, after)
+    probes, for when other work runs between the frames."""
     p = np.asarray(probes, float)
-    if p.ndim != 1 or len(p) < 2:
+    if p.ndim == 1 and len(p) < 2:
         raise ValueError("uncontended_mask needs one probe more than frames (at least 2).")
+    if p.ndim not in (1, 2) or (p.ndim == 2 and p.shape[1] != 2):
+        raise ValueError(f"probes must be a chain or (before, after) pairs, got shape {p.shape}.")
     if not 0.0 < threshold <= 1.0:
         raise ValueError("threshold must be in (0, 1].")
-    ref = float(np.max(p)) if reference is None else max(float(reference), float(np.max(p)))
-    fast = p >= threshold * ref
-    return fast[:-1] & fast[1:]
+    if not p.size:
+        return np.zeros(0, bool)
+    fast = p >= threshold * max(float(reference or 0.0), float(p.max()))
+    return fast.all(axis=1) if p.ndim == 2 else fast[:-1] & fast[1:]
 
 
-def split_timings(ms: Sequence[float], probes: Sequence[float], threshold: float = 0.8,
+def split_timings(ms: Sequence[float], probes: Sequence[float] | np.ndarray, threshold: float = 0.8,
                   reference: float | None = None) -> dict:
     """Mean ms/frame and frames/s of all, uncontended and contended frames, and the probe's
     range (GMAC/s). ``ms[i]`` is frame i's time; ``probes`` and ``reference`` as in
-    :func:`uncontended_mask`, or ``probes`` an (n, 2) array of each frame's (before, after)
-    probes when other work runs between the frames. The headline figures are the uncontended ones when there are
+    :func:`uncontended_mask`. The headline figures are the uncontended ones when there are
     at least :data:`MIN_UNCONTENDED` such frames, else all frames (``machine_state`` says which)."""
     a = np.asarray(ms, float)
     p = np.asarray(probes, float)
-    if p.ndim == 2:  # explicit (before, after) probes per frame
-        if p.shape != (len(a), 2):
-            raise ValueError(f"need a (before, after) probe pair per frame, got shape {p.shape} for {len(a)} frames")
-        if not 0.0 < threshold <= 1.0:
-            raise ValueError("threshold must be in (0, 1].")
-        ref = max(float(reference or 0.0), float(p.max()) if p.size else 0.0)
-        fast = (p >= threshold * ref).all(axis=1)
-        if not len(a):
-            p = np.full(1, np.nan)
-    else:
-        if len(p) != len(a) + 1:
-            raise ValueError(f"need one probe more than frames, got {len(p)} probes for {len(a)} frames")
-        fast = uncontended_mask(p, threshold, reference) if len(a) else np.zeros(0, bool)
+    n_probes = len(p) - 1 if p.ndim == 1 else len(p)
+    if n_probes != len(a):
+        raise ValueError(f"need one probe more than frames, or a (before, after) pair per frame: got probes of "
+                         f"shape {p.shape} for {len(a)} frames")
+    fast = uncontended_mask(p, threshold, reference) if len(a) else np.zeros(0, bool)
+    if not p.size:
+        p = np.full(1, np.nan)
 
     def mean_ms(x: np.ndarray) -> float:
         return float(x.mean()) if len(x) else float("nan")

@@ -135,7 +135,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     # collection inside the timed frames (one took 100 ms in a profiled run; in steady state
     # 150 frames triggered none)
     gc.collect()
-    from sparsenav.bench.machine import SpeedProbe
+    from sparsenav.bench.machine import SpeedProbe, uncontended_mask
 
     probe = SpeedProbe()
     for name, threaded in passes:
@@ -166,9 +166,8 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                     last = after
             nav.close()
             rounds += 1
-            p = np.asarray(pairs, float).reshape(-1, 2)
-            fast = int((p >= 0.8 * p.max()).all(axis=1).sum()) if len(p) else 0
-            if fast >= min_uncontended or time.perf_counter() - t_start >= max_s or not len(p):
+            fast = int(uncontended_mask(np.asarray(pairs, float).reshape(-1, 2)).sum())
+            if fast >= min_uncontended or time.perf_counter() - t_start >= max_s or not pairs:
                 break
         out[f"{name}_stream_rounds"] = rounds
         out[name] = _stats(ms, np.asarray(pairs, float).reshape(-1, 2))
@@ -260,22 +259,12 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
                          "image": [m.config.preprocess.width, m.config.preprocess.height],
                          "orb_nfeatures": m.config.baseline.nfeatures}
     res.update({
-        "standalone_frames_per_s": sa["same_thread"]["frames_per_s"],
-        "standalone_ms_per_frame": sa["same_thread"]["ms_per_frame"],
-        "standalone_p50_ms": sa["same_thread"]["p50_ms"],
-        "standalone_p95_ms": sa["same_thread"]["p95_ms"],
-        "corrector_frames_per_s": co["same_thread"]["frames_per_s"],
-        "corrector_ms_per_frame": co["same_thread"]["ms_per_frame"],
-        "corrector_p50_ms": co["same_thread"]["p50_ms"],
-        "corrector_p95_ms": co["same_thread"]["p95_ms"],
+        **{f"{mode}_{key}": w["same_thread"][key] for mode, w in (("standalone", sa), ("corrector", co))
+           for key in ("frames_per_s", "ms_per_frame", "p50_ms", "p95_ms", "frames_per_s_all_frames", "frames_uncontended")},
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
         "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
         "timing": ("mean over the frames the machine-state probe finds uncontended (sparsenav.bench.machine); "
                    "*_all_frames: every frame"),
-        "standalone_frames_per_s_all_frames": sa["same_thread"]["frames_per_s_all_frames"],
-        "standalone_frames_uncontended": sa["same_thread"]["frames_uncontended"],
-        "corrector_frames_per_s_all_frames": co["same_thread"]["frames_per_s_all_frames"],
-        "corrector_frames_uncontended": co["same_thread"]["frames_uncontended"],
         "corrector_threaded_frames_per_s_all_frames": co.get("threaded", {}).get("frames_per_s_all_frames"),
         "orb_ms_per_frame_all_frames": sa.get("orb_ms_per_frame_all_frames"),
         "machine_state": {k: v["same_thread"].get("machine_state") for k, v in (("standalone", sa), ("corrector", co))},
