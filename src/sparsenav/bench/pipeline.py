@@ -99,12 +99,9 @@ def _stats(ms: list[float], probes: Any) -> dict[str, Any]:
     from sparsenav.bench.machine import split_timings
 
     a = np.asarray(ms, float)
-    if not len(a):
-        nan = float("nan")
-        return {"ms_per_frame": nan, "p50_ms": nan, "p95_ms": nan, "frames_per_s": nan, "n": 0,
-                "ms_per_frame_all_frames": nan, "frames_per_s_all_frames": nan, "frames_uncontended": 0}
-    out = split_timings(a, probes)
-    out.update({"p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)), "n": int(len(a))})
+    out = split_timings(a, probes)  # NaN figures when no frame was timed
+    q = np.percentile(a, [50, 95]) if len(a) else (float("nan"), float("nan"))
+    out.update({"p50_ms": float(q[0]), "p95_ms": float(q[1]), "n": int(len(a))})
     return out
 
 
@@ -166,11 +163,12 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                     last = after
             nav.close()
             rounds += 1
-            fast = int(uncontended_mask(np.asarray(pairs, float).reshape(-1, 2)).sum())
-            if fast >= min_uncontended or time.perf_counter() - t_start >= max_s or not pairs:
+            frame_probes = np.asarray(pairs, float).reshape(-1, 2)
+            if int(uncontended_mask(frame_probes).sum()) >= min_uncontended or not pairs \
+                    or time.perf_counter() - t_start >= max_s:
                 break
         out[f"{name}_stream_rounds"] = rounds
-        out[name] = _stats(ms, np.asarray(pairs, float).reshape(-1, 2))
+        out[name] = _stats(ms, frame_probes)
         if orb is not None:
             orb_t = _stats(orb_ms, np.asarray(orb_pairs, float).reshape(-1, 2))
             out["orb_ms_per_frame"] = orb_t["ms_per_frame"]
