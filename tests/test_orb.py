@@ -52,9 +52,10 @@ def _pose(yaw_deg: float, forward: float) -> np.ndarray:
     return g.se3(g.yaw_rotation(np.radians(yaw_deg)), [0.0, 0.0, forward])
 
 
+@pytest.mark.parametrize("estimator", ["ransac", "usac", "magsac"])
 @pytest.mark.parametrize("yaw_deg", [4.0, -4.0])
-def test_known_motion_recovered_with_rotation_sign(yaw_deg):
-    odo = OrbOdometry(CAM, BaselineConfig(nfeatures=500))
+def test_known_motion_recovered_with_rotation_sign(yaw_deg, estimator):
+    odo = OrbOdometry(CAM, BaselineConfig(nfeatures=500, estimator=estimator))
     first = odo.step(render(np.eye(4)))
     assert not first.ok and np.allclose(first.R, np.eye(3)) and np.allclose(first.t_unit, 0)
     st = odo.step(render(_pose(yaw_deg, 1.0)))
@@ -64,6 +65,13 @@ def test_known_motion_recovered_with_rotation_sign(yaw_deg):
     assert np.degrees(m[2]) == pytest.approx(yaw_deg, abs=0.5)
     assert np.linalg.norm(st.t_unit) == pytest.approx(1.0)
     assert st.t_unit[2] > 0.95  # moved forward, translation expressed in the frame of camera i-1
+
+
+def test_estimator_is_validated():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError):
+        BaselineConfig(estimator="lmeds")
 
 
 def test_failure_holds_last_good_motion():
@@ -114,11 +122,12 @@ def test_bad_frames_and_distortion():
 
 
 @pytest.mark.realdata
-def test_real_kitti07_first_40_frames(kitti_root):
+@pytest.mark.parametrize("estimator", ["ransac", "usac", "magsac"])
+def test_real_kitti07_first_40_frames(kitti_root, estimator):
     from sparsenav.data.kitti import KittiSequence
 
     seq = KittiSequence(kitti_root, "07").select(0, 40)
-    res = run_orb(seq, BaselineConfig(nfeatures=100), progress=False)
+    res = run_orb(seq, BaselineConfig(nfeatures=100, estimator=estimator), progress=False)
     assert len(res) == 40 and res.ok[0] == False  # noqa: E712
     assert res.n_failed <= 12  # most frames measured
     assert res.ms_per_frame > 0
@@ -128,9 +137,10 @@ def test_real_kitti07_first_40_frames(kitti_root):
     gt = g.inv_se3(seq.poses[0]) @ seq.poses
     sc = scale_from_gt(gt)
     full = res.poses_se3(sc)
-    assert g.path_length(full) == pytest.approx(g.path_length(gt), rel=1e-9)
+    first_ok = int(np.argmax(ok))  # frames before the first measured one do not move (nothing to hold)
+    assert g.path_length(full) == pytest.approx(float(sc[first_ok:].sum()), rel=1e-9)
     planar = res.poses(sc)
-    assert g.path_length(planar) == pytest.approx(g.path_length(gt), rel=0.03)  # dy dropped
+    assert g.path_length(planar) == pytest.approx(g.path_length(full), rel=0.03)  # dy dropped
     m = evaluate_trajectory(gt, planar, lengths=[5, 10])
     assert np.isfinite(m["t_err_pct"]) and 0 < m["t_err_pct"] < 60
     assert np.isfinite(m["r_err_deg_per_100m"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -11,7 +13,13 @@ class BaselineConfig(BaseModel):
     nfeatures: int = Field(100, ge=8, description="ORB keypoint cap (paper: 100)")
     scale: str = Field("gt", pattern="^(gt|constant)$", description="monocular scale: ground-truth step length or constant speed")
     speed: float = Field(1.0, gt=0.0, description="metres per frame when scale=constant")
-    ransac_threshold: float = Field(1.0, gt=0.0, description="essential-matrix RANSAC threshold in pixels")
+    estimator: Literal["ransac", "usac", "magsac"] = Field(
+        "ransac",
+        description="robust essential-matrix estimator: OpenCV's classic RANSAC (the default, behind the "
+        "published tables), 'usac' (cv2.USAC_DEFAULT) or 'magsac' (cv2.USAC_MAGSAC, MAGSAC++); "
+        "the USAC ones are several times faster, see docs/decisions.md",
+    )
+    ransac_threshold: float = Field(1.0, gt=0.0, description="essential-matrix inlier threshold in pixels (MAGSAC++: its maximum)")
     ransac_prob: float = Field(0.999, gt=0.0, lt=1.0)
     min_inliers: int = Field(10, ge=5, description="fewer inliers than this counts as a failed frame")
     max_rotation_deg: float | None = Field(

@@ -2,8 +2,9 @@
 
 Per frame, on the full-resolution undistorted gray image: ORB keypoints
 (``cv2.ORB_create(nfeatures=cfg.nfeatures)``), brute-force Hamming matching with
-cross-check against the previous frame, the essential matrix by RANSAC
-(``cv2.findEssentialMat``) and ``cv2.recoverPose``. OpenCV's ``(R, t)`` maps points
+cross-check against the previous frame, the essential matrix by a robust estimator
+(``cv2.findEssentialMat``; ``cfg.estimator`` picks OpenCV's classic RANSAC, the default,
+or its USAC ``USAC_DEFAULT`` / ``USAC_MAGSAC``) and ``cv2.recoverPose``. OpenCV's ``(R, t)`` maps points
 from camera i-1 to camera i (``X_i = R X_{i-1} + t``); the camera's motion in the
 frame of camera i-1 is its inverse ``[R^T | -R^T t]``, with the translation a unit
 direction (monocular scale is unknown).
@@ -44,7 +45,10 @@ from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import integrate_motions, integrate_relative, planar_from_se3, se3, step_lengths
 
-__all__ = ["OrbStep", "OrbOdometry", "OrbResult", "run_orb", "scale_from_gt", "constant_scale"]
+#: ``BaselineConfig.estimator`` -> OpenCV's ``findEssentialMat`` method flag name
+ESTIMATORS = {"ransac": "RANSAC", "usac": "USAC_DEFAULT", "magsac": "USAC_MAGSAC"}
+
+__all__ = ["ESTIMATORS", "OrbStep", "OrbOdometry", "OrbResult", "run_orb", "scale_from_gt", "constant_scale"]
 
 
 @dataclass
@@ -68,6 +72,7 @@ class OrbOdometry:
         self.K = np.asarray(camera.K, float)
         self._orb = cv2.ORB_create(nfeatures=int(self.cfg.nfeatures))
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+        self._method = getattr(cv2, ESTIMATORS[self.cfg.estimator])
         self._maps = None
         dist = np.asarray(camera.dist, float).ravel()
         if undistort and dist.size and np.any(dist != 0):
@@ -115,7 +120,7 @@ class OrbOdometry:
         p1, p2 = kp1[i1], kp2[i2]
         try:
             E, mask = cv2.findEssentialMat(
-                p1, p2, self.K, method=cv2.RANSAC, prob=float(self.cfg.ransac_prob),
+                p1, p2, self.K, method=self._method, prob=float(self.cfg.ransac_prob),
                 threshold=float(self.cfg.ransac_threshold),
             )
         except cv2.error:  # degenerate minimal sets can make the 5-point solver assert

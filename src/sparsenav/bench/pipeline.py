@@ -8,7 +8,9 @@ one at a time from the source exactly as ``sparsenav run`` does:
 - the corrector per frame (the same plus ORB-100 on the full-resolution frame), with
   ORB in the same thread (``corrector_frames_per_s``) and, for information, in its
   worker thread (``corrector_threaded_frames_per_s``);
-- the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run;
+- the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run, with the
+  model's essential-matrix estimator (``orb_ms_per_frame``) and, on the same frames, with
+  each of them (``orb_ms_per_frame_by_estimator``: classic RANSAC, USAC, MAGSAC++);
 - every timed frame between two machine-state probes (:mod:`sparsenav.bench.machine`): the
   headline figures are the mean over the frames the probes find uncontended (another
   tenant's work on the shared core halves the speed of a development VM within seconds),
@@ -135,14 +137,22 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     from sparsenav.bench.machine import SpeedProbe, uncontended_mask
 
     probe = SpeedProbe()
+    from sparsenav.baseline.orb import ESTIMATORS
+
+    own = model.config.baseline.estimator
     for name, threaded in passes:
-        ms, orb_ms, pairs, orb_pairs = [], [], [], []
+        ms, pairs = [], []
+        # the standalone pass also times ORB-100 with each essential-matrix estimator on the same
+        # frames (the model's own first); each OrbOdometry sees every frame, as in a stream
+        estimators = [own] + [e for e in ESTIMATORS if e != own] if (model.mode == "standalone" and name == "same_thread") else []
+        orb_ms: dict[str, list[float]] = {e: [] for e in estimators}
+        orb_pairs: dict[str, list[tuple[float, float]]] = {e: [] for e in estimators}
         t_start, rounds = time.perf_counter(), 0
         # the stream runs again (a fresh Navigator) until 40 frames ran uncontended or a minute
         # has passed, so that a run sees the machine's fast state when it has one
         while True:
             nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
-            orb = OrbOdometry(seq.camera, model.config.baseline) if (model.mode == "standalone" and name == "same_thread") else None
+            orbs = {e: OrbOdometry(seq.camera, model.config.baseline.model_copy(update={"estimator": e})) for e in estimators}
             last = probe()
             for i in range(n):
                 frame = seq.frame(i)
@@ -154,12 +164,12 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                     ms.append(dt)
                     pairs.append((last, after))
                 last = after
-                if orb is not None:
+                for e, orb in orbs.items():
                     st = orb.step(frame)
                     after = probe()
                     if i > 0:
-                        orb_ms.append(st.ms)
-                        orb_pairs.append((last, after))
+                        orb_ms[e].append(st.ms)
+                        orb_pairs[e].append((last, after))
                     last = after
             nav.close()
             rounds += 1
@@ -169,10 +179,13 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                 break
         out[f"{name}_stream_rounds"] = rounds
         out[name] = _stats(ms, frame_probes)
-        if orb is not None:
-            orb_t = _stats(orb_ms, np.asarray(orb_pairs, float).reshape(-1, 2))
-            out["orb_ms_per_frame"] = orb_t["ms_per_frame"]
-            out["orb_ms_per_frame_all_frames"] = orb_t["ms_per_frame_all_frames"]
+        if estimators:
+            by = {e: _stats(orb_ms[e], np.asarray(orb_pairs[e], float).reshape(-1, 2)) for e in estimators}
+            out["orb_estimator"] = own
+            out["orb_ms_per_frame"] = by[own]["ms_per_frame"]
+            out["orb_ms_per_frame_all_frames"] = by[own]["ms_per_frame_all_frames"]
+            out["orb_by_estimator"] = {e: {k: by[e][k] for k in ("ms_per_frame", "ms_per_frame_all_frames",
+                                                                  "frames_uncontended")} for e in ESTIMATORS}
     out["peak_mb"] = _peak_mb()
     return out
 
@@ -189,13 +202,15 @@ def _run_worker(args: dict[str, Any], timeout: float = 1800.0) -> dict[str, Any]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progress: bool, quick: bool) -> None:
+def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progress: bool, quick: bool,
+           orb_estimator: str = "ransac") -> None:
     from sparsenav.baseline.orb import run_orb
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
     from sparsenav.training.pipeline import NavigationModel
 
-    sets = ["extractor.k1=5", "training.annealing.enabled=false", f"training.mode={mode}"]
+    sets = ["extractor.k1=5", "training.annealing.enabled=false", f"training.mode={mode}",
+            f"baseline.estimator={orb_estimator}"]
     if quick:
         sets += ["extractor.gscng.n_patches=2000", "extractor.gscng.max_epochs=3", "extractor.gscng.max_nodes=32",
                  "elm.max_hidden=100"]
@@ -209,8 +224,11 @@ def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progr
 
 def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Path | None = None,
                    source: dict[str, Any] | None = None, frames: int = 150, train_frames: int = 60,
-                   progress: bool = True, quick: bool = False) -> dict[str, Any]:
+                   progress: bool = True, quick: bool = False, orb_estimator: str = "ransac") -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready results (see module docstring).
+
+    ``orb_estimator`` is the ORB baseline's essential-matrix estimator of the models the
+    benchmark trains (``BaselineConfig.estimator``); given models keep their own.
 
     ``source`` is a ``SourceSpec`` as a dict; default KITTI 07 from ../shared/data when
     present, else a synthetic flight at KITTI-like resolution.
@@ -231,7 +249,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
             if progress:
                 print(f"training a {mode} model for the benchmark (K1=5, default nu, no annealing) ...", file=sys.stderr)
             t = time.perf_counter()
-            _train(source, mode, p, train_frames, progress, quick)
+            _train(source, mode, p, train_frames, progress, quick, orb_estimator)
             res[f"{mode}_train_s"] = time.perf_counter() - t
             paths[mode] = str(p)
         # a short run of each mode in its own process first: it fills numba's on-disk cache, so
@@ -255,12 +273,17 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
                          "k2": [int(k) for k in np.atleast_1d(ext.k2_)],
                          "complexity_madds": int(ext.complexity()),
                          "image": [m.config.preprocess.width, m.config.preprocess.height],
-                         "orb_nfeatures": m.config.baseline.nfeatures}
+                         "orb_nfeatures": m.config.baseline.nfeatures,
+                         "orb_estimator": {"standalone": m.config.baseline.estimator,
+                                           "corrector": NavigationModel.load(paths["corrector"]).config.baseline.estimator}}
     res.update({
         **{f"{mode}_{key}": w["same_thread"][key] for mode, w in (("standalone", sa), ("corrector", co))
            for key in ("frames_per_s", "ms_per_frame", "p50_ms", "p95_ms", "frames_per_s_all_frames", "frames_uncontended")},
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
         "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
+        "orb_estimator": sa.get("orb_estimator"),
+        "orb_ms_per_frame_by_estimator": {e: v["ms_per_frame"] for e, v in sa.get("orb_by_estimator", {}).items()},
+        "orb_by_estimator": sa.get("orb_by_estimator"),
         "timing": ("mean over the frames the machine-state probe finds uncontended (sparsenav.bench.machine); "
                    "*_all_frames: every frame"),
         "corrector_threaded_frames_per_s_all_frames": co.get("threaded", {}).get("frames_per_s_all_frames"),
@@ -310,7 +333,8 @@ def format_results(r: dict[str, Any]) -> str:
         f"{f(r['corrector_frames_per_s'])} frames/s  "
         f"(target >= 40: {'met' if ok.get('corrector_frames_per_s') else 'NOT met'}); ORB in a thread: "
         f"{f(r.get('corrector_threaded_frames_per_s'))} frames/s",
-        f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame",
+        f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame ({r.get('orb_estimator')}); by estimator: "
+        + ", ".join(f"{e} {f(v, 2)}" for e, v in (r.get("orb_ms_per_frame_by_estimator") or {}).items()) + " ms/frame",
         f"all frames (contended ones included): standalone {f(r.get('standalone_frames_per_s_all_frames'))}, "
         f"corrector {f(r.get('corrector_frames_per_s_all_frames'))} frames/s, ORB-100 "
         f"{f(r.get('orb_ms_per_frame_all_frames'), 2)} ms/frame; uncontended frames: standalone "

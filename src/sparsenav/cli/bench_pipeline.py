@@ -24,13 +24,18 @@ def bench_pipeline_cmd(
     synthetic: Annotated[bool, typer.Option("--synthetic", help="Stream a synthetic flight instead of KITTI.")] = False,
     frames: Annotated[int, typer.Option("--frames", help="Frames to stream per mode.")] = 150,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON here.")] = None,
+    orb_estimator: Annotated[str, typer.Option("--orb-estimator", help="Essential-matrix estimator of ORB-100 in the models the benchmark trains: ransac (default), usac or magsac; given models keep theirs. Every estimator's ORB time is measured either way.")] = "ransac",
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
 ) -> None:
     from sparsenav.bench.pipeline import bench_pipeline, default_source, format_results
     from sparsenav.io.atomic import atomic_write_json
 
+    from sparsenav.baseline.orb import ESTIMATORS
+
     if frames < 2:
         raise UsageError("--frames must be at least 2.")
+    if orb_estimator not in ESTIMATORS:
+        raise UsageError(f"--orb-estimator must be one of {', '.join(ESTIMATORS)}, got {orb_estimator!r}.")
     for p in (model, corrector_model):
         if p is not None and not p.is_file():
             raise UsageError(f"Model file {p} does not exist.")
@@ -41,7 +46,7 @@ def bench_pipeline_cmd(
     else:
         source = default_source()
     res = bench_pipeline(model=model, corrector_model=corrector_model, source=source, frames=frames,
-                         progress=progress)
+                         progress=progress, orb_estimator=orb_estimator)
     typer.echo(format_results(res))
     if json_path is not None:
         atomic_write_json(json_path, res)

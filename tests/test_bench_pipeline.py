@@ -1,0 +1,37 @@
+"""``bench pipeline``'s streaming worker, run as the benchmark runs it (a fresh subprocess)."""
+
+from __future__ import annotations
+
+import pytest
+
+from sparsenav.baseline.orb import ESTIMATORS
+from sparsenav.bench.pipeline import _run_worker
+from sparsenav.config import load_config
+from sparsenav.data.preprocess import prepare
+from sparsenav.data.synthetic import SyntheticFlight
+from sparsenav.training.pipeline import NavigationModel
+
+TINY = [
+    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
+    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
+    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
+    "training.annealing.enabled=false", "baseline.estimator=magsac",
+]
+
+
+def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path):
+    seq = SyntheticFlight(length=40, seed=3)
+    cfg = load_config(None, TINY)
+    model = tmp_path / "m.npz"
+    NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False)], progress=False).save(model)
+    source = {"kind": "synthetic", "length": 40, "seed": 3, "frames": [None, None]}
+    r = _run_worker({"model": str(model), "source": source, "frames": 12, "max_s": 0.0})
+    assert r["mode"] == "standalone" and r["same_thread_stream_rounds"] == 1
+    assert r["same_thread"]["n"] == 12 - 2  # frames before the first full K1 = 3 stack give no prediction
+    assert r["same_thread"]["ms_per_frame_all_frames"] > 0
+    assert r["orb_estimator"] == "magsac"
+    assert set(r["orb_by_estimator"]) == set(ESTIMATORS)
+    for e, v in r["orb_by_estimator"].items():
+        assert v["ms_per_frame_all_frames"] > 0, e
+    assert r["orb_ms_per_frame"] == pytest.approx(r["orb_by_estimator"]["magsac"]["ms_per_frame"], nan_ok=True)
+    assert 0 < r["peak_mb_after_imports"] <= r["peak_mb"]
