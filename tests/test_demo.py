@@ -45,6 +45,28 @@ def test_main_job_configuration():
     assert MAIN_JOB_ANNEALING["paper"] == 3000  # the paper protocol keeps the paper's iterations
 
 
+def test_user_values_win_over_the_main_job_reductions_and_only_they(tmp_path: Path) -> None:
+    from sparsenav.config import user_sets_key
+
+    full = main_job_config(None, quick=False)
+    assert full.extractor.gscng.n_patches == 8000 and full.extractor.gscng.max_nodes == 64  # the reductions
+    one = main_job_config(None, quick=False, overrides=["baseline.estimator=magsac"])
+    assert one.baseline.estimator == "magsac"
+    assert one.model_dump(exclude={"baseline"}) == full.model_dump(exclude={"baseline"})  # nothing else moved
+    cap = main_job_config(None, quick=False, overrides=["extractor.gscng.max_nodes=32"])
+    assert cap.extractor.gscng.max_nodes == 32 and cap.extractor.gscng.n_patches == 8000
+    f = tmp_path / "c.yaml"
+    f.write_text("training:\n  annealing:\n    epochs_max: 7\nextractor:\n  gscng:\n    n_patches: 5000\n")
+    filed = main_job_config(None, quick=False, config_file=f)
+    assert filed.extractor.gscng.n_patches == 5000 and filed.extractor.gscng.max_nodes == 64
+    assert user_sets_key(f, [], "training.annealing.epochs_max")
+    assert not user_sets_key(f, [], "training.annealing.c")
+    assert user_sets_key(None, ["training.annealing.epochs_max=5"], "training.annealing.epochs_max")
+    assert not user_sets_key(None, ["baseline.estimator=usac"], "training.annealing.epochs_max")
+    given = RootConfig()
+    assert main_job_config(given, quick=False).extractor.gscng.n_patches == given.extractor.gscng.n_patches
+
+
 def test_given_kitti_root_must_exist(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="not a KITTI odometry root"):
         find_kitti(tmp_path / "nope")

@@ -23,7 +23,7 @@ from sparsenav.runtime.config import RuntimeConfig
 from sparsenav.training.config import AnnealingConfig, CriterionConfig, SweepConfig, TrainingConfig
 
 __all__ = [
-    "RootConfig", "load_config", "apply_overrides", "PreprocessConfig", "AugmentConfig",
+    "RootConfig", "load_config", "apply_overrides", "user_sets_key", "PreprocessConfig", "AugmentConfig",
     "ExtractorConfig", "GSCNGConfig", "ELMConfig", "ClassifierConfig", "LabelConfig",
     "AnnealingConfig", "CriterionConfig", "SweepConfig", "TrainingConfig", "BaselineConfig",
     "EvalConfig", "RuntimeConfig",
@@ -82,9 +82,11 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
     return data
 
 
-def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> RootConfig:
-    """Defaults, then the YAML file (if any), then the overrides; validated."""
-    data = RootConfig().model_dump(mode="json")
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
+                base_overrides: Iterable[str] = ()) -> RootConfig:
+    """Defaults, then ``base_overrides`` (a command's own presets, e.g. the main job's
+    reductions), then the YAML file (if any), then the overrides; validated."""
+    data = apply_overrides(RootConfig().model_dump(mode="json"), list(base_overrides))
     if path is not None:
         p = Path(path)
         if not p.is_file():
@@ -105,6 +107,21 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
         return RootConfig.model_validate(data)
     except ValidationError as e:
         raise UsageError(_format_validation(e, "configuration")) from None
+
+
+def user_sets_key(path: str | Path | None, overrides: Iterable[str], key: str) -> bool:
+    """Whether the YAML file at ``path`` or one of the ``--set`` overrides gives ``key``
+    (dotted, e.g. ``training.annealing.epochs_max``); call after ``load_config`` validated them."""
+    if any(item.split("=", 1)[0].strip() == key for item in overrides):
+        return True
+    if path is None:
+        return False
+    node: Any = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
 
 
 def _deep_merge(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:

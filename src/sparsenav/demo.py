@@ -36,7 +36,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sparsenav.config import RootConfig, apply_overrides
+from collections.abc import Sequence
+
+from sparsenav.config import RootConfig, apply_overrides, load_config, user_sets_key
 from sparsenav.errors import UsageError
 from sparsenav.io.atomic import atomic_write_json, atomic_write_text
 
@@ -79,15 +81,22 @@ def find_kitti(kitti_root: str | Path | None) -> Path | None:
     return None
 
 
-def main_job_config(base: RootConfig | None, quick: bool) -> RootConfig:
-    """The main job's configuration: the base (defaults) with reduced annealing, or the quick one."""
-    data = (base or RootConfig()).model_dump(mode="json")
-    sets = list(QUICK_OVERRIDES) if quick else list(MAIN_JOB_OVERRIDES)
-    if base is not None and not quick:
-        # a user-given configuration keeps its own annealing length
-        sets = []
-    data = apply_overrides(data, sets)
-    return RootConfig.model_validate(data)
+def main_job_config(base: RootConfig | None, quick: bool, *, config_file: str | Path | None = None,
+                    overrides: Sequence[str] = ()) -> RootConfig:
+    """The main job's configuration.
+
+    - ``base``, a whole ``RootConfig`` (the Python API): used as it is, with the quick
+      reductions on top when ``quick``.
+    - Otherwise: the defaults, then the main job's reductions (``MAIN_JOB_OVERRIDES``, or
+      ``QUICK_OVERRIDES`` when ``quick``), then the user's YAML file and ``--set`` values. A
+      value the user gives wins; every reduction the user does not touch stays, so that, e.g.,
+      ``--set baseline.estimator=magsac`` changes the estimator and nothing else.
+    """
+    if base is not None:
+        data = apply_overrides(base.model_dump(mode="json"), list(QUICK_OVERRIDES) if quick else [])
+        return RootConfig.model_validate(data)
+    reductions = QUICK_OVERRIDES if quick else MAIN_JOB_OVERRIDES
+    return load_config(config_file, list(overrides), base_overrides=reductions)
 
 
 def _kitti_plan(root: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -176,8 +185,14 @@ def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[floa
 
 def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quick: bool = False, *,
                  synthetic: bool = False, workers: int | None = None, progress: bool = True,
-                 config: RootConfig | None = None, sweep: bool = True) -> tuple[Path, Path]:
-    """Train, run, evaluate and report (see module docstring); returns the report's (md, html)."""
+                 config: RootConfig | None = None, config_file: str | Path | None = None,
+                 overrides: Sequence[str] = (), sweep: bool = True) -> tuple[Path, Path]:
+    """Train, run, evaluate and report (see module docstring); returns the report's (md, html).
+
+    ``config`` is a whole configuration (it replaces the main job's reductions and annealing
+    lengths); ``config_file`` / ``overrides`` are the command line's ``--config`` / ``--set``,
+    applied on top of the reductions (see :func:`main_job_config`). The per-protocol annealing
+    lengths stay unless the user names ``training.annealing.epochs_max``."""
     from sparsenav.report import build_report
     from sparsenav.training.experiments import run_protocol
     from sparsenav.training.sweep import run_sweep
@@ -186,7 +201,7 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     root = None if synthetic else find_kitti(kitti_root)
-    cfg = main_job_config(config, quick)
+    cfg = main_job_config(config, quick, config_file=config_file, overrides=overrides)
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
     if root is not None:
         protos, sweep_plan = _kitti_plan(root)
@@ -196,7 +211,7 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         data = ("built-in synthetic flights (no KITTI frames found at ../shared/data/kitti; give --kitti ROOT)"
                 if not synthetic else "built-in synthetic flights (--synthetic)")
     _log(progress, f"data: {data}")
-    user_cfg = config is not None
+    user_cfg = config is not None or user_sets_key(config_file, overrides, "training.annealing.epochs_max")
 
     def anneal_of(name: str) -> int:
         if quick or user_cfg:
@@ -210,8 +225,9 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         "figures": {"fig5": ["paper"], "fig6a": ["cross"], "fig6b": ["retrain"]},
         "config_yaml": cfg.to_yaml(), "protocols": [p["name"] for p in protos],
     }
-    if not quick and not user_cfg:
-        demo["notes"].append("main-job reductions for the 20-minute budget: " + ", ".join(MAIN_JOB_OVERRIDES))
+    if not quick and config is None:
+        demo["notes"].append("main-job reductions for the 20-minute budget: " + ", ".join(MAIN_JOB_OVERRIDES)
+                             + (" (the values given by --config / --set win)" if (config_file or overrides) else ""))
 
     def save_demo() -> None:
         demo["timings_s"]["total"] = time.perf_counter() - t_job
