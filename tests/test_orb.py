@@ -67,9 +67,15 @@ def test_known_motion_recovered_with_rotation_sign(yaw_deg, estimator):
     assert st.t_unit[2] > 0.95  # moved forward, translation expressed in the frame of camera i-1
 
 
-def test_estimator_is_validated():
+def test_estimator_is_validated_against_the_opencv_table():
+    from typing import get_args
+
     from pydantic import ValidationError
 
+    from sparsenav.baseline.orb import ESTIMATORS
+
+    assert set(get_args(BaselineConfig.model_fields["estimator"].annotation)) == set(ESTIMATORS)
+    assert all(hasattr(cv2, flag) for flag in ESTIMATORS.values())
     with pytest.raises(ValidationError):
         BaselineConfig(estimator="lmeds")
 

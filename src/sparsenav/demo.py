@@ -33,10 +33,9 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-from collections.abc import Sequence
 
 from sparsenav.config import RootConfig, apply_overrides, load_config, user_sets_key
 from sparsenav.errors import UsageError

@@ -110,7 +110,7 @@ def _stats(ms: list[float], probes: Any) -> dict[str, Any]:
 def _worker(args: dict[str, Any]) -> dict[str, Any]:
     """Stream the source through one model in this (fresh) process; returns timings."""
     _one_thread()
-    from sparsenav.baseline.orb import OrbOdometry
+    from sparsenav.baseline.orb import ESTIMATORS, OrbOdometry
     from sparsenav.runtime.config import RuntimeConfig
     from sparsenav.runtime.stream import Navigator
     from sparsenav.training.pipeline import NavigationModel
@@ -137,8 +137,6 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     from sparsenav.bench.machine import SpeedProbe, uncontended_mask
 
     probe = SpeedProbe()
-    from sparsenav.baseline.orb import ESTIMATORS
-
     own = model.config.baseline.estimator
     for name, threaded in passes:
         ms, pairs = [], []

@@ -27,10 +27,9 @@ def bench_pipeline_cmd(
     orb_estimator: Annotated[str, typer.Option("--orb-estimator", help="Essential-matrix estimator of ORB-100 in the models the benchmark trains: ransac (default), usac or magsac; given models keep theirs. Every estimator's ORB time is measured either way.")] = "ransac",
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
 ) -> None:
+    from sparsenav.baseline.orb import ESTIMATORS
     from sparsenav.bench.pipeline import bench_pipeline, default_source, format_results
     from sparsenav.io.atomic import atomic_write_json
-
-    from sparsenav.baseline.orb import ESTIMATORS
 
     if frames < 2:
         raise UsageError("--frames must be at least 2.")
