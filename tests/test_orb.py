@@ -80,6 +80,16 @@ def test_estimator_is_validated_against_the_opencv_table():
         BaselineConfig(estimator="lmeds")
 
 
+def test_model_configs_from_before_the_estimator_option_read_as_ransac():
+    # model files written before baseline.estimator existed were trained with classic RANSAC;
+    # a change of the default must come with a loader shim that keeps them on it
+    from sparsenav.config import RootConfig
+
+    data = RootConfig().model_dump(mode="json")
+    del data["baseline"]["estimator"]
+    assert RootConfig.model_validate(data).baseline.estimator == "ransac"
+
+
 def test_failure_holds_last_good_motion():
     odo = OrbOdometry(CAM, BaselineConfig(nfeatures=500))
     odo.step(render(np.eye(4)))
