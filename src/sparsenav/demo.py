@@ -197,10 +197,11 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
     from sparsenav.training.sweep import run_sweep
 
     t_job = time.perf_counter()
+    # the configuration first: a bad --config / --set is one sentence before anything is written
+    cfg = main_job_config(config, quick, config_file=config_file, overrides=overrides)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     root = None if synthetic else find_kitti(kitti_root)
-    cfg = main_job_config(config, quick, config_file=config_file, overrides=overrides)
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
     if root is not None:
         protos, sweep_plan = _kitti_plan(root)

@@ -167,7 +167,6 @@ def demo_cmd(
 ) -> None:
     from sparsenav.demo import run_main_job
 
-    make_config(config, set_)  # validates the file and the --set values first (one-sentence errors)
     md, html = run_main_job(out, kitti_root=kitti, quick=quick, synthetic=synthetic, workers=workers,
                             progress=progress, config_file=config, overrides=list(set_ or []))
     eprint(f"main job done; report: {html}")
