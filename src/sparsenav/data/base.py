@@ -131,7 +131,9 @@ class Sequence(ABC):
         n = len(self)
         a = 0 if start is None else start
         b = n if stop is None else stop
-        if a < 0 or b > n or a >= b:
+        if a >= b:
+            raise UsageError(reversed_range_message(f"{a}:{b}", a, b))
+        if a < 0 or b > n:
             raise UsageError(f"Frame range {a}:{b} is outside the {n} frames of {self.name}.")
         view = copy.copy(self)
         view._offset = self._offset + a
@@ -170,7 +172,10 @@ _RANGE = re.compile(r"^\s*(-?\d*)\s*:\s*(-?\d*)\s*$")
 
 
 def parse_frame_range(text: str | None) -> tuple[int | None, int | None]:
-    """Parse ``"A:B"`` (either side may be empty) into ``(A, B)``; ``None`` -> ``(None, None)``."""
+    """Parse ``"A:B"`` (either side may be empty) into ``(A, B)``; ``None`` -> ``(None, None)``.
+
+    A reversed or empty range (``A >= B``) is a ``UsageError`` saying so.
+    """
     if text is None or text == "":
         return None, None
     m = _RANGE.match(text)
@@ -180,7 +185,16 @@ def parse_frame_range(text: str | None) -> tuple[int | None, int | None]:
     b = int(m.group(2)) if m.group(2) not in ("", "-") else None
     if (a is not None and a < 0) or (b is not None and b < 0):
         raise UsageError(f"Frame range {text!r} must use non-negative frame numbers.")
+    if a is not None and b is not None and a >= b:
+        raise UsageError(reversed_range_message(text, a, b))
     return a, b
+
+
+def reversed_range_message(text: str, a: int, b: int) -> str:
+    """The message for a frame range ``A:B`` with ``A >= B``."""
+    if a == b:
+        return f"Frame range {text.strip()} is empty: the start ({a}) must be below the end ({b})."
+    return f"Frame range {text.strip()} is reversed: the start ({a}) must be below the end ({b}), e.g. {b}:{a}."
 
 
 _BRACKET = re.compile(r"^(?P<value>.*?)\[(?P<range>[^\[\]]*)\]$")

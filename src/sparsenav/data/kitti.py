@@ -26,7 +26,7 @@ from sparsenav.data.folder import ImageListSequence, image_size, list_images, re
 from sparsenav.errors import DataError, UsageError
 from sparsenav.io.posefiles import read_kitti_poses
 
-__all__ = ["KittiSequence", "normalise_sequence_id"]
+__all__ = ["KittiSequence", "normalise_sequence_id", "available_sequences"]
 
 _CAMERAS = {"image_0": "P0", "image_1": "P1", "image_2": "P2", "image_3": "P3"}
 
@@ -34,6 +34,23 @@ _CAMERAS = {"image_0": "P0", "image_1": "P1", "image_2": "P2", "image_3": "P3"}
 def normalise_sequence_id(sequence: str | int) -> str:
     s = str(sequence).strip()
     return f"{int(s):02d}" if s.isdigit() else s
+
+
+def available_sequences(root: str | os.PathLike) -> list[str]:
+    """The sequence folders under ``ROOT/sequences``, sorted (empty when there is none)."""
+    d = Path(root) / "sequences"
+    if not d.is_dir():
+        return []
+    return sorted(p.name for p in d.iterdir() if p.is_dir())
+
+
+def _missing_sequence_message(root: Path, seq: str) -> str:
+    if not (root / "sequences").is_dir():
+        return f"KITTI root {root} has no sequences/ folder, so sequence {seq} cannot be read (is it the odometry root?)."
+    have = available_sequences(root)
+    if not have:
+        return f"KITTI sequence {seq} is not under {root / 'sequences'}, which holds no sequences."
+    return f"KITTI sequence {seq} is not under {root / 'sequences'}; the sequences there are {', '.join(have)}."
 
 
 class KittiSequence(ImageListSequence):
@@ -51,7 +68,7 @@ class KittiSequence(ImageListSequence):
             raise DataError(f"KITTI root {root} does not exist.")
         seq_dir = root / "sequences" / seq
         if not seq_dir.is_dir():
-            raise DataError(f"KITTI sequence folder {seq_dir} does not exist.")
+            raise DataError(_missing_sequence_message(root, seq))
         img_dir = seq_dir / camera
         if not img_dir.is_dir():
             raise DataError(f"KITTI image folder {img_dir} does not exist.")

@@ -18,7 +18,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from sparsenav.data.base import CameraModel, Sequence, StreamSource
+from sparsenav.data.base import CameraModel, Sequence, StreamSource, reversed_range_message
 from sparsenav.errors import DataError, UsageError
 
 __all__ = ["SourceSpec", "open_source", "open_sequences", "require_ground_truth", "RangeStream"]
@@ -123,7 +123,7 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
             vs = VideoStream(_need_path(spec), calib=calib)
             a, b = frames
             if a is not None and b is not None and a >= b:
-                raise UsageError(f"Frame range {a}:{b} is empty.")
+                raise UsageError(reversed_range_message(f"{a}:{b}", a, b))
             return vs if (a, b) == (None, None) else RangeStream(vs, a, b)
         seq = VideoSequence(_need_path(spec), calib=calib)
     elif kind == "camera":
