@@ -73,13 +73,22 @@ SequenceOpt = Annotated[
 AslOpt = Annotated[Optional[list[str]], typer.Option("--asl", help="EuRoC / TUM-VI folder (holds mav0/), optionally 'DIR\\[a:b]'.")]
 TumOpt = Annotated[Optional[list[str]], typer.Option("--tum", help="TUM RGB-D folder (rgb.txt, groundtruth.txt).")]
 ImagesOpt = Annotated[Optional[list[str]], typer.Option("--images", help="Folder of images (sorted by name).")]
-PosesOpt = Annotated[Optional[Path], typer.Option("--poses", help="Pose file for --images (KITTI or TUM format).")]
-CalibOpt = Annotated[Optional[Path], typer.Option("--calib", help="Calibration for --images/--tum/--video (KITTI calib.txt or YAML).")]
+PosesOpt = Annotated[Optional[Path], typer.Option("--poses", help="Pose file for --images or --rosbag (KITTI or TUM format).")]
+CalibOpt = Annotated[Optional[Path], typer.Option("--calib", help="Calibration for --images/--tum/--video/--rosbag (KITTI calib.txt or YAML).")]
 VideoOpt = Annotated[Optional[Path], typer.Option("--video", help="Video file (no ground truth).")]
 CameraOpt = Annotated[Optional[int], typer.Option("--camera", help="Live camera index (OpenCV).")]
 SyntheticOpt = Annotated[bool, typer.Option("--synthetic", help="Built-in synthetic flight with exact ground truth.")]
 LengthOpt = Annotated[int, typer.Option("--length", help="Frames of the synthetic flight.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the synthetic flight.")]
+RosbagOpt = Annotated[Optional[list[str]], typer.Option(
+    "--rosbag", help="ROS bag: a ROS 1 .bag file or a ROS 2 bag folder, optionally 'BAG\\[a:b]'.")]
+TopicOpt = Annotated[Optional[str], typer.Option(
+    "--topic", help="Image topic of --rosbag, e.g. /cam0/image_raw (default: its only image topic).")]
+CameraInfoTopicOpt = Annotated[Optional[str], typer.Option(
+    "--camera-info-topic", help="CameraInfo topic of --rosbag (default: the image topic's sibling .../camera_info).")]
+GtTopicOpt = Annotated[Optional[str], typer.Option(
+    "--gt-topic", help="Ground-truth pose topic of --rosbag (PoseStamped, TransformStamped or Odometry; "
+    "taken as the camera's pose).")]
 FramesOpt = Annotated[Optional[str], typer.Option("--frames", help="Frame range A:B applied to every source.")]
 
 
@@ -105,6 +114,10 @@ def parse_sources(
     length: int = 300,
     seed: int = 0,
     frames: str | None = None,
+    rosbag: list[str] | None = None,
+    topic: str | None = None,
+    camera_info_topic: str | None = None,
+    gt_topic: str | None = None,
     allow_many: bool = False,
     allow_stream: bool = False,
 ) -> list[SourceSpec]:
@@ -124,6 +137,14 @@ def parse_sources(
             specs.append(SourceSpec(kind, path=v, frames=fr,
                                     poses=str(poses) if (kind == "images" and poses) else None,
                                     calib=str(calib) if (kind in ("images", "tum") and calib) else None))
+    for s in rosbag or []:
+        v, fr = _with_range(s, frames)
+        specs.append(SourceSpec("rosbag", path=v, frames=fr, topic=topic, camera_info_topic=camera_info_topic,
+                                gt_topic=gt_topic, poses=str(poses) if poses else None,
+                                calib=str(calib) if calib else None))
+    for flag, value in (("--topic", topic), ("--camera-info-topic", camera_info_topic), ("--gt-topic", gt_topic)):
+        if value is not None and not rosbag:
+            raise UsageError(f"{flag} applies to --rosbag only.")
     if video is not None:
         specs.append(SourceSpec("video", path=str(video), frames=parse_frame_range(frames),
                                 calib=str(calib) if calib else None))
@@ -133,12 +154,12 @@ def parse_sources(
         specs.append(SourceSpec("camera", index=camera, calib=str(calib) if calib else None))
     if synthetic:
         specs.append(SourceSpec("synthetic", length=length, seed=seed, frames=parse_frame_range(frames)))
-    if poses is not None and not images:
-        raise UsageError("--poses applies to --images only.")
+    if poses is not None and not images and not rosbag:
+        raise UsageError("--poses applies to --images and --rosbag only.")
     if not specs:
         raise UsageError(
             "No data source given: use --kitti ROOT --sequence NN, --asl DIR, --tum DIR, "
-            "--images DIR, --video FILE, --camera INDEX or --synthetic."
+            "--images DIR, --rosbag BAG, --video FILE, --camera INDEX or --synthetic."
         )
     if len(specs) > 1 and not allow_many:
         raise UsageError("This command takes one data source; several were given.")

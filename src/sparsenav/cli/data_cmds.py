@@ -9,6 +9,7 @@ import numpy as np
 import typer
 
 from sparsenav.cli.common import (
+    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt,
     SeedOpt, SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, friendly_errors,
     make_config, parse_sources,
@@ -79,10 +80,16 @@ def info(
     length: LengthOpt = 300,
     seed: SeedOpt = 0,
     frames: FramesOpt = None,
+    rosbag: RosbagOpt = None,
+    topic: TopicOpt = None,
+    camera_info_topic: CameraInfoTopicOpt = None,
+    gt_topic: GtTopicOpt = None,
 ) -> None:
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
                           calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
-                          seed=seed, frames=frames, allow_many=True, allow_stream=True)
+                          seed=seed, frames=frames,
+                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
+                          allow_many=True, allow_stream=True)
     for spec in specs:
         src = open_source(spec)
         try:

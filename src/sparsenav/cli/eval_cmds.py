@@ -26,6 +26,7 @@ import numpy as np
 import typer
 
 from sparsenav.cli.common import (
+    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
     SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
 )
@@ -82,6 +83,10 @@ def baseline_cmd(
     length: LengthOpt = 300,
     seed: SeedOpt = 0,
     frames: FramesOpt = None,
+    rosbag: RosbagOpt = None,
+    topic: TopicOpt = None,
+    camera_info_topic: CameraInfoTopicOpt = None,
+    gt_topic: GtTopicOpt = None,
     nfeatures: Annotated[Optional[int], typer.Option("--nfeatures", help="ORB keypoint cap (default 100, the paper's).")] = None,
     scale: Annotated[Optional[str], typer.Option("--scale", help="Monocular scale: gt (ground-truth step length) or constant (--speed).")] = None,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Metres per frame for --scale constant.")] = None,
@@ -112,7 +117,8 @@ def baseline_cmd(
         raise UsageError(f"--integrate must be planar or se3, not {integrate!r}.")
     seg = cfg.evaluation.lengths
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
-                          calib=calib, video=video, synthetic=synthetic, length=length, seed=seed, frames=frames)
+                          calib=calib, video=video, synthetic=synthetic, length=length, seed=seed, frames=frames,
+                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic)
     seq = open_sequences(specs)[0]
     bcfg = cfg.baseline
     gt = None if seq.poses is None else _rebase(seq.poses)

@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from sparsenav.cli.common import (
+    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt,
     SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, eprint, friendly_errors, make_config, parse_sources,
 )
@@ -41,6 +42,10 @@ def run_cmd(
     length: LengthOpt = 300,
     seed: SeedOpt = 0,
     frames: FramesOpt = None,
+    rosbag: RosbagOpt = None,
+    topic: TopicOpt = None,
+    camera_info_topic: CameraInfoTopicOpt = None,
+    gt_topic: GtTopicOpt = None,
     mode: Annotated[Optional[str], typer.Option("--mode", help="Expected model mode: standalone or corrector (checked against the model file).")] = None,
     lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres for t_err/r_err, e.g. 10,20,40,80.")] = None,
     jsonl: Annotated[str, typer.Option("--jsonl", help="Where the per-frame JSON lines go: '-' stdout (default), a file, or 'off'.")] = "-",
@@ -65,7 +70,9 @@ def run_cmd(
     seg = parse_lengths(lengths) if lengths is not None else cfg.evaluation.lengths
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
                           calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
-                          seed=seed, frames=frames, allow_stream=True)
+                          seed=seed, frames=frames,
+                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
+                          allow_stream=True)
     spec = specs[0]
     nm = NavigationModel.load(model)
     if mode is not None and nm.mode != mode:

@@ -21,6 +21,7 @@ from typing import Annotated, Optional
 import typer
 
 from sparsenav.cli.common import (
+    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
     SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
 )
@@ -69,6 +70,10 @@ def train_cmd(
     length: LengthOpt = 300,
     seed: SeedOpt = 0,
     frames: FramesOpt = None,
+    rosbag: RosbagOpt = None,
+    topic: TopicOpt = None,
+    camera_info_topic: CameraInfoTopicOpt = None,
+    gt_topic: GtTopicOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
@@ -98,7 +103,9 @@ def train_cmd(
     if out.suffix != ".npz":
         raise UsageError(f"--out must name a .npz model file, got {out}.")
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
-                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames, allow_many=True)
+                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames,
+                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
+                          allow_many=True)
     init_model = NavigationModel.load(init) if init is not None else None
     t0 = time.perf_counter()
     eprint(f"loading {len(specs)} source(s): {', '.join(s.label for s in specs)}")

@@ -1,7 +1,7 @@
 """Open the data sources named on the command line (``SourceSpec``) as sequences or streams.
 
-``open_source(spec)`` returns a ``Sequence`` for kitti, asl, tum, images, video and
-synthetic, and a ``StreamSource`` for camera (and for video with ``stream=True``). A
+``open_source(spec)`` returns a ``Sequence`` for kitti, asl, tum, images, video,
+synthetic and rosbag, and a ``StreamSource`` for camera (and for video with ``stream=True``). A
 spec's frame range is applied with ``Sequence.select`` (out of range -> ``UsageError``);
 for a video stream the range skips the frames before A and stops at B.
 
@@ -28,7 +28,7 @@ __all__ = ["SourceSpec", "open_source", "open_sequences", "require_ground_truth"
 class SourceSpec:
     """One data source: what a command line names and ``open_source`` opens; JSON-able via ``as_dict``."""
 
-    kind: str  # kitti | asl | tum | images | video | camera | synthetic
+    kind: str  # kitti | asl | tum | images | video | camera | synthetic | rosbag
     path: str | None = None
     sequence: str | None = None
     frames: tuple[int | None, int | None] = (None, None)
@@ -37,6 +37,9 @@ class SourceSpec:
     length: int = 300
     seed: int = 0
     index: int | None = None
+    topic: str | None = None  # rosbag: the image topic; camera_info_topic, gt_topic: see data/rosbag.py
+    camera_info_topic: str | None = None
+    gt_topic: str | None = None
 
     def __post_init__(self) -> None:
         self.frames = tuple(self.frames)  # a list after a JSON round trip
@@ -57,6 +60,8 @@ class SourceSpec:
             return f"synthetic(seed={self.seed},n={self.length}){rng}"
         if self.kind == "camera":
             return f"camera{self.index}"
+        if self.kind == "rosbag":
+            return f"rosbag:{self.path}:{self.topic or ''}{rng}"
         return f"{self.kind}:{self.path}{rng}"
 
 
@@ -135,6 +140,11 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
         if index is None:
             raise UsageError("A camera source needs a device index.")
         return CameraStream(index, calib=calib)
+    elif kind == "rosbag":
+        from sparsenav.data.rosbag import RosbagSequence
+
+        seq = RosbagSequence(_need_path(spec), spec.topic, camera_info_topic=spec.camera_info_topic, calib=calib,
+                             gt_topic=spec.gt_topic, poses=spec.poses)
     elif kind == "synthetic":
         try:
             from sparsenav.data.synthetic import SyntheticFlight
