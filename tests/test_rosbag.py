@@ -341,16 +341,16 @@ def test_calib_file_wins_and_explicit_camera_info_topic(tmp_path):
         bw.camera_info("/calib/left", T0_NS, K_SMALL * [[1.5], [1.5], [1]], 32, 24)
         for t in _stamps(2):
             bw.image("/cam0/image_raw", t, _small(0))
-    with pytest.raises(DataError, match=r"no camera calibration .*--camera-info-topic TOPIC or --calib FILE"):
-        RosbagSequence(p, "/cam0/image_raw")
+    # no calibration: the assumed pinhole, as for every source without one (the commands warn)
+    seq = RosbagSequence(p, "/cam0/image_raw")
+    assert seq.camera_source == "assumed" and seq.camera.fx == pytest.approx(0.9 * 32)
+    assert "no /cam0/camera_info topic): pass --camera-info-topic TOPIC or --calib FILE" in seq.calibration_note
     seq = RosbagSequence(p, "/cam0/image_raw", camera_info_topic="/calib/left")
     assert seq.camera.fx == 60.0
     y = tmp_path / "cam.yaml"
     y.write_text("fx: 30\nfy: 31\ncx: 16\ncy: 12\n")
     seq = RosbagSequence(p, "/cam0/image_raw", calib=y)
     assert seq.camera.fx == 30.0 and seq.camera_source == str(y)
-    seq = RosbagSequence(p, "/cam0/image_raw", assume_intrinsics=True)
-    assert seq.camera_source == "assumed" and seq.camera.fx == pytest.approx(0.9 * 32)
     with pytest.raises(UsageError, match=r"Camera-info topic /nope .* does not exist; its CameraInfo topics are /calib/left"):
         RosbagSequence(p, "/cam0/image_raw", camera_info_topic="/nope")
     with pytest.raises(UsageError, match=r"holds sensor_msgs/Image messages, not sensor_msgs/CameraInfo"):
@@ -548,6 +548,9 @@ def test_cli_info_small_bag_and_errors(tmp_path):
     assert res.exit_code == 2 and "--topic applies to --rosbag" in res.output
     res = _cli("info", "--rosbag", str(p), "--gt-topic", "/nope")
     assert res.exit_code == 2 and "has no topic /nope; it holds no pose topic" in res.output
+    q, _ = _small_bag(tmp_path, ros=2, info=False, name="nocal")
+    res = _cli("info", "--rosbag", str(q))
+    assert res.exit_code == 0 and "fx=28.800 fy=28.800 cx=16.000 cy=12.000 (assumed)" in res.stdout, res.output
 
 
 def test_cli_train_and_run_take_the_rosbag_options(tmp_path):

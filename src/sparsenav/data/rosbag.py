@@ -22,10 +22,11 @@ Decisions:
   ``calib.txt`` or YAML, as for image folders; it wins over the bag); a
   ``sensor_msgs/CameraInfo`` topic, ``camera_info_topic`` or by default the sibling
   ``.../camera_info`` of the image topic (``/cam0/image_raw`` -> ``/cam0/camera_info``),
-  taken from its first message; else, with ``assume_intrinsics=True``, the assumed
-  default pinhole of ``sparsenav.data.calib.default_camera``; else a ``DataError`` that
-  names both ways to give one. From a CameraInfo, ``K`` and ``D`` with
-  ``distortion_model`` (plumb_bob / rational_polynomial -> radtan, equidistant) are used
+  taken from its first message; else the assumed default pinhole of
+  ``sparsenav.data.calib.default_camera`` (``camera_source == "assumed"``, the rule of
+  every source without calibration: the commands warn, and corrector mode refuses it
+  unless ``--assume-intrinsics``; ``calibration_note`` names both ways to give one).
+  From a CameraInfo, ``K`` and ``D`` with ``distortion_model`` (plumb_bob / rational_polynomial -> radtan, equidistant) are used
   for raw topics; for a rectified topic (last name part starting ``image_rect``) the
   left 3x3 block of ``P`` with no distortion. An all-zero ``K`` (uncalibrated), a size
   other than the frames', binning or a region of interest are ``DataError``.
@@ -242,8 +243,7 @@ class RosbagSequence(ImageListSequence):
 
     def __init__(self, path: str | os.PathLike, topic: str | None = None, *, camera_info_topic: str | None = None,
                  calib: str | os.PathLike | None = None, gt_topic: str | None = None,
-                 poses: str | os.PathLike | None = None, tolerance_s: float | None = None,
-                 assume_intrinsics: bool = False) -> None:
+                 poses: str | os.PathLike | None = None, tolerance_s: float | None = None) -> None:
         super().__init__()
         p = Path(path)
         if gt_topic is not None and poses is not None:
@@ -272,8 +272,8 @@ class RosbagSequence(ImageListSequence):
 
             gray = _image_to_gray(first, self._where(0))
             h, w = gray.shape
-            self.camera, self.camera_source = self._camera(reader, p, topics, topic, camera_info_topic, calib, w, h,
-                                                           assume_intrinsics)
+            self.calibration_note: str | None = None
+            self.camera, self.camera_source = self._camera(reader, p, topics, topic, camera_info_topic, calib, w, h)
             n = len(log_ns)
             if tolerance_s is None:
                 tolerance_s = 0.5 * float(np.median(np.diff(self.timestamps))) if n > 1 else 0.05
@@ -332,7 +332,7 @@ class RosbagSequence(ImageListSequence):
         return np.asarray(log, np.int64), np.asarray(head, np.int64), first
 
     def _camera(self, reader: Any, p: Path, topics: dict, topic: str, info_topic: str | None,
-                calib: str | os.PathLike | None, w: int, h: int, assume: bool) -> tuple[CameraModel, str]:
+                calib: str | os.PathLike | None, w: int, h: int) -> tuple[CameraModel, str]:
         if calib is not None:
             return load_calibration(calib, w, h), str(calib)
         explicit = info_topic is not None
@@ -349,10 +349,9 @@ class RosbagSequence(ImageListSequence):
             have = f"its CameraInfo topics are {', '.join(infos)}" if infos else "it holds no CameraInfo topic"
             what = "holds no messages" if info_topic in topics else "does not exist"
             raise UsageError(f"Camera-info topic {info_topic} of {p} {what}; {have}.")
-        if assume:
-            return default_camera(w, h), "assumed"
-        raise DataError(f"ROS bag {p} has no camera calibration for {topic} (no {info_topic} topic): "
-                        f"pass --camera-info-topic TOPIC or --calib FILE.")
+        self.calibration_note = (f"ROS bag {p} has no camera calibration for {topic} (no {info_topic} topic): "
+                                 f"pass --camera-info-topic TOPIC or --calib FILE")
+        return default_camera(w, h), "assumed"
 
     @staticmethod
     def _camera_from_info(reader: Any, p: Path, topic: str, info_topic: str, w: int, h: int) -> CameraModel:
