@@ -61,7 +61,7 @@ class SourceSpec:
         if self.kind == "camera":
             return f"camera{self.index}"
         if self.kind == "rosbag":
-            return f"rosbag:{self.path}:{self.topic or ''}{rng}"
+            return f"rosbag:{self.path}{':' + self.topic if self.topic else ''}{rng}"
         return f"{self.kind}:{self.path}{rng}"
 
 
