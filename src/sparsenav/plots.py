@@ -128,8 +128,13 @@ def plot_curve(
     xlabel: str = "iteration",
     ylabel: str = "",
     title: str = "",
+    yscale: str = "linear",
 ) -> None:
-    """Line plot of one or more series against their index (e.g. J per annealing iteration, Fig. 4)."""
+    """Line plot of one or more series against their index (e.g. J per annealing iteration, Fig. 4).
+
+    ``yscale`` is matplotlib's ("linear", "log"): a log axis keeps series of very different
+    sizes readable (J of the main job's trainings spans 1e-5 to 1e-2). On a log axis,
+    values <= 0 are left out of the line."""
     if not series:
         raise DataError("No series to plot.")
     plt = _plt()
@@ -137,12 +142,15 @@ def plot_curve(
     try:
         for name, y in series.items():
             y = np.asarray(y, float).ravel()
+            if yscale == "log":
+                y = np.where(y > 0, y, np.nan)
             ax.plot(np.arange(len(y)), y, "-", label=name)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
+        ax.set_yscale(yscale)
         if title:
             ax.set_title(title)
-        ax.grid(True, alpha=0.3)
+        ax.grid(True, alpha=0.3, which="both" if yscale == "log" else "major")
         if len(series) > 1:
             ax.legend(fontsize=8)
         fig.tight_layout()
