@@ -66,15 +66,15 @@ def test_baseline_end_to_end(kitti_root, tmp_path):
 
 
 @pytest.mark.realdata
-def test_baseline_too_short_writes_poses_then_exits_1(kitti_root, tmp_path):
+def test_baseline_too_short_for_the_devkit_uses_the_length_rule(kitti_root, tmp_path):
+    """Without --lengths a path shorter than the devkit's segments gets 10-80 % of it (issue 15): exit 0."""
     out = tmp_path / "orb"
     res = _run("baseline", "--kitti", kitti_root, "--sequence", "07[0:20]", "--out", out, "--no-progress",
                "--scale", "constant", "--speed", "0.6")
-    assert res.exit_code == 1
-    err = _one_line_error(res)
-    assert "--lengths" in err and len(res.stderr.strip().splitlines()) == 2  # notice + error
+    assert res.exit_code == 0, res.output
     assert (out / "poses_kitti.txt").is_file() and (out / "trajectory.png").is_file()
-    assert not (out / "metrics.json").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["lengths_m"] and "10-80 %" in m["lengths_reason"] and np.isfinite(m["t_err_pct"])
 
 
 def test_eval_gt_against_itself_is_zero(tmp_path):
@@ -116,8 +116,10 @@ def test_eval_bad_inputs(tmp_path):
     assert res.exit_code == 2 and "--align" in _one_line_error(res)
     res = _run("eval", "--gt", a, "--est", tmp_path / "missing.txt")
     assert res.exit_code == 1 and "missing.txt" in _one_line_error(res)
-    res = _run("eval", "--gt", a, "--est", a)  # 50 m path, default 100..800 m
+    res = _run("eval", "--gt", a, "--est", a, "--lengths", "100")  # a 50 m path: given lengths that do not fit
     assert res.exit_code == 1 and "--lengths" in _one_line_error(res)
+    res = _run("eval", "--gt", a, "--est", a)  # no --lengths: the rule picks lengths that fit
+    assert res.exit_code == 0 and "10-80 %" in res.stdout
     res = _run("eval", "--gt", a, "--est", a, "--lengths", "ten")
     assert res.exit_code == 2
     res = _run("eval", "--gt", a, "--est", a, "--gt-frames", "0:99")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 from pathlib import Path
 
 import cv2
@@ -154,7 +155,8 @@ def test_kitti_missing_paths(tmp_path):
     with pytest.raises(DataError, match=f"KITTI root {tmp_path / 'nope'} does not exist"):
         KittiSequence(tmp_path / "nope", "00")
     root = _fake_kitti(tmp_path)
-    with pytest.raises(DataError, match=str(root / "sequences" / "06")):
+    with pytest.raises(DataError, match=re.escape(f"KITTI sequence 06 is not under {root / 'sequences'}; "
+                                                  "the sequences there are 05.")):
         KittiSequence(root, "06")
     (root / "sequences" / "05" / "times.txt").write_text("0.0\n0.1\n")
     with pytest.raises(DataError, match="2 timestamps for 4 images"):

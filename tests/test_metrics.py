@@ -157,7 +157,7 @@ def test_too_short_raises_one_sentence_with_suggestion():
     with pytest.raises(InsufficientLengthError) as ei:
         kitti_errors(gt, gt)
     msg = str(ei.value)
-    assert "90.0 m" in msg and "100, 200" in msg and "--lengths 10,20,30,40,50,60,70,80" in msg
+    assert "90.0 m" in msg and "100, 200" in msg and "--lengths 9,18,27,36,45,54,63,72" in msg  # default_lengths(90)
     assert msg.replace("e.g.", "eg").count(". ") == 0 and "\n" not in msg and msg.endswith(".")
     # a length equal to the path does not fit either (strictly greater distance needed)
     with pytest.raises(InsufficientLengthError):

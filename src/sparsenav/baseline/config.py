@@ -20,7 +20,7 @@ class BaselineConfig(BaseModel):
         "the USAC ones are several times faster, see docs/decisions.md",
     )
     ransac_threshold: float = Field(1.0, gt=0.0, description="essential-matrix inlier threshold in pixels (MAGSAC++: its maximum)")
-    ransac_prob: float = Field(0.999, gt=0.0, lt=1.0)
+    ransac_prob: float = Field(0.999, gt=0.0, lt=1.0, description="confidence of the robust essential-matrix estimate")
     min_inliers: int = Field(10, ge=5, description="fewer inliers than this counts as a failed frame")
     max_rotation_deg: float | None = Field(
         None, gt=0.0, description="optional plausibility gate: a frame rotating more than this counts as failed (off by default)"

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from sparsenav.cli.common import bench_app, echo_table, friendly_errors
+from sparsenav.cli.common import bench_app, check_outputs, echo_table, friendly_errors
 
 
 @bench_app.command("extractor")
@@ -29,6 +29,7 @@ def bench_extractor_cmd(
     from sparsenav.errors import UsageError
     from sparsenav.io.atomic import atomic_write_json
 
+    check_outputs(files=[("--json", json_out)])
     if not (kitti / "sequences").is_dir():
         raise UsageError(f"{kitti} is not a KITTI odometry root (no sequences/ folder); pass --kitti.")
     res = bench_extractor(kitti, nu=nu, k1=k1, sequence=sequence, n_frames=frames, n_patches=n_patches,

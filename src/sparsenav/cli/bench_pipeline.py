@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from sparsenav.cli.common import KittiOpt, bench_app, eprint, friendly_errors
+from sparsenav.cli.common import KittiOpt, bench_app, check_outputs, eprint, friendly_errors
 from sparsenav.errors import UsageError
 
 
@@ -31,6 +31,7 @@ def bench_pipeline_cmd(
     from sparsenav.bench.pipeline import bench_pipeline, default_source, format_results
     from sparsenav.io.atomic import atomic_write_json
 
+    check_outputs(files=[("--json", json_path)])
     if frames < 2:
         raise UsageError("--frames must be at least 2.")
     if orb_estimator not in ESTIMATORS:

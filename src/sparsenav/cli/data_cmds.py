@@ -1,25 +1,36 @@
-"""``sparsenav info`` (what a data source holds) and ``sparsenav dump-config``."""
+"""``sparsenav info`` (what a data source holds) and ``sparsenav dump-config``.
+
+``dump-config`` prints YAML that documents itself: above every key a comment with the
+field's description (from the pydantic ``description=``, which names the unit) and its
+bounds or choices; above every section the section's description. Comments do not
+change the values, so the output loads back with ``--config``.
+"""
 
 from __future__ import annotations
 
+import inspect
+import re
+import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import numpy as np
 import typer
+import yaml
+from pydantic import BaseModel
 
 from sparsenav.cli.common import (
     CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt,
     SeedOpt, SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, friendly_errors,
-    make_config, parse_sources,
+    make_config, parse_sources, check_outputs,
 )
 from sparsenav.data.base import CameraModel, Sequence, StreamSource
 from sparsenav.data.sources import open_source
 from sparsenav.geometry import path_length
 from sparsenav.io.atomic import atomic_write_text
 
-__all__ = ["info", "dump_config", "describe_source"]
+__all__ = ["info", "dump_config", "describe_source", "commented_yaml"]
 
 
 def _camera_rows(cam: CameraModel | None, source: str | None) -> list[tuple[str, str]]:
@@ -100,9 +111,75 @@ def info(
                 src.close()
 
 
+_HEADER = ("# sparsenav configuration: defaults, then --config FILE, then --set overrides.\n"
+           "# Load it with --config FILE; a file may give only the keys it changes.\n")
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.replace("``", "").split())
+
+
+def _section_comment(name: str, field: Any, model: type[BaseModel]) -> str:
+    """A section's description: the field's, else its class docstring's or module docstring's first line."""
+    if field.description:
+        return _one_line(field.description)
+    for doc in (model.__doc__, getattr(sys.modules.get(model.__module__), "__doc__", None)):
+        if doc and doc.strip() and doc is not BaseModel.__doc__:
+            return _one_line(inspect.cleandoc(doc).split("\n\n")[0])
+    return f"{name} settings"
+
+
+_CHOICES = re.compile(r"^\^\(([\w|]+)\)\$$")
+
+
+def _constraints(field: Any) -> str:
+    """``(>= 8)``, ``(one of: gt, constant)`` ... from the field's validation metadata."""
+    parts = []
+    for m in field.metadata:
+        for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+            v = getattr(m, attr, None)
+            if v is not None:
+                parts.append(f"{sym} {v:g}" if isinstance(v, float) else f"{sym} {v}")
+        pat = getattr(m, "pattern", None)
+        if isinstance(pat, str) and _CHOICES.match(pat):
+            parts.append("one of: " + ", ".join(_CHOICES.match(pat).group(1).split("|")))
+    args = getattr(field.annotation, "__args__", ())
+    if getattr(field.annotation, "__origin__", None) is not None and all(isinstance(a, str) for a in args) and args:
+        parts.append("one of: " + ", ".join(args))  # typing.Literal
+    return f" ({'; '.join(parts)})" if parts else ""
+
+
+def commented_yaml(cfg: BaseModel, indent: int = 0) -> str:
+    """``cfg`` as block YAML with a ``# description`` comment line above every key."""
+    pad = " " * indent
+    out = []
+    for name, field in type(cfg).model_fields.items():
+        value = getattr(cfg, name)
+        if isinstance(value, BaseModel):
+            out.append(f"{pad}# {_section_comment(name, field, type(value))}\n{pad}{name}:\n")
+            out.append(commented_yaml(value, indent + 2))
+            continue
+        desc = _one_line(field.description or name.replace("_", " "))
+        out.append(f"{pad}# {desc}{_constraints(field)}\n{pad}{name}: {_flow(_json(cfg, name))}\n")
+    return "".join(out)
+
+
+def _json(cfg: BaseModel, name: str) -> Any:
+    return cfg.model_dump(mode="json", include={name})[name]
+
+
+def _flow(value: Any) -> str:
+    """One value as one line of YAML (lists in flow style, strings quoted where YAML needs it)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=10**6, allow_unicode=True)
+    if text.endswith("\n...\n"):
+        text = text[: -len("...\n")]
+    return text.strip()
+
+
 @app.command(
     "dump-config",
-    help="Print the full configuration (defaults, then --config FILE, then --set overrides) as YAML.\n\n"
+    help="Print the full configuration (defaults, then --config FILE, then --set overrides) as YAML, each key "
+    "with its description as a comment; the output loads back with --config.\n\n"
     "Example: sparsenav dump-config --set extractor.gscng.nu=0.8 > my.yaml",
 )
 @friendly_errors
@@ -111,7 +188,8 @@ def dump_config(
     sets: SetOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the YAML to this file (atomically).")] = None,
 ) -> None:
-    text = make_config(config, sets).to_yaml()
+    check_outputs(files=[("--out", out)])
+    text = _HEADER + commented_yaml(make_config(config, sets))
     if out is not None:
         atomic_write_text(out, text)
         typer.echo(f"wrote {out}", err=True)

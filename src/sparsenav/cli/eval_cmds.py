@@ -2,11 +2,16 @@
 
 Decisions:
 
-- ``baseline`` writes everything that does not need the metric first (poses, plot,
-  config). When ground truth exists but the path is shorter than every segment length
-  (the devkit's 100-800 m by default), it prints a one-line notice suggesting
-  ``--lengths`` and exits with code 1 without writing ``metrics.json``: the lengths
-  are the caller's choice, never picked silently.
+- Output locations are checked before any work starts (``check_outputs``).
+- Segment lengths: without ``--lengths`` (or ``evaluation.lengths``) the rule of every
+  command, ``evaluation.metrics.default_lengths`` (the devkit's 100-800 m when at least
+  two fit, else 10-80 % of the path); the output and ``metrics.json`` say which lengths
+  and why (``lengths_reason``). When none fits, t_err / r_err are skipped with one
+  notice, ATE / RPE are still reported, and the exit code is 0. Given lengths that do
+  not fit: everything is written (``metrics.json`` with ATE / RPE), then exit code 1.
+- ``baseline`` writes the ground truth of its frames beside the estimate
+  (``gt_poses_kitti.txt``, ``gt_poses_tum.txt``, re-based like the estimate), so
+  ``evo_ape kitti gt_poses_kitti.txt poses_kitti.txt`` works as it is.
 - The estimate starts at the identity; the ground truth of a frame range is re-based
   onto its first frame (``inv(gt[0]) gt``) for plots and metrics.
 - The baseline trajectory is integrated from the planar (dx, dz, yaw) stream by eq.
@@ -29,9 +34,10 @@ from sparsenav.cli.common import (
     CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
     SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
+    LENGTHS_HELP, check_input_file, check_outputs, drift_outcome, intrinsics_notice, lengths_origin, metric_rows,
 )
 from sparsenav.data.base import parse_frame_range
-from sparsenav.errors import DataError, InsufficientLengthError, UsageError
+from sparsenav.errors import DataError, UsageError
 
 _BASELINE_HELP = (
     "Monocular frame-to-frame ORB odometry (keypoint cap, default 100) on full-resolution frames: "
@@ -47,17 +53,9 @@ _EVAL_HELP = (
 )
 
 
-def _metric_rows(m: dict) -> list[tuple[str, str]]:
-    rows = [
-        ("frames", str(m["frames"])),
-        ("path length", f"{m['path_length_m']:.1f} m"),
-        ("lengths", ", ".join(f"{v:g}" for v in m["lengths_m"]) + f" m ({m['n_segments']} segments)"),
-        ("t_err", f"{m['t_err_pct']:.2f} %"),
-        ("r_err", f"{m['r_err_deg_per_100m']:.2f} deg/100 m"),
-        (f"ATE ({m['ate_align']})", f"{m['ate_m']:.3f} m"),
-        ("RPE", f"{m['rpe_trans_m']:.3f} m, {m['rpe_rot_deg']:.3f} deg per frame"),
-    ]
-    return rows
+#: the files ``baseline`` writes into --out
+BASELINE_FILES = ("poses_kitti.txt", "poses_tum.txt", "gt_poses_kitti.txt", "gt_poses_tum.txt", "metrics.json",
+                  "trajectory.png", "config.yaml")
 
 
 def _rebase(poses: np.ndarray) -> np.ndarray:
@@ -70,7 +68,7 @@ def _rebase(poses: np.ndarray) -> np.ndarray:
 @app.command("baseline", help=_BASELINE_HELP)
 @friendly_errors
 def baseline_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, metrics.json, trajectory.png, config.yaml.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, gt_poses_kitti.txt, gt_poses_tum.txt, metrics.json, trajectory.png, config.yaml.")],
     kitti: KittiOpt = None,
     sequence: SequenceOpt = None,
     asl: AslOpt = None,
@@ -90,7 +88,7 @@ def baseline_cmd(
     nfeatures: Annotated[Optional[int], typer.Option("--nfeatures", help="ORB keypoint cap (default 100, the paper's).")] = None,
     scale: Annotated[Optional[str], typer.Option("--scale", help="Monocular scale: gt (ground-truth step length) or constant (--speed).")] = None,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Metres per frame for --scale constant.")] = None,
-    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres for t_err/r_err, e.g. 10,20,40,80 (default 100..800).")] = None,
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help=LENGTHS_HELP)] = None,
     integrate: Annotated[str, typer.Option("--integrate", help="planar: eq. 21-22 on (dx, dz, yaw) (default); se3: full 3-D motions.")] = "planar",
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
     config: ConfigOpt = None,
@@ -98,11 +96,13 @@ def baseline_cmd(
 ) -> None:
     from sparsenav.baseline.orb import constant_scale, run_orb, scale_from_gt
     from sparsenav.data.sources import open_sequences
-    from sparsenav.evaluation.metrics import evaluate_trajectory, parse_lengths
+    from sparsenav.evaluation.metrics import evaluate_poses, parse_lengths
     from sparsenav.io.atomic import atomic_write_json, atomic_write_text
     from sparsenav.io.posefiles import write_kitti_poses, write_tum_poses
     from sparsenav.plots import plot_trajectories
 
+    out = Path(out)
+    check_outputs(folders=[("--out", out)], files=[("--out", out / f) for f in BASELINE_FILES])
     sets = list(set_ or [])
     if nfeatures is not None:
         sets.append(f"baseline.nfeatures={nfeatures}")
@@ -121,6 +121,9 @@ def baseline_cmd(
                           rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic)
     seq = open_sequences(specs)[0]
     bcfg = cfg.baseline
+    assumed = intrinsics_notice(seq)
+    if assumed:
+        eprint(assumed)
     gt = None if seq.poses is None else _rebase(seq.poses)
     if bcfg.scale == "gt" and gt is None:
         raise UsageError(
@@ -135,10 +138,13 @@ def baseline_cmd(
         scale_desc = f"constant speed {bcfg.speed:g} m/frame"
     est = res.poses(sc) if integrate == "planar" else res.poses_se3(sc)
 
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    t = np.asarray(seq.timestamps, float)
     write_kitti_poses(out / "poses_kitti.txt", est)
-    write_tum_poses(out / "poses_tum.txt", np.asarray(seq.timestamps, float), est)
+    write_tum_poses(out / "poses_tum.txt", t, est)
+    if gt is not None:  # the ground truth of these frames, re-based like the estimate (evo_ape kitti gt est)
+        write_kitti_poses(out / "gt_poses_kitti.txt", gt)
+        write_tum_poses(out / "gt_poses_tum.txt", t, gt)
     title = f"ORB-{bcfg.nfeatures} odometry, {seq.name} (scale: {scale_desc})"
     plot_trajectories(out / "trajectory.png", gt, {f"ORB-{bcfg.nfeatures}": est}, title=title)
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
@@ -149,12 +155,8 @@ def baseline_cmd(
         echo_table(rows)
         typer.echo(f"no ground truth: no metrics; poses and plot in {out}")
         return
-    try:
-        m = evaluate_trajectory(gt, est, lengths=seg, step=cfg.evaluation.step, align=cfg.evaluation.align)
-    except InsufficientLengthError:
-        echo_table(rows)
-        eprint(f"notice: poses and plot are written to {out}, but no metrics.json: the lengths do not fit this path.")
-        raise
+    m = evaluate_poses(gt, est, lengths=seg, step=cfg.evaluation.step, align=cfg.evaluation.align,
+                       lengths_origin=lengths_origin(lengths))
     m.update({
         "ms_per_frame": res.ms_per_frame,
         "n_failed": res.n_failed,
@@ -165,8 +167,9 @@ def baseline_cmd(
         "source": specs[0].label,
     })
     atomic_write_json(out / "metrics.json", m)
-    echo_table(_metric_rows(m) + rows)
+    echo_table(metric_rows(m) + rows)
     typer.echo(f"written to {out}")
+    drift_outcome(m, out)
 
 
 def associate_timestamps(t_gt: np.ndarray, t_est: np.ndarray, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -197,17 +200,20 @@ def associate_timestamps(t_gt: np.ndarray, t_est: np.ndarray, max_dt: float) -> 
 def eval_cmd(
     gt: Annotated[Path, typer.Option("--gt", help="Ground-truth pose file (KITTI or TUM format).")],
     est: Annotated[Path, typer.Option("--est", help="Estimated pose file (KITTI or TUM format).")],
-    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres, e.g. 10,20,40,80 (default 100..800).")] = None,
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help=LENGTHS_HELP)] = None,
     align: Annotated[str, typer.Option("--align", help="ATE alignment: none, se3 or sim3.")] = "se3",
     step: Annotated[int, typer.Option("--step", help="Segment start every STEP frames (devkit: 10).")] = 10,
     gt_frames: Annotated[Optional[str], typer.Option("--gt-frames", help="Use frames A:B of the ground-truth file (a KITTI pose file covers the whole sequence).")] = None,
     max_dt: Annotated[float, typer.Option("--max-dt", help="TUM vs TUM: largest timestamp difference (s) to associate.")] = 0.02,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the metrics to this JSON file.")] = None,
 ) -> None:
-    from sparsenav.evaluation.metrics import evaluate_trajectory, parse_lengths
+    from sparsenav.evaluation.metrics import evaluate_poses, parse_lengths
     from sparsenav.io.atomic import atomic_write_json
     from sparsenav.io.posefiles import read_poses_any
 
+    check_outputs(files=[("--json", json_out)])
+    check_input_file(gt, "--gt", "pose", ("*.txt",))
+    check_input_file(est, "--est", "pose", ("*.txt",))
     if align not in ("none", "se3", "sim3"):
         raise UsageError(f"--align must be none, se3 or sim3, not {align!r}.")
     if step < 1:
@@ -236,13 +242,20 @@ def eval_cmd(
         p_gt, p_est = p_gt[ig], p_est[ie]
         how = f"by timestamp ({len(ig)} of {len(t_est)} estimated poses matched)"
     elif len(p_gt) != len(p_est):
-        raise DataError(
-            f"{gt} has {len(p_gt)} poses but {est} has {len(p_est)}; poses are paired by index, "
-            "so the counts must match (cut the ground truth to the estimated frames)."
-        )
-    m = evaluate_trajectory(p_gt, p_est, lengths=seg, step=step, align=align)
+        what = f"frames {gt_frames} of {gt} hold" if gt_frames is not None else f"{gt} has"
+        if len(p_gt) > len(p_est) and gt_frames is None:
+            fix = (f"pass --gt-frames A:B with the estimated frames, e.g. --gt-frames 0:{len(p_est)} "
+                   f"when the estimate starts at frame 0")
+        elif len(p_gt) > len(p_est):
+            fix = f"give --gt-frames a range of {len(p_est)} frames, those of the estimate"
+        else:
+            fix = "the ground truth must cover every estimated frame"
+        raise DataError(f"{what} {len(p_gt)} poses but {est} has {len(p_est)}; poses are paired by index, "
+                        f"so the counts must match: {fix}.")
+    m = evaluate_poses(p_gt, p_est, lengths=seg, step=step, align=align)
     m["association"] = how
     if json_out is not None:
         atomic_write_json(json_out, m)
     typer.echo(f"{est} against {gt}, paired {how}")
-    echo_table(_metric_rows(m))
+    echo_table(metric_rows(m))
+    drift_outcome(m, json_out)

@@ -10,7 +10,9 @@ Decisions:
   code 130 and writes nothing.
 - ``--init MODEL`` keeps that model's extractor configuration and dictionaries (K1 and
   the preprocessing must match the data you give it); annealing is skipped unless
-  ``--anneal``.
+  ``--anneal``. It keeps the initial model's mode too (a corrector stays a corrector)
+  unless ``--mode`` says otherwise; the command says which mode it trains and why.
+- ``--out`` and the files beside it are checked before any data is read or trained on.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from sparsenav.cli.common import (
     CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
     SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
+    check_input_file, check_model_file, check_outputs,
 )
 from sparsenav.errors import UsageError
 
@@ -48,6 +51,11 @@ def _floats(text: str, what: str) -> list[float]:
     if not vals:
         raise UsageError(f"{what} is empty.")
     return vals
+
+
+def _train_outputs(out: Path) -> list[Path]:
+    """The files ``train --out MODEL`` writes: the model, its configuration, summary and annealing checkpoint."""
+    return [out, out.with_suffix(".yaml"), out.with_suffix(".summary.json"), out.with_suffix(".anneal.npz")]
 
 
 def _fmt(x, nd: int = 4) -> str:
@@ -76,9 +84,9 @@ def train_cmd(
     gt_topic: GtTopicOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
-    mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
-    mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
-    init: Annotated[Optional[Path], typer.Option("--init", help="Start from this model: keep its dictionaries, re-train the decision rules.")] = None,
+    mirror: Annotated[Optional[bool], typer.Option("--mirror/--no-mirror", help="Add horizontally mirrored copies of the training frames (default: augment.mirror).", show_default=False)] = None,
+    mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: the --init model's mode, else training.mode).")] = None,
+    init: Annotated[Optional[Path], typer.Option("--init", help="Start from this model: keep its dictionaries and mode, re-train the decision rules.")] = None,
     anneal: Annotated[bool, typer.Option("--anneal", help="With --init: re-anneal the dictionaries too.")] = False,
     resume: Annotated[Optional[Path], typer.Option("--resume", help="Continue the annealing from this checkpoint.")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bars on stderr.")] = True,
@@ -89,24 +97,36 @@ def train_cmd(
     from sparsenav.training.experiments import load_training_data
     from sparsenav.training.pipeline import NavigationModel
 
+    if out.suffix != ".npz":
+        raise UsageError(f"--out must name a .npz model file, got {out}.")
+    check_outputs(files=[("--out", p) for p in _train_outputs(out)])
+    check_model_file(init, "--init")
+    if resume is not None:
+        check_input_file(resume, "--resume", "checkpoint", ("*.anneal.npz",))
+        if not resume.is_file():
+            raise UsageError(f"Checkpoint {resume} does not exist.")
     cfg = make_config(config, set_)
     if mode is not None:
         if mode not in ("standalone", "corrector"):
             raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
         cfg.training.mode = mode
-    if mirror:
-        cfg.augment.mirror = True
+    if mirror is not None:
+        cfg.augment.mirror = bool(mirror)
     if anneal and init is None:
         raise UsageError("--anneal re-anneals the dictionaries of an --init model; without --init training anneals anyway.")
-    if resume is not None and not resume.is_file():
-        raise UsageError(f"Checkpoint {resume} does not exist.")
-    if out.suffix != ".npz":
-        raise UsageError(f"--out must name a .npz model file, got {out}.")
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
                           video=video, synthetic=synthetic, length=length, seed=seed, frames=frames,
                           rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
                           allow_many=True)
     init_model = NavigationModel.load(init) if init is not None else None
+    if init_model is not None and mode is None:
+        cfg.training.mode = init_model.mode
+        why = "the mode of the --init model"
+    elif init_model is not None:
+        why = f"--mode; the --init model is {init_model.mode}"
+    else:
+        why = "--mode" if mode is not None else "training.mode of the configuration"
+    eprint(f"training a {cfg.training.mode} model ({why})")
     t0 = time.perf_counter()
     eprint(f"loading {len(specs)} source(s): {', '.join(s.label for s in specs)}")
     prepared, geometric = load_training_data(cfg, specs, progress=progress)
@@ -171,6 +191,7 @@ def sweep_cmd(
 ) -> None:
     from sparsenav.io.atomic import atomic_write_text
     from sparsenav.training.sweep import format_table_markdown, run_sweep
+    check_outputs(folders=[("--out", out)])  # before any training
 
     cfg = make_config(config, set_)
     if mode is not None:

@@ -8,6 +8,6 @@ from pydantic import BaseModel, ConfigDict, Field
 class EvalConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    lengths: list[float] | None = Field(None, description="segment lengths in metres; default 100..800 as the KITTI devkit")
+    lengths: list[float] | None = Field(None, description="segment lengths (m) for t_err / r_err; null: the KITTI devkit's 100-800 m when at least two fit the path, else 10-80 % of it (evaluation.metrics.default_lengths)")
     step: int = Field(10, ge=1, description="segment start every `step` frames")
-    align: str = Field("se3", pattern="^(none|se3|sim3)$", description="alignment for ATE")
+    align: str = Field("se3", pattern="^(none|se3|sim3)$", description="alignment of the estimate before ATE")

@@ -22,6 +22,20 @@ rounding of a length boundary).
 ATE aligns the estimated positions onto the ground truth by Umeyama's method (SE(3),
 Sim(3) or none) and reports statistics of the position residuals. RPE is the
 frame-to-frame (``delta`` frames) relative pose error, RMSE of translation and rotation.
+
+Segment lengths when none are given (``default_lengths``, the one rule of every command):
+
+- the KITTI devkit's 100-800 m when at least two of them fit the path (path > 200 m;
+  a t_err from the 100 m segments alone rests on a handful of segments). Lengths longer
+  than the path get no segment, as in the devkit;
+- otherwise eight lengths at 10 %, 20 %, ... 80 % of the path, the step rounded down to
+  one significant digit and never below 1 m (a 90.6 m path: 9, 18, ... 72 m; 145 m: 10 ...
+  80 m; 4 m: 1, 2, 3 m);
+- none when not even 1 m is 80 % of the path (shorter than 1.25 m): ``evaluate_poses``
+  then skips t_err / r_err (``None``, with ``drift_note``) and still reports ATE and RPE.
+
+``evaluate_poses`` applies the rule and records the lengths and the reason
+(``lengths_m``, ``lengths_reason``) in its result.
 """
 
 from __future__ import annotations
@@ -36,7 +50,7 @@ from sparsenav.geometry import inv_se3, rotation_angle
 
 __all__ = [
     "DEFAULT_LENGTHS", "KittiErrors", "kitti_errors", "trajectory_distances", "suggest_lengths",
-    "umeyama", "ate", "rpe", "evaluate_trajectory", "parse_lengths",
+    "default_lengths", "umeyama", "ate", "rpe", "evaluate_trajectory", "evaluate_poses", "parse_lengths",
 ]
 
 #: The KITTI devkit's segment lengths in metres.
@@ -91,6 +105,41 @@ def suggest_lengths(path_length_m: float, count: int = 8) -> list[float]:
     if s <= 0:
         return []
     return [float(s * (i + 1)) for i in range(count)]
+
+
+def _floor_1sig(x: float) -> float:
+    """``x`` rounded down to one significant digit (9.06 -> 9, 14.5 -> 10, 0.37 -> 0.3)."""
+    if x <= 0:
+        return 0.0
+    k = np.floor(np.log10(x))
+    return float(np.floor(x / 10**k + 1e-9) * 10**k)
+
+
+#: Shortest segment length the rule gives (metres).
+MIN_DEFAULT_LENGTH = 1.0
+
+
+def default_lengths(path_length_m: float) -> list[float]:
+    """The segment lengths used when none are given (module docstring); ``[]`` when none is meaningful."""
+    p = float(path_length_m)
+    if not np.isfinite(p) or p <= 0:
+        return []
+    if p > DEFAULT_LENGTHS[1]:
+        return list(DEFAULT_LENGTHS)
+    s = max(_floor_1sig(p / 10.0), MIN_DEFAULT_LENGTH)
+    return [float(k * s) for k in range(1, 9) if k * s <= 0.8 * p + 1e-9]
+
+
+def default_lengths_reason(path_length_m: float) -> str:
+    """One sentence: which lengths ``default_lengths`` gives for this path, and why."""
+    p = float(path_length_m)
+    lens = default_lengths(p)
+    if lens == list(DEFAULT_LENGTHS):
+        return f"the KITTI devkit's 100-800 m (the path is {p:.0f} m)"
+    if lens:
+        return (f"the path is {p:.3g} m, shorter than the devkit's 100-800 m segments need: "
+                f"10-80 % of the path, rounded ({_fmt_len(lens[0])}-{_fmt_len(lens[-1])} m)")
+    return f"the path is {p:.3g} m, too short for a segment of at least {MIN_DEFAULT_LENGTH:g} m within 80 % of it"
 
 
 def _fmt_len(x: float) -> str:
@@ -166,8 +215,9 @@ def kitti_errors(gt: np.ndarray, est: np.ndarray, lengths: Seq[float] | None = N
     fi, li = np.nonzero(ok)
     if len(fi) == 0:
         path = float(dist[-1])
-        sug = suggest_lengths(path)
-        hint = f" give shorter ones, e.g. --lengths {','.join(_fmt_len(x) for x in sug)}" if sug else " it is too short to evaluate"
+        sug = default_lengths(path)
+        hint = (f" give shorter ones, e.g. --lengths {','.join(_fmt_len(x) for x in sug)} (the default for this path)"
+                if sug else " it is too short for t_err and r_err")
         raise InsufficientLengthError(
             f"The ground-truth path is {path:.1f} m long, too short for every segment length asked "
             f"({', '.join(_fmt_len(x) for x in lens)} m):{hint}."
@@ -283,3 +333,47 @@ def evaluate_trajectory(
         "path_length_m": ke.path_length_m,
         "step": int(step),
     }
+
+
+def evaluate_poses(
+    gt: np.ndarray, est: np.ndarray, lengths: Seq[float] | None = None, *, step: int = 10, align: str = "se3",
+    lengths_origin: str = "--lengths",
+) -> dict:
+    """``evaluate_trajectory`` with the segment-length rule of every command (module docstring).
+
+    ``lengths=None``: ``default_lengths`` of the ground-truth path. The result says which
+    lengths were used (``lengths_m``) and why (``lengths_reason``; ``lengths_origin`` names
+    where given lengths came from, e.g. ``--lengths``). When no segment fits, t_err and
+    r_err are ``None``, ``drift_note`` says why, and ATE / RPE are still there; given
+    lengths that do not fit also set ``lengths_given_do_not_fit`` (the command exits 1 after
+    writing its outputs: the user asked for something this path cannot give).
+    """
+    gt, est = _check_pair(gt, est)
+    path = float(trajectory_distances(gt)[-1])
+    if lengths is None:
+        lens = default_lengths(path)
+        reason = default_lengths_reason(path)
+    else:
+        lens = [float(x) for x in lengths]
+        reason = f"given with {lengths_origin}"
+    note = None
+    if lens:
+        try:
+            m = evaluate_trajectory(gt, est, lengths=lens, step=step, align=align)
+        except InsufficientLengthError as e:
+            note = str(e)
+    else:
+        note = f"t_err and r_err are not computed: {reason}."
+    if note is not None:
+        a = ate(gt, est, align=align)
+        r = rpe(gt, est, delta=1)
+        m = {
+            "t_err_pct": None, "r_err_deg_per_100m": None, "ate_m": a["rmse"], "ate_align": align,
+            "ate_scale": a["scale"], "rpe_trans_m": r["trans_rmse_m"], "rpe_rot_deg": r["rot_rmse_deg"],
+            "lengths_m": [], "per_length": {}, "n_segments": 0, "frames": int(len(gt)), "path_length_m": path,
+            "step": int(step), "drift_note": note,
+        }
+        if lengths is not None:
+            m["lengths_given_do_not_fit"] = lens
+    m["lengths_reason"] = reason
+    return m

@@ -40,4 +40,4 @@ class ExtractorConfig(BaseModel):
                                               description="GSCNG node cap of layers 2-4 (their K2: sparse ReLU codes always grow to the cap); None: gscng.max_nodes")
     upper_nu: float | None = Field(None, gt=0.0, le=1.0, description="GSCNG nu of layers 2-4; None: gscng.nu")
     gscng: GSCNGConfig = Field(default_factory=GSCNGConfig)
-    random_state: int = 0
+    random_state: int = Field(0, description="seed of the patch sampling and GSCNG (bank b uses random_state + b)")

@@ -15,8 +15,8 @@ class ELMConfig(BaseModel):
     eps: float = Field(1e-6, gt=0.0, description="drop a node whose orthogonal part has norm < eps")
     activation: str = Field("sigmoid", description="bounded, non-constant hidden activation: sigmoid | tanh | sin | gaussian")
     select_on_holdout: bool = Field(True, description="choose the node count on held-out training frames")
-    holdout_fraction: float = Field(0.25, gt=0.0, lt=0.9)
-    random_state: int = 0
+    holdout_fraction: float = Field(0.25, gt=0.0, lt=0.9, description="share of each training sequence (its last frames) held out to choose the node count")
+    random_state: int = Field(0, description="seed of the random hidden-node candidates")
 
 
 class ClassifierConfig(BaseModel):
@@ -28,7 +28,7 @@ class ClassifierConfig(BaseModel):
     max_depth: int | None = Field(4, ge=1, description="depth of each entropy decision tree")
     tol: float = Field(1e-3, ge=0.0, description="stop when the averaged E changes by less than tol")
     zeta: float = Field(1e-2, gt=0.0, description="zeta of eq. 15")
-    random_state: int = 0
+    random_state: int = Field(0, description="seed of the balanced sample selection and the trees")
 
 
 class LabelConfig(BaseModel):

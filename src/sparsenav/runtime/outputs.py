@@ -3,15 +3,19 @@
 ``write_run_outputs(out_dir, traj, ...)`` writes, each atomically:
 ``poses_kitti.txt``, ``poses_tum.txt``, ``turns.csv`` (frame, class, name, 5
 memberships), ``run.json`` (counts, timing, mode), and when ground truth is given
-``metrics.json`` (the baseline's keys ``t_err_pct``, ``r_err_deg_per_100m``, ``ate_m``,
-``lengths_m``, ``frames``, ``ms_per_frame`` plus ``turn_acc``) and ``trajectory.png``.
+``gt_poses_kitti.txt`` / ``gt_poses_tum.txt`` (the ground truth of the processed frames,
+re-based onto the first like the estimate, so ``evo_ape kitti gt_poses_kitti.txt
+poses_kitti.txt`` needs no cutting by hand), ``metrics.json`` (the baseline's keys
+``t_err_pct``, ``r_err_deg_per_100m``, ``ate_m``, ``lengths_m``, ``lengths_reason``,
+``frames``, ``ms_per_frame`` plus ``turn_acc``) and ``trajectory.png``.
+``RUN_OUTPUT_FILES`` lists the names (the CLI checks them before it starts).
 
 Decisions: metrics use the ground truth of the processed frames only (skipped and
-dropped frames are left out of both trajectories). When no segment length is given
-and none of the devkit's 100-800 m fits, round lengths that fit the path are chosen
-(``evaluation.metrics.suggest_lengths``) and ``lengths_note`` says so. Turn accuracy
-is over the frames where the classifier had a sample, against the ground-truth turn
-labels of the model's label configuration.
+dropped frames are left out of both trajectories). Segment lengths follow the rule of
+every command (``evaluation.metrics.default_lengths``) when none are given; when none
+fits, t_err / r_err are ``None`` with ``drift_note`` and ATE / RPE are still written.
+Turn accuracy is over the frames where the classifier had a sample, against the
+ground-truth turn labels of the model's label configuration.
 """
 
 from __future__ import annotations
@@ -21,11 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from sparsenav.errors import InsufficientLengthError
 from sparsenav.io.atomic import atomic_write_json, atomic_write_text
 from sparsenav.runtime.stream import TURN_NAMES, Trajectory
 
-__all__ = ["write_run_outputs", "evaluate_run", "turn_accuracy"]
+__all__ = ["write_run_outputs", "evaluate_run", "turn_accuracy", "RUN_OUTPUT_FILES"]
+
+#: Every file ``write_run_outputs`` may write into its folder (``sparsenav run`` adds config.yaml).
+RUN_OUTPUT_FILES = ("poses_kitti.txt", "poses_tum.txt", "gt_poses_kitti.txt", "gt_poses_tum.txt", "turns.csv",
+                    "metrics.json", "run.json", "trajectory.png")
 
 
 def turn_accuracy(traj: Trajectory, gt_poses: np.ndarray, label_cfg: Any = None) -> tuple[float, int]:
@@ -43,27 +50,22 @@ def turn_accuracy(traj: Trajectory, gt_poses: np.ndarray, label_cfg: Any = None)
     return float(np.mean(pred == true)), int(have.sum())
 
 
-def evaluate_run(traj: Trajectory, gt_poses: np.ndarray, *, lengths: list[float] | None = None,
-                 step: int = 10, align: str = "se3", label_cfg: Any = None) -> dict[str, Any]:
-    """KITTI metrics (+ ATE, RPE, turn accuracy) of the processed frames against ground truth."""
-    from sparsenav.evaluation.metrics import evaluate_trajectory, suggest_lengths
-    from sparsenav.geometry import inv_se3, path_length
+def _processed_gt(traj: Trajectory, gt_poses: np.ndarray) -> np.ndarray:
+    """The ground truth of the processed frames, re-based so that it starts at the identity."""
+    from sparsenav.geometry import inv_se3
 
     gt = np.asarray(gt_poses, float)[traj.frames]
-    gt = inv_se3(gt[0]) @ gt  # both trajectories start at the identity
-    note = None
-    try:
-        m = evaluate_trajectory(gt, traj.poses, lengths=lengths, step=step, align=align)
-    except InsufficientLengthError:
-        if lengths is not None:
-            raise
-        plen = path_length(gt)
-        sug = suggest_lengths(plen)
-        if not sug:
-            raise
-        m = evaluate_trajectory(gt, traj.poses, lengths=sug, step=step, align=align)
-        note = (f"the path is {plen:.0f} m, shorter than the KITTI devkit's 100-800 m segments; "
-                f"lengths {', '.join(f'{v:g}' for v in sug)} m were used")
+    return inv_se3(gt[0]) @ gt
+
+
+def evaluate_run(traj: Trajectory, gt_poses: np.ndarray, *, lengths: list[float] | None = None,
+                 step: int = 10, align: str = "se3", label_cfg: Any = None,
+                 lengths_origin: str = "--lengths") -> dict[str, Any]:
+    """KITTI metrics (+ ATE, RPE, turn accuracy) of the processed frames against ground truth."""
+    from sparsenav.evaluation.metrics import evaluate_poses
+
+    gt = _processed_gt(traj, gt_poses)  # both trajectories start at the identity
+    m = evaluate_poses(gt, traj.poses, lengths=lengths, step=step, align=align, lengths_origin=lengths_origin)
     m["ms_per_frame"] = float(traj.ms_per_frame)
     try:
         acc, n = turn_accuracy(traj, np.asarray(gt_poses, float), label_cfg)
@@ -75,8 +77,6 @@ def evaluate_run(traj: Trajectory, gt_poses: np.ndarray, *, lengths: list[float]
     m["mode"] = traj.mode
     m["n_skipped"] = int(traj.n_skipped)
     m["n_dropped"] = int(traj.n_dropped)
-    if note:
-        m["lengths_note"] = note
     return m
 
 
@@ -93,7 +93,7 @@ def _turns_csv(traj: Trajectory) -> str:
 def write_run_outputs(out_dir: str | Path, traj: Trajectory, *, gt_poses: np.ndarray | None = None,
                       lengths: list[float] | None = None, step: int = 10, align: str = "se3",
                       label_cfg: Any = None, title: str = "", plot: bool = True,
-                      extra: dict[str, Any] | None = None) -> dict[str, Any]:
+                      extra: dict[str, Any] | None = None, lengths_origin: str = "--lengths") -> dict[str, Any]:
     """Write the run's files into ``out_dir``; returns the metrics (empty without ground truth)."""
     from sparsenav.io.posefiles import write_kitti_poses, write_tum_poses
 
@@ -115,21 +115,19 @@ def write_run_outputs(out_dir: str | Path, traj: Trajectory, *, gt_poses: np.nda
         atomic_write_text(out / "poses_kitti.txt", "")
         atomic_write_text(out / "poses_tum.txt", "# timestamp tx ty tz qx qy qz qw\n")
     atomic_write_text(out / "turns.csv", _turns_csv(traj))
+    gt = _processed_gt(traj, gt_poses) if gt_poses is not None and len(traj) else None
+    if gt is not None:
+        write_kitti_poses(out / "gt_poses_kitti.txt", gt)
+        write_tum_poses(out / "gt_poses_tum.txt", traj.timestamps, gt)
     if gt_poses is not None and len(traj) >= 2:
-        try:
-            metrics = evaluate_run(traj, gt_poses, lengths=lengths, step=step, align=align, label_cfg=label_cfg)
-        except InsufficientLengthError as e:
-            info["metrics_note"] = str(e)
-        if metrics:
-            atomic_write_json(out / "metrics.json", metrics)
+        metrics = evaluate_run(traj, gt_poses, lengths=lengths, step=step, align=align, label_cfg=label_cfg,
+                               lengths_origin=lengths_origin)
+        atomic_write_json(out / "metrics.json", metrics)
+        if metrics.get("drift_note"):
+            info["metrics_note"] = metrics["drift_note"]
     if plot and len(traj) >= 2:
-        from sparsenav.geometry import inv_se3
         from sparsenav.plots import plot_trajectories
 
-        gt = None
-        if gt_poses is not None:
-            g = np.asarray(gt_poses, float)[traj.frames]
-            gt = inv_se3(g[0]) @ g
         plot_trajectories(out / "trajectory.png", gt, {f"model ({traj.mode})": traj.poses},
                           title=title or f"sparsenav run ({traj.mode})")
     atomic_write_json(out / "run.json", info)

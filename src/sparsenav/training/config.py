@@ -10,12 +10,12 @@ class AnnealingConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = True
+    enabled: bool = Field(True, description="fine-tune the filters by simulated annealing of J (stage 2)")
     c: float = Field(0.98, gt=0.0, lt=1.0, description="cooling factor")
     t0: float = Field(10.0, gt=0.0, description="initial temperature T0")
     epochs_max: int = Field(3000, ge=0, description="iterations")
     step_size: float = Field(0.001, gt=0.0, description="eq. 19 step size")
-    random_state: int = 0
+    random_state: int = Field(0, description="seed of the filter perturbations and acceptance draws")
     layers: list[int] = Field(
         default_factory=lambda: [4],
         description="network layers (1-4) whose filters are perturbed; lower layers' maps are cached",
@@ -42,15 +42,16 @@ class SweepConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    nus: list[float] = Field(default_factory=lambda: [0.6, 0.7, 0.8])
-    k1s: list[int] = Field(default_factory=lambda: [3, 5, 7])
+    nus: list[float] = Field(default_factory=lambda: [0.6, 0.7, 0.8], description="GSCNG thresholds nu of the grid")
+    k1s: list[int] = Field(default_factory=lambda: [3, 5, 7], description="frames per stack K1 of the grid")
     workers: int | None = Field(None, description="local processes; default the number of cores")
 
 
 class TrainingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    mode: str = Field("standalone", pattern="^(standalone|corrector)$")
+    mode: str = Field("standalone", pattern="^(standalone|corrector)$",
+                      description="standalone: the network alone; corrector: the network corrects ORB's motion (Fig. 1)")
     blas_threads: int | None = Field(
         1, ge=1, description="BLAS threads while training and in predict_sequence (1: the many small matrix "
         "products run ~10x faster single-threaded on a shared 2-core machine); null: library default",
