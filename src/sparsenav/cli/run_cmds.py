@@ -1,4 +1,17 @@
-"""Commands ``run`` (navigate with a trained model), ``report`` and ``demo`` (the main job)."""
+"""Commands ``run`` (navigate with a trained model), ``report`` and ``demo`` (the main job).
+
+Decisions for ``run``:
+
+- every output location (``--out``, its files, ``--jsonl``) is checked before the model
+  is loaded or a frame is read;
+- a source without calibration (a video, an image folder, a camera) runs on assumed
+  intrinsics (focal length 0.9 x the image width, principal point at the centre) with
+  one warning that names them; in corrector mode ORB needs the real camera matrix, so
+  the command refuses unless ``--assume-intrinsics`` confirms them;
+- segment lengths follow the rule of every command (``evaluation.metrics.default_lengths``);
+  the ground truth of the processed frames is written beside the estimate
+  (``gt_poses_kitti.txt``, ``gt_poses_tum.txt``).
+"""
 
 from __future__ import annotations
 
@@ -13,14 +26,19 @@ from sparsenav.cli.common import (
     CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt,
     SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, eprint, friendly_errors, make_config, parse_sources,
+    LENGTHS_HELP, check_model_file, check_outputs, drift_outcome, intrinsics_notice, lengths_origin,
 )
 from sparsenav.errors import UsageError
 
 _RUN_HELP = (
     "Navigate with a trained model: per-frame JSON lines (motion, pose, turn, latency), then the "
     "trajectory, turns and (with ground truth) metrics.\n\n"
-    "Example: sparsenav run --model runs/demo/kitti07-half/model.npz --kitti ../shared/data/kitti "
-    "--sequence '07[80:160]' --jsonl runs/run07/frames.jsonl --out runs/run07"
+    "The main job (sparsenav demo) leaves its models in runs/demo/<protocol>/model.npz and, for the "
+    "corrector, corrector_model.npz.\n\n"
+    "Example: sparsenav run --model runs/demo/paper/model.npz --kitti ../shared/data/kitti "
+    "--sequence '07[80:160]' --jsonl runs/run07/frames.jsonl --out runs/run07\n\n"
+    "Example (corrector): sparsenav run --model runs/demo/heldout/corrector_model.npz --kitti ../shared/data/kitti "
+    "--sequence '07[80:160]' --jsonl off --out runs/run07c"
 )
 
 
@@ -28,7 +46,7 @@ _RUN_HELP = (
 @friendly_errors
 def run_cmd(
     model: Annotated[Path, typer.Option("--model", help="Model file written by 'sparsenav train'.")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, turns.csv, metrics.json, trajectory.png.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, gt_poses_*.txt, turns.csv, metrics.json, run.json, trajectory.png, config.yaml.")],
     kitti: KittiOpt = None,
     sequence: SequenceOpt = None,
     asl: AslOpt = None,
@@ -47,21 +65,26 @@ def run_cmd(
     camera_info_topic: CameraInfoTopicOpt = None,
     gt_topic: GtTopicOpt = None,
     mode: Annotated[Optional[str], typer.Option("--mode", help="Expected model mode: standalone or corrector (checked against the model file).")] = None,
-    lengths: Annotated[Optional[str], typer.Option("--lengths", help="Segment lengths in metres for t_err/r_err, e.g. 10,20,40,80.")] = None,
+    lengths: Annotated[Optional[str], typer.Option("--lengths", help=LENGTHS_HELP)] = None,
     jsonl: Annotated[str, typer.Option("--jsonl", help="Where the per-frame JSON lines go: '-' stdout (default), a file, or 'off'.")] = "-",
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace a file at its frame rate; drop (and count) frames when processing falls behind.")] = False,
     batch: Annotated[bool, typer.Option("--batch", help="Process the whole sequence at once (prepare + predict_sequence) instead of streaming.")] = False,
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Stop after this many processed frames.")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+    assume_intrinsics: Annotated[bool, typer.Option("--assume-intrinsics", help="Run a corrector on a source without calibration, on the assumed intrinsics (focal length 0.9 x image width); better: --calib FILE.")] = False,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
     from sparsenav.data.sources import open_source
     from sparsenav.io.atomic import atomic_write_text
-    from sparsenav.runtime.outputs import write_run_outputs
+    from sparsenav.runtime.outputs import RUN_OUTPUT_FILES, write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
     from sparsenav.training.pipeline import NavigationModel
 
+    check_outputs(folders=[("--out", out)],
+                  files=[("--out", out / f) for f in (*RUN_OUTPUT_FILES, "config.yaml")]
+                  + [("--jsonl", None if jsonl in ("-", "off") else Path(jsonl))])
+    check_model_file(model, "--model")
     cfg = make_config(config, set_)
     if mode is not None and mode not in ("standalone", "corrector"):
         raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
@@ -85,6 +108,14 @@ def run_cmd(
     is_stream = hasattr(source, "stream")
     if batch and (is_stream or realtime):
         raise UsageError("--batch needs a finite sequence and cannot be combined with --realtime or --camera.")
+    try:
+        assumed = intrinsics_notice(source, refuse=(nm.mode == "corrector"), confirmed=assume_intrinsics)
+    except UsageError:
+        if is_stream:
+            source.close()
+        raise
+    if assumed:
+        eprint(assumed)
     gt = None if is_stream else getattr(source, "poses", None)
     label_cfg = getattr(getattr(nm, "config", None), "labels", None)
     out.mkdir(parents=True, exist_ok=True)
@@ -96,8 +127,9 @@ def run_cmd(
         extra["wall_s"] = time.perf_counter() - t0
         metrics = write_run_outputs(out, traj, gt_poses=gt, lengths=seg, step=cfg.evaluation.step,
                                     align=cfg.evaluation.align, label_cfg=label_cfg, title=f"{spec.label}",
-                                    extra=extra)
+                                    extra=extra, lengths_origin=lengths_origin(lengths))
         _summary(out, traj, metrics)
+        drift_outcome(metrics, out)
         return
     writer = None if jsonl == "off" else JsonLinesWriter(None if jsonl == "-" else jsonl)
     nav = Navigator(nm, getattr(source, "camera", None), cfg.runtime)
@@ -122,10 +154,11 @@ def run_cmd(
         extra["interrupted"] = interrupted
         metrics = write_run_outputs(out, traj, gt_poses=gt, lengths=seg, step=cfg.evaluation.step,
                                     align=cfg.evaluation.align, label_cfg=label_cfg, title=f"{spec.label}",
-                                    extra=extra)
+                                    extra=extra, lengths_origin=lengths_origin(lengths))
     _summary(out, traj, metrics, interrupted)
     if interrupted:
         raise typer.Exit(130)
+    drift_outcome(metrics, out)
 
 
 def _short_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -135,9 +168,11 @@ def _short_warning(message, category, filename, lineno, file=None, line=None) ->
 def _summary(out: Path, traj, metrics: dict, interrupted: bool = False) -> None:
     msg = (f"{'interrupted: ' if interrupted else ''}{len(traj)} frames processed, {traj.n_skipped} skipped, "
            f"{traj.n_dropped} dropped, {traj.ms_per_frame:.1f} ms/frame; written to {out}")
-    if metrics:
+    if metrics and metrics.get("t_err_pct") is not None:
         msg += (f"; t_err {metrics['t_err_pct']:.2f} %, r_err {metrics['r_err_deg_per_100m']:.2f} deg/100 m "
-                f"over {', '.join(f'{v:g}' for v in metrics['lengths_m'])} m")
+                f"over {', '.join(f'{v:g}' for v in metrics['lengths_m'])} m ({metrics.get('lengths_reason', '')})")
+    if metrics:
+        msg += f"; ATE {metrics['ate_m']:.3f} m"
     eprint(msg)
 
 
@@ -157,6 +192,7 @@ def report_cmd(
         "--runs", help="A run folder to read, e.g. the main job's --out (repeatable; default: runs/demo).")] = None,
     results: Annotated[Optional[Path], typer.Option("--results", hidden=True, help="Old name of --runs.")] = None,
 ) -> None:
+    check_outputs(folders=[("--out", out)])  # before any run is read
     from sparsenav.report import build_report, load_runs
 
     given = list(runs or []) + ([results] if results is not None else [])
@@ -196,3 +232,4 @@ def demo_cmd(
                             progress=progress, config_file=config, overrides=list(set_ or []))
     eprint(f"main job done; report: {html}")
 
+    check_outputs(folders=[("--out", out)])  # before any training
