@@ -226,10 +226,10 @@ def demo_cmd(
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
+    check_outputs(folders=[("--out", out)])  # before any training
     from sparsenav.demo import run_main_job
 
     md, html = run_main_job(out, kitti_root=kitti, quick=quick, synthetic=synthetic, workers=workers,
                             progress=progress, config_file=config, overrides=list(set_ or []))
     eprint(f"main job done; report: {html}")
 
-    check_outputs(folders=[("--out", out)])  # before any training
