@@ -233,10 +233,19 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         demo["timings_s"]["total"] = time.perf_counter() - t_job
         atomic_write_json(out / "demo.json", demo)
 
+    n_steps = len(protos) + (1 if sweep and sweep_plan else 0) + 2  # + streaming + report
+    step = 0
+
+    def stage(msg: str) -> None:  # the overall progress line: step i of n, time so far
+        nonlocal step
+        step += 1
+        _log(progress, f"step {step} of {n_steps} ({time.perf_counter() - t_job:.0f} s): {msg}")
+
     summaries: dict[str, dict] = {}
-    for p in protos:
+    for i, p in enumerate(protos, 1):
         t = time.perf_counter()
-        _log(progress, f"protocol {p['name']}: train {', '.join(s.label for s in p['train'])} -> eval {p['eval'].label}")
+        stage(f"protocol {i} of {len(protos)}, {p['name']}: train {', '.join(s.label for s in p['train'])} -> "
+              f"eval {p['eval'].label}" + (f" (models of {p['reuse']})" if p.get("reuse") else ""))
         reuse = None
         if p.get("reuse"):
             src = out / p["reuse"]
@@ -256,8 +265,8 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
             scfg.training.annealing.epochs_max = SWEEP_ANNEALING
         if sweep_plan.get("nus") is None:
             sweep_plan["nus"] = list(cfg.training.sweep.nus)
-        _log(progress, f"sweep nu {sweep_plan['nus']} x K1 {sweep_plan['k1s']} "
-                       f"({scfg.training.annealing.epochs_max} annealing iterations per cell)")
+        stage(f"sweep nu {sweep_plan['nus']} x K1 {sweep_plan['k1s']} "
+              f"({scfg.training.annealing.epochs_max} annealing iterations per cell)")
         run_sweep(scfg, sweep_plan["train"], nus=sweep_plan["nus"], k1s=sweep_plan["k1s"], out_dir=out / "sweep",
                   workers=workers or (1 if quick else None), progress=progress)
         demo["notes"].append(
@@ -269,16 +278,17 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
 
     stream_from = "heldout" if "heldout" in summaries else protos[-1]["name"]
     t = time.perf_counter()
-    _log(progress, f"streaming the evaluation frames of {stream_from} through the real-time loop")
+    stage(f"streaming the evaluation frames of {stream_from} through the real-time loop")
     sp = next(p for p in protos if p["name"] == stream_from)
     _stream_stage(out, out / (sp.get("reuse") or sp["name"]), sp["eval"], [float(x) for x in sp["lengths"]], progress)
     demo["timings_s"]["stream"] = time.perf_counter() - t
     save_demo()
 
     t = time.perf_counter()
+    stage(f"report into {out / 'report'}")
     md, html = build_report(out, out / "report")
     demo["timings_s"]["report"] = time.perf_counter() - t
     save_demo()
     md, html = build_report(out, out / "report")  # once more so the report shows the final timings
-    _log(progress, f"done in {time.perf_counter() - t_job:.0f} s; report: {html}")
+    # no "done" line here: the caller says it once (the CLI prints the report's path)
     return md, html
