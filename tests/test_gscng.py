@@ -45,12 +45,29 @@ def test_deterministic_for_seed_and_graph_consistent():
     assert np.all(a.edge_ages_ <= a.a_max)
 
 
-def test_max_epochs_guard_is_reported():
+def test_max_epochs_guard_is_reported(caplog):
     rng = np.random.default_rng(4)
     X = rng.normal(size=(500, 30))
-    with pytest.warns(RuntimeWarning, match="max_epochs"):
+    with caplog.at_level("WARNING", logger="sparsenav.features.gscng"):
         g = GSCNG(nu=0.95, max_epochs=1, max_nodes=8, random_state=0).fit(X)
     assert not g.converged_ and g.n_epochs_ == 1 and g.n_atoms_ <= 8 and g.n_capped_ > 0
+    (msg,) = [r.getMessage() for r in caplog.records if "max_epochs" in r.getMessage()]
+    assert "max_epochs=1" in msg and "\n" not in msg
+
+
+def test_max_epochs_notice_is_one_line_without_a_source_line():
+    """Printed as a user sees it (no logging configured): one line, not a warning with file:line and code."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from sparsenav.features.gscng import GSCNG; "
+            "X = np.random.default_rng(4).normal(size=(500, 30)); "
+            "GSCNG(nu=0.95, max_epochs=1, max_nodes=8, random_state=0).fit(X)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "max_epochs=1" in lines[0], r.stderr
+    assert "Warning" not in lines[0] and ".py:" not in lines[0]
 
 
 def test_bad_input():

@@ -14,7 +14,7 @@ x (DESIGN.md step order):
 5. edges older than a_max are removed, and nodes left without edges with them.
 
 Epochs repeat over the patches until every node is fixed, or ``max_epochs`` (then
-``converged_`` is False and a warning says so).
+``converged_`` is False and a one-line notice is logged, no warning with a source line).
 
 Decisions left open by the paper and DESIGN.md:
 
@@ -36,7 +36,7 @@ The per-sample loop is inherently sequential and runs in one numba function.
 
 from __future__ import annotations
 
-import warnings
+import logging
 
 import numpy as np
 from numba import njit
@@ -44,6 +44,10 @@ from numba import njit
 from sparsenav.errors import DataError
 
 __all__ = ["GSCNG"]
+
+#: the max_epochs notice goes here: one line on stderr when logging is not configured (the
+#: ``logging`` module's last-resort handler), silenced with ``logging.getLogger(__name__).setLevel(...)``
+log = logging.getLogger(__name__)
 
 
 @njit(cache=True, nogil=True)
@@ -269,10 +273,9 @@ class GSCNG:
         self.n_capped_ = int(capped)
         self.n_steps_ = int(t)
         if not converged:
-            warnings.warn(
-                f"GSCNG stopped after max_epochs={self.max_epochs} with {int((~self.fixed_).sum())} of "
-                f"{len(keep)} nodes not fixed.", RuntimeWarning, stacklevel=2,
-            )
+            log.warning("notice: GSCNG stopped at max_epochs=%d with %d of %d nodes not fixed; the dictionary is "
+                        "used as it is (extractor.gscng.max_epochs raises the limit).",
+                        self.max_epochs, int((~self.fixed_).sum()), len(keep))
         return self
 
     @property
