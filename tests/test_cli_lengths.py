@@ -50,7 +50,7 @@ def test_evaluate_poses_says_which_lengths_and_why():
     gt = _line(60, 1.5)  # ~88 m
     m = M.evaluate_poses(gt, gt.copy())
     assert m["lengths_m"] == [8.0, 16.0, 24.0, 32.0, 40.0, 48.0, 56.0, 64.0]
-    assert "10-80 %" in m["lengths_reason"] and "shorter than" in m["lengths_reason"]
+    assert "10-80 %" in m["lengths_reason"] and "devkit" in m["lengths_reason"]
     assert m["t_err_pct"] == pytest.approx(0.0, abs=1e-9)
     m = M.evaluate_poses(gt, gt.copy(), lengths=[5, 10], lengths_origin="--lengths")
     assert m["lengths_m"] == [5.0, 10.0] and m["lengths_reason"] == "given with --lengths"

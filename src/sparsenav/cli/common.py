@@ -276,12 +276,13 @@ def parse_sources(
 
 
 def check_input_file(path: Path, option: str, what: str, patterns: tuple[str, ...] = ("*",),
-                     exclude: tuple[str, ...] = ()) -> None:
+                     exclude: tuple[str, ...] = (), prefer: Callable[[str], bool] | None = None) -> None:
     """``UsageError`` when ``path`` (given with ``option``) is a folder: name the ``what`` files in it.
 
     Files matching ``patterns`` directly in the folder are listed, else those one level down
     (``runs/demo`` holds ``paper/model.npz``); names ending in one of ``exclude`` are left out.
-    A path that does not exist is left to the reader, which says so.
+    The example names the first file for which ``prefer`` is true. A path that does not
+    exist is left to the reader, which says so.
     """
     p = Path(path)
     if not p.is_dir():
@@ -295,7 +296,8 @@ def check_input_file(path: Path, option: str, what: str, patterns: tuple[str, ..
     if hits:
         more = f" and {len(hits) - 8} more" if len(hits) > 8 else ""
         listing = f"the {what} files in it: {', '.join(hits[:8])}{more}"
-        example = f" (e.g. {option} {p / hits[0]})"
+        best = next((h for h in hits if prefer(h)), hits[0]) if prefer else hits[0]
+        example = f" (e.g. {option} {p / best})"
     else:
         listing, example = f"it holds no {what} file", ""
     raise UsageError(f"{option} {p} is a folder, not a {what} file; {listing}{example}.")
@@ -366,7 +368,7 @@ def metric_rows(m: dict) -> list[tuple[str, str]]:
                  ("r_err", f"{m['r_err_deg_per_100m']:.2f} deg/100 m")]
     return [
         ("frames", str(m["frames"])),
-        ("path length", f"{m['path_length_m']:.1f} m"),
+        ("path length", f"{m['path_length_m']:.1f} m" if m["path_length_m"] >= 1 else f"{m['path_length_m']:.3g} m"),
         *drift,
         (f"ATE ({m['ate_align']})", f"{m['ate_m']:.3f} m"),
         ("RPE", f"{m['rpe_trans_m']:.3f} m, {m['rpe_rot_deg']:.3f} deg per frame"),

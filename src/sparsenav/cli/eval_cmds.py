@@ -212,8 +212,8 @@ def eval_cmd(
     from sparsenav.io.posefiles import read_poses_any
 
     check_outputs(files=[("--json", json_out)])
-    check_input_file(gt, "--gt", "pose", ("*.txt",))
-    check_input_file(est, "--est", "pose", ("*.txt",))
+    check_input_file(gt, "--gt", "pose", ("*.txt",), prefer=lambda n: Path(n).name.startswith("gt_"))
+    check_input_file(est, "--est", "pose", ("*.txt",), prefer=lambda n: not Path(n).name.startswith("gt_"))
     if align not in ("none", "se3", "sim3"):
         raise UsageError(f"--align must be none, se3 or sim3, not {align!r}.")
     if step < 1:

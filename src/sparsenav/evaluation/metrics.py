@@ -137,8 +137,8 @@ def default_lengths_reason(path_length_m: float) -> str:
     if lens == list(DEFAULT_LENGTHS):
         return f"the KITTI devkit's 100-800 m (the path is {p:.0f} m)"
     if lens:
-        return (f"the path is {p:.3g} m, shorter than the devkit's 100-800 m segments need: "
-                f"10-80 % of the path, rounded ({_fmt_len(lens[0])}-{_fmt_len(lens[-1])} m)")
+        return (f"10-80 % of the {p:.3g} m path, rounded down: the devkit's 100-800 m need a path "
+                f"over {DEFAULT_LENGTHS[1]:g} m")
     return f"the path is {p:.3g} m, too short for a segment of at least {MIN_DEFAULT_LENGTH:g} m within 80 % of it"
 
 
