@@ -189,7 +189,7 @@ REPORT_DEFAULT_RUNS = Path("runs/demo")
 def report_cmd(
     out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.html and figures/.")],
     runs: Annotated[Optional[list[Path]], typer.Option(
-        "--runs", help="A run folder to read, e.g. the main job's --out (repeatable; default: runs/demo).")] = None,
+        "--runs", metavar="DIR", help="A run folder to read, e.g. the main job's --out (repeatable; default: runs/demo).")] = None,
     results: Annotated[Optional[Path], typer.Option("--results", hidden=True, help="Old name of --runs.")] = None,
 ) -> None:
     check_outputs(folders=[("--out", out)])  # before any run is read
