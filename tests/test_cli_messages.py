@@ -125,3 +125,12 @@ def test_run_help_example_paths_are_the_main_jobs():
     names = {p["name"] for p in _kitti_plan(__import__("pathlib").Path("."))[0] if not p.get("reuse")}
     for proto, f in paths:
         assert proto in names and f in ("model.npz", "corrector_model.npz")
+
+
+def test_a_value_after_a_flag_says_it_is_a_flag(tmp_path):
+    res = _run("train", "--synthetic", "--mirror", "true", "--out", tmp_path / "m.npz")
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert "--mirror is a flag and takes no value: write --mirror (or --no-mirror)" in res.output
+    assert "unexpected extra argument" not in res.output
+    res = _run("train", "--synthetic", "stray", "--out", tmp_path / "m.npz")  # other extra arguments: click's message
+    assert res.exit_code == 2 and "unexpected extra argument" in res.output

@@ -68,8 +68,33 @@ class _HelpFlag:
         return opt
 
 
+_BOOL_WORDS = {"true", "false", "yes", "no", "on", "off", "1", "0"}
+
+
+def _flag_value_hint(cmd: Any, args: list[str]) -> str | None:
+    """``--mirror true``: the sentence saying that a flag takes no value (or None)."""
+    flags = {}
+    for p in cmd.params:
+        if getattr(p, "is_flag", False):
+            for o in p.opts:
+                flags[o] = p.secondary_opts[0] if p.secondary_opts else None
+    for a, b in zip(args, args[1:]):
+        if a in flags and b.lower() in _BOOL_WORDS:
+            neg = f" (or {flags[a]})" if flags[a] else ""
+            return f"{a} is a flag and takes no value: write {a}{neg}, not '{a} {b}'."
+    return None
+
+
 class _Command(_HelpFlag, typer.core.TyperCommand):
-    pass
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        given = list(args)
+        try:
+            return super().parse_args(ctx, args)
+        except typer.core._click.exceptions.UsageError as e:
+            hint = _flag_value_hint(self, given) if "unexpected extra argument" in e.message else None
+            if hint is None:
+                raise
+            raise typer.core._click.exceptions.UsageError(hint, ctx) from None
 
 
 class _Group(_HelpFlag, typer.core.TyperGroup):
