@@ -86,6 +86,9 @@ def _flag_value_hint(cmd: Any, args: list[str]) -> str | None:
 
 
 class _Command(_HelpFlag, typer.core.TyperCommand):
+    """A command whose ``--mirror true`` error says that the flag takes no value (typer's
+    vendored click raises the usage error; its type lives in ``typer.core._click``)."""
+
     def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
         given = list(args)
         try:
