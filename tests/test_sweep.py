@@ -52,3 +52,20 @@ def test_failing_cell_is_reported_local_processes(tmp_path):
     assert len(ok) == 1 and len(bad) == 1 and bad[0]["k1"] == 40
     assert ok[0]["best"] and ok[0]["c_ratio"] == pytest.approx(1.0)
     assert "failed" in (tmp_path / "table.md").read_text()
+
+
+def test_train_cell_returns_the_model_and_writes_nothing(tmp_path, monkeypatch):
+    """A cell runs where its worker is: it writes nothing there and returns the model file's bytes."""
+    from sparsenav.training.experiments import spec_to_dict
+    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.sweep import train_cell
+
+    work = tmp_path / "worker"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    row = train_cell(load_config(None, TINY).model_dump(mode="json"), [spec_to_dict(SPEC)], 0.6, 2)
+    assert row["error"] is None, row.get("traceback")
+    assert list(work.iterdir()) == []
+    (tmp_path / "m.npz").write_bytes(row["model_npz"])
+    model = NavigationModel.load(tmp_path / "m.npz")
+    assert model.config.extractor.k1 == 2 and row["summary"]["criterion"]["j"] == pytest.approx(row["j"])

@@ -185,13 +185,15 @@ def sweep_cmd(
     mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
     nus: Annotated[Optional[str], typer.Option("--nus", help="GSCNG thresholds nu, e.g. 0.6,0.7,0.8 (default: training.sweep.nus).")] = None,
     k1s: Annotated[Optional[str], typer.Option("--k1s", help="Frames per stack K1, e.g. 3,5,7 (default: training.sweep.k1s).")] = None,
-    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (e.g. tcp://host:8786); default local processes.")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (e.g. tcp://host:8786); default local processes. Workers must see the data at the same absolute path; the client writes all outputs.")] = None,
+    connect_timeout: Annotated[float, typer.Option("--connect-timeout", help="Seconds to wait for the --scheduler to answer.")] = 10.0,
+    worker_timeout: Annotated[float, typer.Option("--worker-timeout", help="Seconds to wait for a Dask worker to join (0: no limit).")] = 300.0,
     workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: training.sweep.workers or the cores).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
 ) -> None:
-    from sparsenav.io.atomic import atomic_write_text
-    from sparsenav.training.sweep import format_table_markdown, run_sweep
     check_outputs(folders=[("--out", out)])  # before any training
+    from sparsenav.io.atomic import atomic_write_text
+    from sparsenav.training.sweep import connect_scheduler, format_table_markdown, run_sweep
 
     cfg = make_config(config, set_)
     if mode is not None:
@@ -210,11 +212,22 @@ def sweep_cmd(
             raise UsageError("--k1s must be positive integers.")
     if nu_list is not None and any(not 0 < v <= 1 for v in nu_list):
         raise UsageError("--nus must lie in (0, 1].")
+    if connect_timeout <= 0:
+        raise UsageError(f"--connect-timeout must be positive, got {connect_timeout:g}.")
+    if worker_timeout < 0:
+        raise UsageError(f"--worker-timeout must be 0 (no limit) or positive, got {worker_timeout:g}.")
     specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
                           video=video, synthetic=synthetic, length=length, seed=seed, frames=frames, allow_many=True)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "config.yaml", cfg.to_yaml())
-    rows = run_sweep(cfg, specs, nu_list, k1_list, out, scheduler=scheduler, workers=workers, progress=progress)
+    # the scheduler and its workers before anything is written
+    client = connect_scheduler(scheduler, connect_timeout, worker_timeout, notice=eprint) if scheduler is not None else None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.yaml", cfg.to_yaml())
+        rows = run_sweep(cfg, specs, nu_list, k1_list, out, scheduler=client, workers=workers, progress=progress,
+                         worker_timeout=worker_timeout, notice=eprint)
+    finally:
+        if client is not None:
+            client.close()
     typer.echo(format_table_markdown(rows), nl=False)
     failed = [r for r in rows if r.get("error")]
     typer.echo(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {len(rows) - len(failed)} model(s) under {out / 'cells'}")
