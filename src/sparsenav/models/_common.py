@@ -68,11 +68,11 @@ def require(arrays: dict[str, np.ndarray], names: list[str], what: str) -> None:
         raise ModelFileError(f"The stored {what} lacks the array(s) {', '.join(missing)}.")
 
 
-def check_meta(meta: dict[str, Any], cls_name: str) -> None:
+def check_meta(meta: dict[str, Any], cls_name: str, version: int = FORMAT_VERSION) -> None:
     if not isinstance(meta, dict) or meta.get("estimator") != cls_name:
         found = meta.get("estimator") if isinstance(meta, dict) else None
         raise ModelFileError(f"The stored model is a {found!r}, not a {cls_name}.")
-    if meta.get("estimator_version") != FORMAT_VERSION:
+    if meta.get("estimator_version") != version:
         raise ModelFileError(
-            f"The stored {cls_name} has version {meta.get('estimator_version')!r}; this sparsenav reads version {FORMAT_VERSION}."
+            f"The stored {cls_name} has version {meta.get('estimator_version')!r}; this sparsenav reads version {version}."
         )

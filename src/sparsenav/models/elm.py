@@ -30,6 +30,23 @@ Choices the paper leaves open (documented for docs/decisions.md):
   ``residual_norms_[k]`` is its value after k kept nodes (index 0: no node).
 - Activations (bounded, non-constant): ``sigmoid`` (default), ``tanh``, ``sin``, ``gaussian``
   (``exp(-a^2)``).
+
+**A read-out that generalises** (the paper's eq. 17 interpolates: with as many nodes as
+samples it fits the training set exactly). The output weights carry a ridge penalty:
+for the first k kept nodes, ``beta = argmin ||Y - H_k beta||^2 / n + alpha ||beta||^2`` in
+standardised units. With ``H = QR`` and ``C = Q^T Y`` (eq. 17's weights) this is
+``beta = (R_k^T R_k + n alpha I)^{-1} R_k^T C_k``, computed from the SVD of the k x k block
+``R_k``, so every (k, alpha) of a grid costs one small SVD per k and no pass over the data.
+``alpha = 0`` is exactly eq. 17 (the least-squares prefix solution).
+
+``alpha="auto"`` and ``n_nodes="auto"`` (the defaults) choose the penalty and the node
+count **per output** by validation: ``fit(X, Y, groups=...)`` leaves one group out at a
+time (one sequence, when the groups are sequences); without groups the rows are cut into
+``cv`` contiguous blocks, never shuffled, since neighbouring rows of a time series are near
+copies. The construction is re-run on each fold's training part (same seeded candidate
+stream), the validation MSE of every (k, alpha) of the grids ``node_grid`` x ``alpha_grid``
+is summed over the folds, each output takes its best pair, and the final model is built on
+all rows with those choices (``n_nodes_``, ``alpha_``, ``validation_``).
 """
 
 from __future__ import annotations
@@ -44,9 +61,18 @@ from sklearn.utils.validation import check_is_fitted
 from tqdm.auto import tqdm
 
 from sparsenav.errors import ModelFileError, UsageError
-from sparsenav.models._common import FORMAT_VERSION, InputError, check_input, check_meta, require
+from sparsenav.models._common import InputError, check_input, check_meta, require
+from sparsenav.models.validation import validation_folds
 
-__all__ = ["OrthogonalIncrementalELM", "ACTIVATIONS"]
+__all__ = ["OrthogonalIncrementalELM", "ACTIVATIONS", "ALPHA_GRID"]
+
+#: version of the stored ELM state (2: ridge penalties and per-output node counts)
+ELM_FORMAT_VERSION = 2
+
+
+def clone_params(est: "OrthogonalIncrementalELM") -> "OrthogonalIncrementalELM":
+    """A new unfitted estimator with the same parameters."""
+    return type(est)(**est.get_params())
 
 
 def _gaussian(a: np.ndarray) -> np.ndarray:
@@ -64,6 +90,9 @@ ACTIVATIONS = {
 
 _BLOCK = 64  # candidate nodes drawn and orthogonalised together
 _ROW_CHUNK = 4096  # rows per matrix product at prediction time
+#: default penalties tried by ``alpha="auto"`` (standardised units, per sample)
+ALPHA_GRID = tuple(float(a) for a in np.logspace(-6, 1, 8))
+_N_NODE_STEPS = 14  # node counts tried by ``n_nodes="auto"``: 0 and a geometric grid up to the kept nodes
 
 
 class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
@@ -87,6 +116,10 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         e0: float = 1e-3,
         eps: float = 1e-6,
         activation: str = "sigmoid",
+        alpha: float | str = "auto",
+        n_nodes: int | str | None = "auto",
+        cv: int = 5,
+        alpha_grid: Any = None,
         random_state: int | None = 0,
         progress: bool = False,
     ):
@@ -94,6 +127,10 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         self.e0 = e0
         self.eps = eps
         self.activation = activation
+        self.alpha = alpha
+        self.n_nodes = n_nodes
+        self.cv = cv
+        self.alpha_grid = alpha_grid
         self.random_state = random_state
         self.progress = progress
 
@@ -113,29 +150,127 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             raise UsageError(f"eps must be a positive number, got {self.eps!r}.")
         if self.activation not in ACTIVATIONS:
             raise UsageError(f"Unknown activation {self.activation!r}; choose one of {', '.join(ACTIVATIONS)}.")
+        if not (self.alpha == "auto" or (isinstance(self.alpha, (int, float, np.floating, np.integer))
+                                         and not isinstance(self.alpha, bool) and np.isfinite(self.alpha) and self.alpha >= 0)):
+            raise UsageError(f"alpha must be a non-negative number or 'auto', got {self.alpha!r}.")
+        if not (self.n_nodes is None or self.n_nodes == "auto"
+                or (isinstance(self.n_nodes, (int, np.integer)) and not isinstance(self.n_nodes, bool) and self.n_nodes >= 0)):
+            raise UsageError(f"n_nodes must be a non-negative integer, None (all kept nodes) or 'auto', got {self.n_nodes!r}.")
+        if not isinstance(self.cv, (int, np.integer)) or self.cv < 2:
+            raise UsageError(f"cv must be an integer of at least 2 (contiguous validation blocks), got {self.cv!r}.")
+        if self.alpha_grid is not None:
+            g = np.asarray(self.alpha_grid, float).ravel()
+            if g.size == 0 or not np.all(np.isfinite(g)) or np.any(g < 0):
+                raise UsageError("alpha_grid must hold non-negative numbers.")
 
-    def fit(self, X: Any, Y: Any) -> "OrthogonalIncrementalELM":
-        """Add hidden nodes one by one (eq. 16-18) until ``max_hidden`` or residual <= ``e0``."""
+    @property
+    def _auto(self) -> bool:
+        return self.alpha == "auto" or self.n_nodes == "auto"
+
+    def fit(self, X: Any, Y: Any, groups: Any = None, sample_weight: Any = None,
+            column_weights: Any = None) -> "OrthogonalIncrementalELM":
+        """Add hidden nodes one by one (eq. 16-18) until ``max_hidden`` or residual <= ``e0``;
+        then the ridge output weights, penalty and node count chosen by validation when "auto".
+
+        ``groups``: one label per row (e.g. the sequence each sample comes from); validation
+        then leaves one group out at a time. Without groups (or with one group), ``cv``
+        contiguous blocks of rows. ``sample_weight``: per-row weights of the least squares
+        (and of the validation errors). ``column_weights``: per input column, a factor applied
+        after standardisation, so a block of columns can be given more or less of the hidden
+        nodes' pre-activation variance (0 switches a column off); default 1.
+        """
         self._check_params()
         X, Y = check_input(self, X, Y, reset=True, multi_output=True, y_numeric=True, dtype=(np.float64, np.float32))
-        n, n_feat = X.shape
+        n = X.shape[0]
         self._y_shape = Y.shape[1:]
         Y2 = np.asarray(Y, dtype=np.float64).reshape(n, -1)
         m_out = Y2.shape[1]
+        sw = None
+        if sample_weight is not None:
+            sw = np.asarray(sample_weight, float).ravel()
+            if sw.shape != (n,) or not np.all(np.isfinite(sw)) or np.any(sw < 0) or not sw.sum() > 0:
+                raise InputError(f"sample_weight must hold {n} non-negative finite weights, not all zero.")
+        cw = None
+        if column_weights is not None:
+            cw = np.asarray(column_weights, float).ravel()
+            if cw.shape != (X.shape[1],) or not np.all(np.isfinite(cw)) or np.any(cw < 0):
+                raise InputError(f"column_weights must hold {X.shape[1]} non-negative finite factors.")
+        folds = None
+        if self._auto:
+            folds = validation_folds(n, groups, self.cv)
+        self._construct(X, Y2, sw, cw)
+        a_grid = self._alpha_candidates()
+        k_all = self.n_hidden_
+        if folds:
+            k_grid = self._node_candidates(k_all)
+            sse = np.zeros((len(k_grid), len(a_grid), m_out))
+            for tr, va in folds:
+                sub = clone_params(self)
+                sub._construct(X[tr], Y2[tr], None if sw is None else sw[tr], cw)
+                sse += sub._grid_sse(X[va], Y2[va], k_grid, a_grid, self.y_scale_, None if sw is None else sw[va])
+            best = sse.reshape(-1, m_out).argmin(axis=0)
+            ki, ai = np.unravel_index(best, sse.shape[:2])
+            nodes = [min(int(k_grid[i]), k_all) for i in ki]
+            alphas = [float(a_grid[j]) for j in ai]
+            self.validation_ = {"n_folds": len(folds), "node_grid": [int(k) for k in k_grid],
+                                "alpha_grid": [float(a) for a in a_grid],
+                                "mse": (sse / (n if sw is None else sw.sum())).tolist()}  # (nodes, alphas, outputs), standardised units
+        else:
+            self.validation_ = None
+            nodes, alphas = [], []
+        fixed_k = k_all if self.n_nodes in (None, "auto") else min(int(self.n_nodes), k_all)
+        fixed_a = 0.0 if self.alpha == "auto" else float(self.alpha)
+        if self.n_nodes != "auto" or not folds:
+            nodes = [fixed_k] * m_out
+        if self.alpha != "auto" or not folds:
+            alphas = [fixed_a if self.alpha != "auto" else 0.0] * m_out
+        if self._auto and not folds:
+            # too few rows to validate: fall back to a mild penalty on all nodes
+            alphas = [fixed_a if self.alpha != "auto" else 1e-3] * m_out
+        self.n_nodes_ = np.asarray(nodes, int)
+        self.alpha_ = np.asarray(alphas, float)
+        self.output_weights_ = self._combined_weights()
+        return self
 
-        self.x_mean_ = X.mean(axis=0, dtype=np.float64)
+    def _alpha_candidates(self) -> np.ndarray:
+        if self.alpha != "auto":
+            return np.array([float(self.alpha)])
+        return np.asarray(self.alpha_grid if self.alpha_grid is not None else ALPHA_GRID, float).ravel()
+
+    def _node_candidates(self, k_all: int) -> np.ndarray:
+        if self.n_nodes != "auto":
+            k = k_all if self.n_nodes is None else min(int(self.n_nodes), k_all)
+            return np.array([k])
+        if k_all == 0:
+            return np.array([0])
+        g = np.unique(np.round(np.geomspace(1, k_all, _N_NODE_STEPS)).astype(int))
+        return np.concatenate([[0], g])
+
+    def _construct(self, X: np.ndarray, Y2: np.ndarray, sw: np.ndarray | None = None,
+                   cw: np.ndarray | None = None) -> None:
+        """The incremental orthogonal construction (eq. 16-18) on standardised X, Y2 (rows
+        weighted by ``sw``, standardised columns scaled by ``cw``)."""
+        n, n_feat = X.shape
+        m_out = Y2.shape[1]
+        wn = np.ones(n) / n if sw is None else sw / sw.sum()  # normalised row weights
+        self.x_mean_ = wn @ X.astype(np.float64, copy=False)
         Xs = np.subtract(X, self.x_mean_, dtype=np.float64)
-        x_std = np.sqrt(np.einsum("ij,ij->j", Xs, Xs) / n)
+        x_std = np.sqrt(wn @ (Xs * Xs))
         active = x_std > 1e-12 * np.maximum(1.0, np.abs(self.x_mean_))
-        self.x_scale_ = np.where(active, x_std, 1.0)
+        if cw is not None:
+            active &= cw > 0
+        gain = np.ones(n_feat) if cw is None else np.where(cw > 0, cw, 1.0)
+        self.x_scale_ = np.where(active, x_std / gain, 1.0)  # standardised column times its weight
         Xs *= 1.0 / self.x_scale_
         Xs[:, ~active] = 0.0
-        self.y_mean_ = Y2.mean(axis=0)
-        y_std = Y2.std(axis=0)
+        self.y_mean_ = wn @ Y2
+        y_std = np.sqrt(wn @ (Y2 - self.y_mean_) ** 2)
         self.y_scale_ = np.where(y_std > 1e-12 * np.maximum(1.0, np.abs(self.y_mean_)), y_std, 1.0)
-        E = (Y2 - self.y_mean_) / self.y_scale_  # residual, eq. 18 starts from Y
+        rw = np.ones(n) if sw is None else np.sqrt(sw)  # row factors of the weighted least squares
+        n_eff = float(n if sw is None else sw.sum())  # a row of weight 2 counts as two rows
+        E = (Y2 - self.y_mean_) / self.y_scale_ * rw[:, None]  # residual, eq. 18 starts from Y
         act = ACTIVATIONS[self.activation]
-        w_scale = 1.0 / np.sqrt(max(int(active.sum()), 1))
+        w_scale = 1.0 / np.sqrt(max(float(np.sum(gain[active] ** 2)), 1e-12)) if active.any() else 1.0
         rng = np.random.default_rng(self.random_state)
 
         L = int(self.max_hidden)
@@ -143,7 +278,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         Q = np.empty((n, cap))
         R = np.zeros((cap, cap))
         C = np.zeros((cap, m_out))
-        norm_scale = 1.0 / np.sqrt(n * m_out)
+        norm_scale = 1.0 / np.sqrt(n_eff * m_out)
         res = [float(np.linalg.norm(E)) * norm_scale]
         kept_w: list[np.ndarray] = []
         kept_b: list[np.ndarray] = []
@@ -160,6 +295,8 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
                 Wb[~active] = 0.0
                 bb = rng.uniform(-1.0, 1.0, bsz)
                 Hb = act(Xs @ Wb + bb)  # (n, bsz) raw hidden outputs h_r
+                if sw is not None:
+                    Hb *= rw[:, None]
                 hn = np.linalg.norm(Hb, axis=0)
                 r0 = r
                 if r0 > 0:  # eq. 16 against the kept basis, twice (CGS2)
@@ -209,6 +346,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         finally:
             bar.close()
 
+        self.n_features_in_ = n_feat
         self.n_hidden_ = r
         self.n_candidates_ = n_cand
         self.n_dropped_ = n_cand - r
@@ -216,18 +354,70 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         self.hidden_biases_ = np.concatenate(kept_b) if kept_b else np.zeros(0)
         self.triangular_ = R[:r, :r].copy()
         self.orthogonal_weights_ = C[:r].copy()
-        self.output_weights_ = self._equivalent(r)
         self.residual_norms_ = np.asarray(res)
-        return self
+        self._n_train = n_eff
+        self.n_nodes_ = np.full(m_out, r, int)
+        self.alpha_ = np.zeros(m_out)
+        self.output_weights_ = self._equivalent(r)
+
+    def _grid_sse(self, Xv: np.ndarray, Yv: np.ndarray, k_grid: np.ndarray, a_grid: np.ndarray,
+                  unit: np.ndarray, wv: np.ndarray | None = None) -> np.ndarray:
+        """Validation sum of squared errors ``(len(k_grid), len(a_grid), m)`` in units of
+        ``unit``, rows weighted by ``wv``."""
+        k_all = self.n_hidden_
+        H = self.hidden_outputs(Xv) if k_all else np.zeros((len(Xv), 0))
+        m_out = Yv.shape[1]
+        wv = np.ones(len(Xv)) if wv is None else wv
+        out = np.zeros((len(k_grid), len(a_grid), m_out))
+        for i, k in enumerate(k_grid):
+            k = min(int(k), k_all)
+            if k == 0:
+                P = np.zeros((len(Xv), m_out))
+                out[i] = (wv @ ((P * self.y_scale_ + self.y_mean_ - Yv) / unit) ** 2)[None]
+                continue
+            U, sv, Vt = np.linalg.svd(self.triangular_[:k, :k])
+            UC = U.T @ self.orthogonal_weights_[:k]
+            A = H[:, :k] @ Vt.T
+            for j, a in enumerate(a_grid):
+                d = sv / (sv ** 2 + self._n_train * a)
+                P = A @ (d[:, None] * UC)
+                out[i, j] = wv @ ((P * self.y_scale_ + self.y_mean_ - Yv) / unit) ** 2
+        return out
+
+    def _ridge(self, k: int, alpha: float) -> np.ndarray:
+        """Output weights ``(k, m)`` of the first k nodes with penalty alpha (eq. 17 when 0)."""
+        if k == 0:
+            return np.zeros((0, self.orthogonal_weights_.shape[1]))
+        if alpha == 0:
+            return solve_triangular(self.triangular_[:k, :k], self.orthogonal_weights_[:k], lower=False)
+        U, sv, Vt = np.linalg.svd(self.triangular_[:k, :k])
+        d = sv / (sv ** 2 + self._n_train * alpha)
+        return Vt.T @ (d[:, None] * (U.T @ self.orthogonal_weights_[:k]))
+
+    def _combined_weights(self, n_nodes: int | None = None) -> np.ndarray:
+        """``(K, m)`` weights on the first K hidden outputs: output j with its own node count and
+        penalty (zero rows past its count); ``n_nodes`` forces one count for every output."""
+        m_out = self.orthogonal_weights_.shape[1]
+        counts = self.n_nodes_ if n_nodes is None else np.full(m_out, n_nodes, int)
+        K = int(counts.max()) if len(counts) else 0
+        B = np.zeros((K, m_out))
+        cache: dict[tuple[int, float], np.ndarray] = {}
+        for j in range(m_out):
+            key = (int(counts[j]), float(self.alpha_[j]))
+            if key not in cache:
+                cache[key] = self._ridge(*key)
+            B[: key[0], j] = cache[key][:, j]
+        return B
 
     # ------------------------------------------------------------------ inference
     def equivalent_weights(self, n_nodes: int | None = None) -> np.ndarray:
-        """Output weights beta (eq. 1) of the first ``n_nodes`` kept nodes (all by default): the
-        leading block of ``R beta = C``. A caller predicting often with the same prefixes can
-        keep them and use :meth:`predict_prefixes`."""
+        """Output weights beta (eq. 1) on the raw hidden outputs: the fitted ones (``None``), or
+        those of the first ``n_nodes`` kept nodes with each output's penalty ``alpha_``. A caller
+        predicting often with the same prefixes can keep them and use :meth:`predict_prefixes`."""
         check_is_fitted(self, "output_weights_")
-        k = self._n_nodes(n_nodes)
-        return self.output_weights_ if k == self.n_hidden_ else self._equivalent(k)
+        if n_nodes is None:
+            return self.output_weights_
+        return self._combined_weights(self._n_nodes(n_nodes))
 
     def predict_prefixes(self, X: Any, betas: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
         """:meth:`predict` for several node counts at once, ``{k: beta_k}`` with beta_k from
@@ -243,7 +433,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return {k: self._unscale(H[:, :k] @ b) for k, b in zip(ks, betas.values())}
 
     def _equivalent(self, k: int) -> np.ndarray:
-        """Equivalent weights of the first k nodes: the leading k-block of ``R beta = C``."""
+        """Least-squares weights of the first k nodes: the leading k-block of ``R beta = C``."""
         if k == 0:
             return np.zeros((0, self.orthogonal_weights_.shape[1]))
         return solve_triangular(self.triangular_[:k, :k], self.orthogonal_weights_[:k], lower=False)
@@ -258,7 +448,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     def hidden_outputs(self, X: Any, n_nodes: int | None = None) -> np.ndarray:
         """Raw hidden-layer outputs H (eq. 2) of the first ``n_nodes`` kept nodes."""
-        check_is_fitted(self, "output_weights_")
+        check_is_fitted(self, "hidden_weights_")
         k = self._n_nodes(n_nodes)
         X = check_input(self, X, reset=False, dtype=(np.float64, np.float32))
         act = ACTIVATIONS[self.activation]
@@ -276,20 +466,21 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return Y.reshape((Y.shape[0],) + self._y_shape)
 
     def predict(self, X: Any, n_nodes: int | None = None) -> np.ndarray:
-        """Eq. 1 with the equivalent weights of the first ``n_nodes`` kept nodes (all by default)."""
+        """Eq. 1 with the fitted output weights (each output with its own node count and
+        penalty), or with the first ``n_nodes`` kept nodes for every output."""
         check_is_fitted(self, "output_weights_")
-        k = self._n_nodes(n_nodes)
-        beta = self.output_weights_ if k == self.n_hidden_ else self._equivalent(k)
-        H = self.hidden_outputs(X, k)
+        beta = self.output_weights_ if n_nodes is None else self._combined_weights(self._n_nodes(n_nodes))
+        H = self.hidden_outputs(X, beta.shape[0])
         return self._unscale(H @ beta)
 
     def holdout_curve(self, X_val: Any, Y_val: Any, per_output: bool = False) -> np.ndarray:
-        """Held-out mean square error for every node count k = 0..n_hidden_ (vectorised).
+        """Held-out mean square error for every node count k = 0..n_hidden_.
 
         Default: shape ``(n_hidden_+1,)``, the MSE of the standardised targets averaged over
         the outputs (1 ≈ the training-mean predictor). ``per_output=True``: shape
-        ``(n_hidden_+1, n_outputs)`` in the targets' own units. Uses ``H R^{-1}`` once: the
-        prefix solution of k nodes is the leading k-block of the triangular system.
+        ``(n_hidden_+1, n_outputs)`` in the targets' own units. Each output uses its penalty
+        ``alpha_``; without a penalty the prefix solutions come from ``H R^{-1}`` at once (the
+        solution of k nodes is the leading k-block of the triangular system).
         """
         check_is_fitted(self, "output_weights_")
         Yv = np.asarray(Y_val, dtype=np.float64)
@@ -303,20 +494,25 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         k_all, m_out = self.n_hidden_, Ys.shape[1]
         sse = np.zeros((k_all + 1, m_out))
         sse[0] = (Ys ** 2).sum(axis=0)
-        if k_all:
+        if k_all and np.all(self.alpha_ == 0):
             G = solve_triangular(self.triangular_, H.T, trans="T", lower=False).T  # H R^{-1}
             C = self.orthogonal_weights_
             step = max(1, 2_000_000 // (k_all * m_out))
             for a in range(0, G.shape[0], step):
                 P = np.cumsum(G[a:a + step, :, None] * C[None], axis=1)  # prefix predictions
                 sse[1:] += ((Ys[a:a + step, None, :] - P) ** 2).sum(axis=0)
+        elif k_all:
+            for k in range(1, k_all + 1):
+                B = self._combined_weights(k)
+                sse[k] = ((Ys - H[:, :k] @ B) ** 2).sum(axis=0)
         mse = sse / max(Ys.shape[0], 1)
         if per_output:
             return mse * self.y_scale_ ** 2
         return mse.mean(axis=1)
 
     def truncate(self, n_nodes: int) -> "OrthogonalIncrementalELM":
-        """A fitted copy that keeps only the first ``n_nodes`` nodes (the least-squares prefix)."""
+        """A fitted copy that keeps only the first ``n_nodes`` nodes, every output using them
+        with its penalty ``alpha_``."""
         check_is_fitted(self, "output_weights_")
         k = self._n_nodes(n_nodes)
         arrays, meta = self.to_arrays(), self.metadata()
@@ -326,11 +522,12 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             arrays[name] = arrays[name][:k]
         arrays["triangular"] = arrays["triangular"][:k, :k]
         arrays["residual_norms"] = arrays["residual_norms"][:k + 1]
+        arrays["n_nodes"] = np.full_like(arrays["n_nodes"], k)
         return type(self).from_arrays(arrays, meta)
 
     # ------------------------------------------------------------------ storage
     _ARRAYS = ("x_mean", "x_scale", "y_mean", "y_scale", "hidden_weights", "hidden_biases",
-               "triangular", "orthogonal_weights", "residual_norms")
+               "triangular", "orthogonal_weights", "residual_norms", "n_nodes", "alpha")
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The learned state as plain numpy arrays (for ``.npz`` storage without pickle)."""
@@ -340,31 +537,39 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
     def metadata(self) -> dict[str, Any]:
         """JSON-serialisable parameters and shapes that go with ``to_arrays``."""
         check_is_fitted(self, "output_weights_")
+        params = {k: v for k, v in self.get_params().items() if k != "progress"}
+        if params.get("alpha_grid") is not None:
+            params["alpha_grid"] = [float(a) for a in np.asarray(params["alpha_grid"], float).ravel()]
         return {
             "estimator": type(self).__name__,
-            "estimator_version": FORMAT_VERSION,
-            "params": {k: v for k, v in self.get_params().items() if k != "progress"},
+            "estimator_version": ELM_FORMAT_VERSION,
+            "params": params,
             "y_shape": list(self._y_shape),
             "n_features_in": int(self.n_features_in_),
             "n_candidates": int(self.n_candidates_),
+            "n_train": float(self._n_train),
+            "validation": self.validation_,
         }
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "OrthogonalIncrementalELM":
         """Rebuild a fitted estimator from ``to_arrays()`` / ``metadata()`` (runs no code)."""
-        check_meta(meta, cls.__name__)
+        check_meta(meta, cls.__name__, ELM_FORMAT_VERSION)
         require(arrays, list(cls._ARRAYS), cls.__name__)
         try:
             est = cls(**meta["params"])
             est._check_params()
             for name in cls._ARRAYS:
                 setattr(est, name + "_", np.asarray(arrays[name], dtype=np.float64))
+            est.n_nodes_ = np.asarray(arrays["n_nodes"]).astype(int)
             k = est.hidden_biases_.shape[0]
             nf = int(meta["n_features_in"])
             m = est.y_mean_.shape[0]
             ok = (est.hidden_weights_.shape == (nf, k) and est.triangular_.shape == (k, k)
                   and est.orthogonal_weights_.shape == (k, m) and est.x_mean_.shape == (nf,)
-                  and est.residual_norms_.shape == (k + 1,) and int(np.prod(meta["y_shape"])) == m)
+                  and est.residual_norms_.shape == (k + 1,) and int(np.prod(meta["y_shape"])) == m
+                  and est.n_nodes_.shape == (m,) and est.alpha_.shape == (m,)
+                  and np.all((est.n_nodes_ >= 0) & (est.n_nodes_ <= k)) and np.all(est.alpha_ >= 0))
             if not ok:
                 raise ModelFileError(f"The stored {cls.__name__} has inconsistent array shapes.")
             est._y_shape = tuple(int(s) for s in meta["y_shape"])
@@ -372,7 +577,9 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             est.n_hidden_ = k
             est.n_candidates_ = int(meta.get("n_candidates", k))
             est.n_dropped_ = est.n_candidates_ - k
-            est.output_weights_ = est._equivalent(k)
+            est._n_train = float(meta["n_train"])
+            est.validation_ = meta.get("validation")
+            est.output_weights_ = est._combined_weights()
         except (KeyError, TypeError, ValueError, UsageError) as e:
             raise ModelFileError(f"The stored {cls.__name__} is damaged ({e}).") from None
         return est
