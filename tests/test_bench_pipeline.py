@@ -23,7 +23,7 @@ def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path):
     seq = SyntheticFlight(length=40, seed=3)
     cfg = load_config(None, TINY)
     model = tmp_path / "m.npz"
-    NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False)], progress=False).save(model)
+    NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)], progress=False).save(model)
     source = {"kind": "synthetic", "length": 40, "seed": 3, "frames": [None, None]}
     r = _run_worker({"model": str(model), "source": source, "frames": 12, "max_s": 0.0})
     assert r["mode"] == "standalone" and r["same_thread_stream_rounds"] == 1

@@ -137,7 +137,7 @@ def model_file(tmp_path_factory):
     from sparsenav.training.pipeline import NavigationModel
 
     cfg = load_config(None, TINY)
-    m = NavigationModel(cfg).fit([prepare(SyntheticFlight(length=50, seed=3), cfg.preprocess, progress=False)],
+    m = NavigationModel(cfg).fit([prepare(SyntheticFlight(length=50, seed=3), cfg.preprocess, progress=False, motion=cfg.motion)],
                                  progress=False)
     p = tmp_path_factory.mktemp("model") / "model.npz"
     m.save(p)

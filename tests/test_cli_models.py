@@ -35,9 +35,9 @@ def _fit(mode: str, path):
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.training.pipeline import NavigationModel
 
-    cfg = load_config(None, TINY + [f"training.mode={mode}"])
+    cfg = load_config(None, TINY + [f"training.mode={mode}", "training.partner=orb"])
     seq = SyntheticFlight(length=40, seed=3)
-    prepared = prepare(seq, cfg.preprocess, progress=False)
+    prepared = prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)
     geo = None
     if mode == "corrector":  # any frame-aligned unit motions will do for these tests: the ground truth's
         t = np.asarray(prepared.targets(), float)

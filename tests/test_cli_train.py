@@ -37,14 +37,32 @@ def cli_model(kitti_root, tmp_path_factory):
     return out, r.output
 
 
+@pytest.fixture(scope="module")
+def cli_codes_model(kitti_root, tmp_path_factory):
+    """The paper's preset: sparse codes, GSCNG, annealing."""
+    out = tmp_path_factory.mktemp("cli") / "codes.npz"
+    r = runner.invoke(app, ["train", "--kitti", str(kitti_root), "--sequence", "07[0:24]", "--preset", "paper",
+                            "--no-progress", "--out", str(out)] + _sets())
+    assert r.exit_code == 0, r.output
+    return out, r.output
+
+
 def test_cli_train_writes_model_and_summary(cli_model):
     out, text = cli_model
     assert out.is_file() and out.with_suffix(".yaml").is_file()
     s = json.loads(out.with_suffix(".summary.json").read_text())
     assert s["sources"] == ["kitti/07[0:24]", "kitti/00[0:12]"]
-    assert "mirror" in s["augmentation"]
-    for key in ("K2 per bank", "J", "training time", "annealing"):
+    assert "mirror" in s["augmentation"] and s["features"] == "motion"
+    assert s["validation"] == "leave one training sequence out"
+    for key in ("features", "J", "training time", "annealing", "ELM"):
         assert key in text
+
+
+def test_cli_train_paper_preset(cli_codes_model):
+    out, text = cli_codes_model
+    s = json.loads(out.with_suffix(".summary.json").read_text())
+    assert s["features"] == "codes" and s["annealing"]["iterations"] == 3 and len(s["k2"]) >= 3
+    assert "K2 per bank" in text
 
 
 def test_cli_run_with_trained_model(cli_model, kitti_root, tmp_path):
@@ -57,8 +75,8 @@ def test_cli_run_with_trained_model(cli_model, kitti_root, tmp_path):
     assert poses.shape == (16, 12) and np.all(np.isfinite(poses))
 
 
-def test_cli_init_retrains_decision_rules(cli_model, kitti_root, tmp_path):
-    out, _ = cli_model
+def test_cli_init_retrains_decision_rules(cli_codes_model, kitti_root, tmp_path):
+    out, _ = cli_codes_model
     new = tmp_path / "re.npz"
     r = runner.invoke(app, ["train", "--kitti", str(kitti_root), "--sequence", "07[40:64]", "--init", str(out),
                             "--no-progress", "--out", str(new)] + _sets())

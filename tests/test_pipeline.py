@@ -1,4 +1,5 @@
-"""NavigationModel: tiny end-to-end train -> save -> load -> predict/step on synthetic frames."""
+"""NavigationModel with the paper's sparse codes (preset 'paper'): tiny end-to-end train -> save ->
+load -> predict/step on synthetic frames. The motion features: tests/test_motion_pipeline.py."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ TINY = [
 
 
 def tiny_cfg(*extra):
-    return load_config(None, TINY + list(extra))
+    return load_config(None, TINY + list(extra), preset="paper")
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +49,8 @@ def test_summary_and_history(trained, flight):
     assert 0 < c["c_ratio"] <= 1 and 0 <= c["eps_ratio"] <= 1
     assert s["augmentation"] == ["mirror", "original"]
     n_valid = len(flight.valid_indices(3))
-    assert s["n_train"] + s["n_holdout"] <= s["n_samples"] <= 2 * n_valid
+    assert s["n_samples"] <= 2 * n_valid and s["features"] == "codes"
+    assert s["validation"] == "5 contiguous blocks" and s["n_groups"] == 5
     h = trained.annealing_history_
     assert len(h["iteration"]) == 5 and {"j", "e_ratio", "eps_ratio", "c_ratio"} <= set(h)
     assert s["annealing"]["iterations"] == 4
@@ -68,7 +70,8 @@ def test_round_trip_identical_predictions(trained, flight, tmp_path):
         np.testing.assert_array_equal(x, y)
     motions, turns, mem = a
     assert motions.shape == (len(flight), 3) and np.all(np.isnan(motions[0]))
-    np.testing.assert_array_equal(motions[1], motions[2])  # before K1-1: first valid prediction
+    np.testing.assert_array_equal(motions[1], trained.mean_motion_)  # before K1-1: the warm-up motion
+    assert turns[1] == -1 and np.all(np.isnan(mem[1]))
     assert mem.shape == (len(flight), 5) and np.allclose(mem[2:].sum(axis=1), 1.0)
     stacks = flight.stacks(3, np.arange(2, 12))
     p1, p2 = trained.predict(stacks), loaded.predict(stacks)
@@ -151,7 +154,7 @@ def test_corrector_mode(flight, tmp_path):
         assert (o is None) == (o2 is None)
         if o is not None:
             np.testing.assert_array_equal(o.motion, o2.motion)
-    with pytest.raises(UsageError, match="Corrector mode needs"):
+    with pytest.raises(UsageError, match="Corrector mode with the ORB partner needs"):
         NavigationModel(tiny_cfg("training.mode=corrector")).fit([flight], progress=False)
 
 

@@ -34,7 +34,7 @@ TINY = [
 def model_file(tmp_path_factory) -> Path:
     seq = SyntheticFlight(length=50, seed=3)
     cfg = load_config(None, TINY)
-    m = NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False)], progress=False)
+    m = NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)], progress=False)
     p = tmp_path_factory.mktemp("model") / "model.npz"
     m.save(p)
     return p

@@ -26,13 +26,13 @@ TINY = [
     "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
     "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
     "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
-    "training.annealing.enabled=false",
+    "training.annealing.enabled=false", "motion.width=96", "augment.skip=[]",
 ]
 
 
 def _train(mode: str, seq, geometric=None, extra: list[str] | None = None) -> NavigationModel:
     cfg = load_config(None, TINY + [f"training.mode={mode}"] + (extra or []))
-    prep = prepare(seq, cfg.preprocess, progress=False)
+    prep = prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)
     return NavigationModel(cfg).fit([prep], geometric=geometric, progress=False)
 
 
@@ -47,7 +47,11 @@ def models(flight):
 
     cfg = load_config(None, TINY)
     geo = [run_orb(flight, cfg.baseline, progress=False).unit_motions()]
-    return {"standalone": _train("standalone", flight), "corrector": _train("corrector", flight, geo)}
+    return {"standalone": _train("standalone", flight),  # the default: motion features
+            "corrector": _train("corrector", flight, geo, ["training.partner=orb"]),
+            "corrector_flow": _train("corrector", flight, None, ["training.partner=flow"]),
+            "codes": _train("standalone", flight, None, ["training.features=codes"]),
+            "codes_corrector": _train("corrector", flight, geo, ["training.features=codes", "training.partner=orb"])}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +66,7 @@ def video(flight, tmp_path_factory) -> Path:
     return p
 
 
-@pytest.mark.parametrize("mode", ["standalone", "corrector"])
+@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector"])
 def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     model = models[mode]
     spec = SourceSpec("video", path=str(video))
@@ -81,6 +85,19 @@ def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     assert [r.ready for r in results] == [i >= k1 - 1 for i in range(30)]
     # the integrated poses are eq. 21-22 of the emitted motions
     np.testing.assert_allclose(integrate_motions(traj.motions), traj.poses, atol=1e-12)
+    # one warm-up rule for the stream, the batch run and predict_sequence (the protocols' path): frame 0
+    # has no motion, frames 1..K1-2 the warm-up motion (the mean training motion; a corrector's g)
+    assert np.all(np.isnan(traj.motions[0])) and np.all(np.isfinite(traj.motions[1:]))
+    np.testing.assert_allclose(traj.motions[1 : k1 - 1], batch.motions[1 : k1 - 1], atol=1e-9)
+    if model.mode == "standalone":
+        np.testing.assert_allclose(traj.motions[1 : k1 - 1], np.tile(model.mean_motion_, (k1 - 2, 1)), atol=1e-12)
+    prep = prepare(open_source(spec), model.config.preprocess, progress=False, motion=model.config.motion)
+    geo = None
+    if model.partner == "orb":
+        from sparsenav.baseline.orb import run_orb
+
+        geo = run_orb(open_source(spec), model.config.baseline, progress=False).unit_motions()
+    np.testing.assert_allclose(model.predict_sequence(prep, geometric=geo)[0][1:], traj.motions[1:], atol=1e-4)
 
 
 def test_corrector_orb_thread_or_not_gives_the_same_poses(models, flight):
@@ -198,7 +215,7 @@ def test_corrector_removes_a_known_geometric_bias():
 
     train = SyntheticFlight(length=150, seed=11, width=160, height=120)
     test = SyntheticFlight(length=50, seed=12, width=160, height=120)
-    model = _train("corrector", train, [biased_unit(train)], ["elm.max_hidden=200"])
+    model = _train("corrector", train, [biased_unit(train)], ["elm.max_hidden=200", "training.partner=orb"])
     g = biased_unit(test)
     nav = Navigator(model, test.camera)
     for i in range(len(test)):
@@ -208,7 +225,7 @@ def test_corrector_removes_a_known_geometric_bias():
     # the geometry alone at the model's mean speed (what the corrector starts from)
     geo = g.copy()
     geo[:, :2] *= model.mean_speed_
-    geo[: model.k1 - 1] = np.nan  # same warm-up as the corrected run
+    geo[0] = np.nan  # the warm-up of a corrector is g itself
     geometric_only = integrate_motions(geo)
     err_geo = _heading_errors(test.poses, geometric_only)
     err_cor = _heading_errors(test.poses, corrected.poses)

@@ -23,7 +23,7 @@ def test_sweep_on_dask_local_cluster(tmp_path):
 
     from sparsenav.training.sweep import run_sweep
 
-    cfg = load_config(None, TINY)
+    cfg = load_config(None, TINY, preset="paper")
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         rows = run_sweep(cfg, [SPEC], nus=[0.6], k1s=[2, 3], out_dir=tmp_path, scheduler=client, progress=False)
@@ -44,7 +44,7 @@ def test_sweep_on_dask_local_cluster(tmp_path):
 def test_failing_cell_is_reported_local_processes(tmp_path):
     from sparsenav.training.sweep import run_sweep
 
-    cfg = load_config(None, TINY)
+    cfg = load_config(None, TINY, preset="paper")
     # K1 = 40 needs more frames than the 36 of the flight: that cell fails, the other one is kept
     rows = run_sweep(cfg, [SPEC], nus=[0.6], k1s=[2, 40], out_dir=tmp_path, workers=2, progress=False)
     ok = [r for r in rows if r["error"] is None]
@@ -63,7 +63,7 @@ def test_train_cell_returns_the_model_and_writes_nothing(tmp_path, monkeypatch):
     work = tmp_path / "worker"
     work.mkdir()
     monkeypatch.chdir(work)
-    row = train_cell(load_config(None, TINY).model_dump(mode="json"), [spec_to_dict(SPEC)], 0.6, 2)
+    row = train_cell(load_config(None, TINY, preset="paper").model_dump(mode="json"), [spec_to_dict(SPEC)], 0.6, 2)
     assert row["error"] is None, row.get("traceback")
     assert list(work.iterdir()) == []
     (tmp_path / "m.npz").write_bytes(row["model_npz"])

@@ -124,7 +124,7 @@ def test_workers_gone_mid_sweep_fail_the_pending_cells(tmp_path, scheduler):
 
     notices: list[str] = []
     with Client(scheduler, set_as_default=False) as client:
-        rows = run_sweep(load_config(None, TINY), [SPEC], nus=[0.6], k1s=[2, 3], out_dir=tmp_path / "sw",
+        rows = run_sweep(load_config(None, TINY, preset="paper"), [SPEC], nus=[0.6], k1s=[2, 3], out_dir=tmp_path / "sw",
                          scheduler=client, progress=False, worker_timeout=2, notice=notices.append)
     assert [r["k1"] for r in rows] == [2, 3]
     assert all("no Dask worker was on the scheduler for 2 s" in r["error"] for r in rows)

@@ -19,15 +19,26 @@ from sparsenav.errors import UsageError
 from sparsenav.evaluation.config import EvalConfig
 from sparsenav.features.config import ExtractorConfig, GSCNGConfig
 from sparsenav.models.config import ClassifierConfig, ELMConfig, LabelConfig
+from sparsenav.motion.config import MotionConfig
 from sparsenav.runtime.config import RuntimeConfig
 from sparsenav.training.config import AnnealingConfig, CriterionConfig, SweepConfig, TrainingConfig
 
 __all__ = [
-    "RootConfig", "load_config", "apply_overrides", "user_sets_key", "PreprocessConfig", "AugmentConfig",
+    "RootConfig", "load_config", "PRESETS", "MotionConfig", "apply_overrides", "user_sets_key", "PreprocessConfig", "AugmentConfig",
     "ExtractorConfig", "GSCNGConfig", "ELMConfig", "ClassifierConfig", "LabelConfig",
     "AnnealingConfig", "CriterionConfig", "SweepConfig", "TrainingConfig", "BaselineConfig",
     "EvalConfig", "RuntimeConfig",
 ]
+
+
+#: named presets: overrides applied on top of the defaults, before a YAML file and ``--set``.
+#: ``paper``: the paper's configuration (sparse codes of the 4-layer network, annealing, the ELM of
+#: eq. 17 without a penalty, ORB-100 as the corrector's partner, no augmentation); validation is by
+#: sequence as everywhere (docs/decisions.md, "Presets").
+PRESETS: dict[str, list[str]] = {
+    "paper": ["training.features=codes", "training.partner=orb", "augment.mirror=false", "augment.skip=[]",
+              "elm.alpha=0", "elm.direct_link=false", "labels.selection=balanced"],
+}
 
 
 class RootConfig(BaseModel):
@@ -36,6 +47,7 @@ class RootConfig(BaseModel):
     preprocess: PreprocessConfig = Field(default_factory=PreprocessConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
     extractor: ExtractorConfig = Field(default_factory=ExtractorConfig)
+    motion: MotionConfig = Field(default_factory=MotionConfig)
     elm: ELMConfig = Field(default_factory=ELMConfig)
     classifier: ClassifierConfig = Field(default_factory=ClassifierConfig)
     labels: LabelConfig = Field(default_factory=LabelConfig)
@@ -82,11 +94,20 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
     return data
 
 
+def preset_overrides(preset: str | None) -> list[str]:
+    """The overrides of a named preset (``PRESETS``); ``None`` gives none."""
+    if preset is None:
+        return []
+    if preset not in PRESETS:
+        raise UsageError(f"Unknown preset {preset!r}; choose one of {', '.join(PRESETS)}.")
+    return list(PRESETS[preset])
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
-                base_overrides: Iterable[str] = ()) -> RootConfig:
-    """Defaults, then ``base_overrides`` (a command's own presets, e.g. the main job's
-    reductions), then the YAML file (if any), then the overrides; validated."""
-    data = apply_overrides(RootConfig().model_dump(mode="json"), list(base_overrides))
+                base_overrides: Iterable[str] = (), preset: str | None = None) -> RootConfig:
+    """Defaults, then the ``preset`` (``PRESETS``), then ``base_overrides`` (a command's own
+    reductions, e.g. the main job's), then the YAML file (if any), then the overrides; validated."""
+    data = apply_overrides(RootConfig().model_dump(mode="json"), preset_overrides(preset) + list(base_overrides))
     if path is not None:
         p = Path(path)
         if not p.is_file():

@@ -5,19 +5,25 @@
 1. finds the real KITTI frames (``--kitti ROOT``, else ``../shared/data/kitti``
    relative to the project root or the working directory, or ``$SPARSENAV_SHARED_DATA``);
    without them it uses the built-in synthetic flights;
-2. runs the protocols with ``training.experiments.run_protocol`` (each: standalone
-   model and corrector, ORB-100 and the constant-motion floor on the same frames):
+2. runs the headline protocol ``loso`` with the default configuration (motion features):
+   each of 00[0:200], 03[0:400], 07[0:160] held out in turn and trained on the other two
+   (``training.experiments.run_loso``; standalone model, both correctors, ORB-100, the
+   partners' inputs and the constant-motion floor on the same frames);
+3. runs the paper's protocols with the paper's configuration (``--preset paper``: sparse
+   codes, annealing) with ``training.experiments.run_protocol`` (each: standalone model and
+   the ORB-100 corrector, ORB-100 and the constant-motion floor on the same frames):
 
-   - ``paper``: train 07[0:80], evaluate 07[0:160] (the paper's protocol, Fig. 5);
+   - ``paper``: train 07[0:80], evaluate 07[0:160] (the paper's protocol, Fig. 5; a
+     training-set result);
    - ``paper-unseen``: the same models on the unseen half 07[80:160];
    - ``heldout``: train 00 + 03 + 07[0:80], evaluate 07[80:160];
    - ``cross``: the ``paper`` models on another sequence, 00[100:200] (Fig. 6a);
    - ``retrain``: re-trained on 00[0:100], evaluated on 00[100:200] (Fig. 6b);
 
-3. a small ν × K1 sweep (Table 1) on 07[0:80] with reduced annealing;
-4. streams the held-out frames through the corrector with the real-time loop
+4. a small ν × K1 sweep (Table 1) on 07[0:80] with reduced annealing (paper preset);
+5. streams a held-out sequence through loso's flow corrector with the real-time loop
    (``runtime.stream``; latency, same files as ``sparsenav run``);
-5. writes ``demo.json`` and the report (``out_dir/report/report.md`` and ``.html``).
+6. writes ``demo.json`` and the report (``out_dir/report/report.md`` and ``.html``).
 
 Decisions: the time budget (20 min on 2 cores) is met by reducing the annealing
 iterations of the larger trainings (``MAIN_JOB_ANNEALING``: the paper protocol keeps
@@ -55,7 +61,7 @@ MAIN_JOB_OVERRIDES = [
     "extractor.gscng.max_nodes=64",
 ]
 QUICK_OVERRIDES = [
-    "preprocess.width=48", "preprocess.height=48",
+    "preprocess.width=48", "preprocess.height=48", "motion.width=96",
     "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=24",
     "elm.max_hidden=40", "classifier.n_estimators=3", "labels.n_per_class=8",
     "training.annealing.epochs_max=4", "training.annealing.elm_hidden=20",
@@ -81,21 +87,25 @@ def find_kitti(kitti_root: str | Path | None) -> Path | None:
 
 
 def main_job_config(base: RootConfig | None, quick: bool, *, config_file: str | Path | None = None,
-                    overrides: Sequence[str] = ()) -> RootConfig:
+                    overrides: Sequence[str] = (), preset: str | None = None) -> RootConfig:
     """The main job's configuration.
 
-    - ``base``, a whole ``RootConfig`` (the Python API): used as it is, with the quick
-      reductions on top when ``quick``.
+    - ``base``, a whole ``RootConfig`` (the Python API): used as it is, with the ``preset``
+      and the quick reductions on top when given.
     - Otherwise: the defaults, then the main job's reductions (``MAIN_JOB_OVERRIDES``, or
       ``QUICK_OVERRIDES`` when ``quick``), then the user's YAML file and ``--set`` values. A
       value the user gives wins; every reduction the user does not touch stays, so that, e.g.,
       ``--set baseline.estimator=magsac`` changes the estimator and nothing else.
+    - ``preset``: a named preset (``config.PRESETS``) under all of them; the main job runs
+      ``loso`` without one and the paper's protocols with ``paper``.
     """
+    from sparsenav.config import preset_overrides
+
     if base is not None:
-        data = apply_overrides(base.model_dump(mode="json"), list(QUICK_OVERRIDES) if quick else [])
+        data = apply_overrides(base.model_dump(mode="json"), preset_overrides(preset) + (list(QUICK_OVERRIDES) if quick else []))
         return RootConfig.model_validate(data)
     reductions = QUICK_OVERRIDES if quick else MAIN_JOB_OVERRIDES
-    return load_config(config_file, list(overrides), base_overrides=reductions)
+    return load_config(config_file, list(overrides), base_overrides=reductions, preset=preset)
 
 
 def _kitti_plan(root: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -119,6 +129,24 @@ def _kitti_plan(root: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     ]
     sweep = dict(train=[k("07", 0, 80)], nus=None, k1s=[3, 5])  # nus: training.sweep.nus
     return protos, sweep
+
+
+#: loso folds on the synthetic flights (no KITTI): each flight held out in turn
+LOSO_LENGTHS_SYNTHETIC = [10.0, 20.0, 30.0, 40.0]
+LOSO_LENGTHS_QUICK = [5.0, 10.0]
+
+
+def _kitti_loso(root: Path) -> dict[str, Any]:
+    from sparsenav.training.experiments import LOSO_FOLDS, DataSpec
+
+    return {s: DataSpec("kitti", path=str(root), sequence=s, frames=ab) for s, ab in LOSO_FOLDS.items()}
+
+
+def _synthetic_loso(quick: bool) -> dict[str, Any]:
+    from sparsenav.training.experiments import DataSpec
+
+    n = 70 if quick else 300
+    return {f"flight{k}": DataSpec("synthetic", length=n, seed=k) for k in (1, 2, 3)}
 
 
 def _synthetic_plan(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -164,9 +192,8 @@ def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[floa
     from sparsenav.training.experiments import spec_to_dict
     from sparsenav.training.pipeline import NavigationModel
 
-    mpath = proto_dir / "corrector_model.npz"
-    if not mpath.is_file():
-        mpath = proto_dir / "model.npz"
+    mpath = next((proto_dir / f for f in ("corrector_flow_model.npz", "corrector_model.npz", "model.npz")
+                  if (proto_dir / f).is_file()), proto_dir / "model.npz")
     model = NavigationModel.load(mpath)
     seq = open_source(SourceSpec(**spec_to_dict(eval_spec)))
     sdir = out / "stream"
@@ -199,15 +226,19 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
     t_job = time.perf_counter()
     # the configuration first: a bad --config / --set is one sentence before anything is written
     cfg = main_job_config(config, quick, config_file=config_file, overrides=overrides)
+    paper_cfg = main_job_config(config, quick, config_file=config_file, overrides=overrides, preset="paper")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     root = None if synthetic else find_kitti(kitti_root)
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
+    atomic_write_text(out / "config-paper.yaml", paper_cfg.to_yaml())
     if root is not None:
         protos, sweep_plan = _kitti_plan(root)
+        loso_folds = _kitti_loso(root)
         data = f"real KITTI odometry frames from {root} (sequences 00, 03, 07; first 200/400/160 frames)"
     else:
         protos, sweep_plan = _synthetic_plan(quick)
+        loso_folds = _synthetic_loso(quick)
         data = ("built-in synthetic flights (no KITTI frames found at ../shared/data/kitti; give --kitti ROOT)"
                 if not synthetic else "built-in synthetic flights (--synthetic)")
     _log(progress, f"data: {data}")
@@ -219,11 +250,14 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         return int(MAIN_JOB_ANNEALING.get(name, DEFAULT_ANNEALING))
 
     iters = {p["name"]: anneal_of(p["name"]) for p in protos if not p.get("reuse")}
+    loso_lengths = LOSO_LENGTHS_QUICK if (root is None and quick) else (None if root is not None else LOSO_LENGTHS_SYNTHETIC)
     demo: dict[str, Any] = {
         "data": data, "quick": bool(quick), "kitti_root": str(root) if root else None,
         "annealing_iterations": iters, "notes": [], "timings_s": {},
         "figures": {"fig5": ["paper"], "fig6a": ["cross"], "fig6b": ["retrain"]},
-        "config_yaml": cfg.to_yaml(), "protocols": [p["name"] for p in protos],
+        "config_yaml": cfg.to_yaml(), "protocols": [p["name"] for p in protos], "headline": "loso",
+        "configurations": {"loso": "the defaults (motion features; config.yaml)",
+                           "paper protocols and the sweep": "--preset paper (config-paper.yaml)"},
     }
     if not quick and config is None:
         demo["notes"].append("main-job reductions for the 20-minute budget: " + ", ".join(MAIN_JOB_OVERRIDES)
@@ -233,13 +267,21 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         demo["timings_s"]["total"] = time.perf_counter() - t_job
         atomic_write_json(out / "demo.json", demo)
 
-    n_steps = len(protos) + (1 if sweep and sweep_plan else 0) + 2  # + streaming + report
+    n_steps = 1 + len(protos) + (1 if sweep and sweep_plan else 0) + 2  # loso + protocols + sweep + streaming + report
     step = 0
 
     def stage(msg: str) -> None:  # the overall progress line: step i of n, time so far
         nonlocal step
         step += 1
         _log(progress, f"step {step} of {n_steps} ({time.perf_counter() - t_job:.0f} s): {msg}")
+
+    from sparsenav.training.experiments import run_loso
+
+    t = time.perf_counter()
+    stage(f"leave one sequence out (the headline): folds {', '.join(loso_folds)}, features {cfg.training.features}")
+    run_loso(None, cfg, out / "loso", progress=progress, folds=loso_folds, lengths=loso_lengths)
+    demo["timings_s"]["protocol loso"] = time.perf_counter() - t
+    save_demo()
 
     summaries: dict[str, dict] = {}
     for i, p in enumerate(protos, 1):
@@ -250,17 +292,17 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         if p.get("reuse"):
             src = out / p["reuse"]
             reuse = {"model": src / "model.npz", "corrector": src / "corrector_model.npz"}
-        pcfg = cfg.model_copy(deep=True)
+        pcfg = paper_cfg.model_copy(deep=True)
         pcfg.training.annealing.epochs_max = anneal_of(p["name"])
         summaries[p["name"]] = run_protocol(p["name"], p["train"], p["eval"], pcfg, out / p["name"],
                                             [float(x) for x in p["lengths"]], progress=progress, models=reuse,
-                                            note=p.get("note", ""))
+                                            note=p.get("note", "") + " (paper preset)", models_from=p.get("reuse"))
         demo["timings_s"][f"protocol {p['name']}"] = time.perf_counter() - t
         save_demo()
 
     if sweep and sweep_plan:
         t = time.perf_counter()
-        scfg = cfg.model_copy(deep=True)
+        scfg = paper_cfg.model_copy(deep=True)
         if not quick and not user_cfg:
             scfg.training.annealing.epochs_max = SWEEP_ANNEALING
         if sweep_plan.get("nus") is None:
@@ -276,11 +318,10 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         demo["timings_s"]["sweep"] = time.perf_counter() - t
         save_demo()
 
-    stream_from = "heldout" if "heldout" in summaries else protos[-1]["name"]
+    held = list(loso_folds)[-1]
     t = time.perf_counter()
-    stage(f"streaming the evaluation frames of {stream_from} through the real-time loop")
-    sp = next(p for p in protos if p["name"] == stream_from)
-    _stream_stage(out, out / (sp.get("reuse") or sp["name"]), sp["eval"], [float(x) for x in sp["lengths"]], progress)
+    stage(f"streaming the unseen sequence {loso_folds[held].label} through loso/{held}'s flow corrector in the real-time loop")
+    _stream_stage(out, out / "loso" / held, loso_folds[held], loso_lengths or [10.0, 20.0, 30.0, 40.0, 50.0], progress)
     demo["timings_s"]["stream"] = time.perf_counter() - t
     save_demo()
 

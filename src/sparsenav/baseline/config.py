@@ -7,6 +7,19 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class FlowOdometryConfig(BaseModel):
+    """Geometric odometry from the motion front-end's dense flow (the corrector's cheap partner)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    grid_step: int = Field(8, ge=2, le=64, description="correspondences: one per grid_step x grid_step pixels of the flow's working size")
+    estimator: Literal["ransac", "usac", "magsac"] = Field("usac", description="robust essential-matrix estimator (OpenCV), as baseline.estimator")
+    threshold: float = Field(0.5, gt=0.0, description="essential-matrix inlier threshold in pixels of the working size")
+    prob: float = Field(0.999, gt=0.0, lt=1.0, description="confidence of the robust estimator")
+    min_inliers: int = Field(30, ge=8, description="fewer inliers than this counts as a failed frame (held by constant velocity)")
+    min_flow: float = Field(0.3, ge=0.0, description="median flow below this many pixels: no measurable translation, the frame is held")
+
+
 class BaselineConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -25,3 +38,4 @@ class BaselineConfig(BaseModel):
     max_rotation_deg: float | None = Field(
         None, gt=0.0, description="optional plausibility gate: a frame rotating more than this counts as failed (off by default)"
     )
+    flow: FlowOdometryConfig = Field(default_factory=FlowOdometryConfig, description="the optical-flow odometry (corrector partner 'flow')")

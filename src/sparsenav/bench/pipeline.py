@@ -215,8 +215,9 @@ def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progr
     cfg = load_config(None, sets)
     seq = _open(spec)
     seq = seq.select(0, min(len(seq), train_frames))
-    prep = prepare(seq, cfg.preprocess, progress=progress)
-    geo = [run_orb(seq, cfg.baseline, progress=progress).unit_motions()] if mode == "corrector" else None
+    prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
+    geo = ([run_orb(seq, cfg.baseline, progress=progress).unit_motions()]
+           if mode == "corrector" and cfg.training.partner == "orb" else None)
     NavigationModel(cfg).fit([prep], geometric=geo, progress=progress).save(path)
 
 

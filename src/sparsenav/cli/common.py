@@ -195,8 +195,15 @@ SetOpt = Annotated[
 ]
 
 
-def make_config(config: Path | None, sets: list[str] | None) -> RootConfig:
-    return load_config(config, sets or [])
+PresetOpt = Annotated[
+    Optional[str],
+    typer.Option("--preset", help="Named configuration preset applied before --config and --set: 'paper' (the paper's "
+                 "sparse codes, annealing, eq. 17 ELM and ORB-100 partner)."),
+]
+
+
+def make_config(config: Path | None, sets: list[str] | None, preset: str | None = None) -> RootConfig:
+    return load_config(config, sets or [], preset=preset)
 
 
 # --- source options --------------------------------------------------------------------

@@ -10,8 +10,9 @@ Decisions:
   code 130 and writes nothing.
 - ``--init MODEL`` keeps that model's extractor configuration and dictionaries (K1 and
   the preprocessing must match the data you give it); annealing is skipped unless
-  ``--anneal``. It keeps the initial model's mode too (a corrector stays a corrector)
-  unless ``--mode`` says otherwise; the command says which mode it trains and why.
+  ``--anneal``. It keeps the initial model's mode, partner and feature set too (a
+  corrector stays a corrector) unless ``--mode`` / ``--partner`` / ``--features`` say
+  otherwise; the command says which mode it trains and why.
 - ``--out`` and the files beside it are checked before any data is read or trained on.
 """
 
@@ -25,15 +26,16 @@ import typer
 from sparsenav.cli.common import (
     CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
     AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
-    SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
+    PresetOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
     check_input_file, check_model_file, check_outputs,
 )
 from sparsenav.errors import UsageError
 
 _TRAIN_HELP = (
-    "Train a navigation model (GSCNG pre-training, classifier + simulated-annealing fine-tuning of J, ELM) "
-    "on one or more sequences.\n\n"
-    "Example: sparsenav train --kitti ../shared/data/kitti --sequence '07[0:80]' --mirror --out runs/m07.npz"
+    "Train a navigation model on one or more sequences: the motion front-end's dense-flow features (default) "
+    "or the paper's sparse codes (--preset paper: GSCNG pre-training, simulated-annealing fine-tuning of J), "
+    "the turn classifier and the regularised OI-ELM read-out, validated by sequence.\n\n"
+    "Example: sparsenav train --kitti ../shared/data/kitti --sequence 00 --sequence 03 --out runs/m.npz"
 )
 _SWEEP_HELP = (
     "The nu x K1 study of Table 1: one training per grid cell (local processes, or a Dask cluster with "
@@ -84,6 +86,9 @@ def train_cmd(
     gt_topic: GtTopicOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    preset: PresetOpt = None,
+    features: Annotated[Optional[str], typer.Option("--features", help="motion, codes or motion+codes (default: training.features).")] = None,
+    partner: Annotated[Optional[str], typer.Option("--partner", help="Corrector's geometric partner: flow or orb (default: training.partner).")] = None,
     mirror: Annotated[Optional[bool], typer.Option("--mirror/--no-mirror", help="Add horizontally mirrored copies of the training frames (default: augment.mirror).", show_default=False)] = None,
     mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: the --init model's mode, else training.mode).")] = None,
     init: Annotated[Optional[Path], typer.Option("--init", help="Start from this model: keep its dictionaries and mode, re-train the decision rules.")] = None,
@@ -105,11 +110,19 @@ def train_cmd(
         check_input_file(resume, "--resume", "checkpoint", ("*.anneal.npz",))
         if not resume.is_file():
             raise UsageError(f"Checkpoint {resume} does not exist.")
-    cfg = make_config(config, set_)
+    cfg = make_config(config, set_, preset)
     if mode is not None:
         if mode not in ("standalone", "corrector"):
             raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
         cfg.training.mode = mode
+    if features is not None:
+        if features not in ("motion", "codes", "motion+codes"):
+            raise UsageError(f"--features must be motion, codes or motion+codes, not {features!r}.")
+        cfg.training.features = features
+    if partner is not None:
+        if partner not in ("flow", "orb"):
+            raise UsageError(f"--partner must be flow or orb, not {partner!r}.")
+        cfg.training.partner = partner
     if mirror is not None:
         cfg.augment.mirror = bool(mirror)
     if anneal and init is None:
@@ -119,19 +132,26 @@ def train_cmd(
                           rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
                           allow_many=True)
     init_model = NavigationModel.load(init) if init is not None else None
+    if init_model is not None and features is None:
+        cfg.training.features = init_model.feature_set  # the --init model's front-ends, as its mode
     if init_model is not None and mode is None:
         cfg.training.mode = init_model.mode
+        if partner is None:
+            cfg.training.partner = init_model.config.training.partner
         why = "the mode of the --init model"
     elif init_model is not None:
         why = f"--mode; the --init model is {init_model.mode}"
     else:
         why = "--mode" if mode is not None else "training.mode of the configuration"
-    eprint(f"training a {cfg.training.mode} model ({why})")
+    eprint(f"training a {cfg.training.mode} model ({why}) on {cfg.training.features} features"
+           + (f", partner {cfg.training.partner}" if cfg.training.mode == "corrector" else ""))
     t0 = time.perf_counter()
     eprint(f"loading {len(specs)} source(s): {', '.join(s.label for s in specs)}")
     prepared, geometric = load_training_data(cfg, specs, progress=progress)
     ckpt = out.with_suffix(".anneal.npz")
-    model = NavigationModel(cfg).fit(prepared, geometric, progress=progress, init=init_model,
+    model = NavigationModel(cfg)
+    model.name = out.name
+    model.fit(prepared, geometric, progress=progress, init=init_model,
                                      anneal=(True if anneal else None), checkpoint=ckpt, resume=resume)
     model.summary_["sources"] = [s.label for s in specs]
     model.summary_["timings"]["with_loading_s"] = time.perf_counter() - t0
@@ -143,17 +163,22 @@ def train_cmd(
     ann = s["annealing"]
     rows = [
         ("model", str(out)),
-        ("mode", s["mode"]),
+        ("mode", s["mode"] + (f" (partner {s['partner']})" if s.get("partner") else "")),
+        ("features", s["features"] + f" ({s['n_features']} read-out inputs)"),
         ("sources", ", ".join(s["sources"])),
-        ("samples", f"{s['n_samples']} ({s['n_train']} training, {s['n_holdout']} held out; {', '.join(s['augmentation'])})"),
+        ("samples", f"{s['n_samples']} ({', '.join(s['augmentation'])}); validation: {s['validation']}"),
         ("K1", str(s["k1"])),
-        ("K2 per bank", ", ".join(str(k) for k in s["k2"])),
+        ("K2 per bank", ", ".join(str(k) for k in s["k2"]) or "n/a (no convolutional network)"),
         ("J", f"{_fmt(c['j'])} = E/E_max {_fmt(c['e_ratio'], 3)} x eps_min/eps {_fmt(c['eps_ratio'], 3)} x C_min/C {_fmt(c['c_ratio'], 3)}"),
         ("annealing", "off" if not ann.get("enabled") else
          f"{ann.get('iterations', 0)} iterations, {_fmt(ann.get('seconds_per_iteration'), 3)} s/it, J {_fmt(ann.get('initial_j'))} -> {_fmt(ann.get('best_j'))}"
          + (" (interrupted)" if ann.get("interrupted") else "")),
-        ("ELM nodes", f"{s['elm']['n_hidden']} fitted; used per output dx/dz/yaw {'/'.join(str(n) for n in s['elm']['selected_nodes'])} "
-                      f"(held-out MSE {_fmt(s['elm']['holdout_mse_std'], 3)}, standardised)"),
+        ("ELM", f"{s['readout']['n_hidden']} nodes fitted; used per output dx/dz/yaw "
+                f"{'/'.join(str(n) for n in s['readout']['nodes_per_output'])}, penalty "
+                f"{'/'.join(_fmt(a, 2) for a in s['readout']['alpha_per_output'])} "
+                f"(validation MSE {_fmt(s['readout']['validation_mse_std'], 3)}, standardised)"),
+        *([("correction", "shrunk by " + "/".join(f"{v:.2f}" for v in s["readout"]["shrink"])
+            + " (dx/dz/yaw; 1 = full, 0 = the partner alone)")] if s["readout"].get("shrink") else []),
         ("turn classifier", f"{100 * s['classifier']['train_accuracy']:.1f} % on its {s['classifier']['n_samples']} training samples"),
         ("training time", f"{s['timings']['with_loading_s']:.1f} s"),
     ]
@@ -181,6 +206,7 @@ def sweep_cmd(
     frames: FramesOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    preset: Annotated[Optional[str], typer.Option("--preset", help="Configuration preset before --config / --set (default 'paper': the study is of the paper's network).")] = "paper",
     mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
     mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
     nus: Annotated[Optional[str], typer.Option("--nus", help="GSCNG thresholds nu, e.g. 0.6,0.7,0.8 (default: training.sweep.nus).")] = None,
@@ -195,7 +221,10 @@ def sweep_cmd(
     from sparsenav.io.atomic import atomic_write_text
     from sparsenav.training.sweep import connect_scheduler, format_table_markdown, run_sweep
 
-    cfg = make_config(config, set_)
+    cfg = make_config(config, set_, preset)
+    if "codes" not in cfg.training.features:
+        raise UsageError("The nu x K1 study varies the sparse-coding network: it needs training.features codes or "
+                         "motion+codes (the default preset of sweep is 'paper').")
     if mode is not None:
         if mode not in ("standalone", "corrector"):
             raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")

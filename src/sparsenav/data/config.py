@@ -22,6 +22,7 @@ class AugmentConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    mirror: bool = Field(False, description="add horizontally mirrored copies (dx, yaw negated; left/right turns swapped)")
+    mirror: bool = Field(True, description="add horizontally mirrored copies (dx, yaw negated; left/right turns swapped)")
     reverse: bool = Field(False, description="add time-reversed copies (motion negated)")
-    skip: list[int] = Field(default_factory=list, description="extra frame-skip factors (e.g. [2]) that scale the speed")
+    skip: list[int] = Field(default_factory=lambda: [2, 3], description="extra frame-skip factors that scale the speed: a model "
+                            "trained with [2, 3] works at up to three times the training speed (the paper preset: none)")

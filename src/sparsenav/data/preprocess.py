@@ -47,6 +47,7 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -58,6 +59,9 @@ from sparsenav.data.config import PreprocessConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import mirror_poses, motions_from_poses
 from sparsenav.io.atomic import atomic_save_npz
+
+if TYPE_CHECKING:
+    from sparsenav.motion.config import MotionConfig
 
 __all__ = ["Preprocessor", "PreparedSequence", "prepare", "to_gray_uint8", "cache_dir", "cache_path", "clear_memo", "CACHE_VERSION"]
 
@@ -138,6 +142,8 @@ class PreparedSequence:
     camera: CameraModel  # intrinsics of the preprocessed images
     raw_camera: CameraModel
     source_index: np.ndarray  # (N,) original frame numbers
+    #: the same frames at the motion front-end's working size (``prepare(..., motion=cfg)``), or None
+    motion: "PreparedSequence | None" = None
 
     def __len__(self) -> int:
         return int(len(self.images))
@@ -187,6 +193,7 @@ class PreparedSequence:
             images=_readonly(self.images[:, :, ::-1]),
             poses=None if self.poses is None else mirror_poses(self.poses),
             camera=replace(self.camera, K=K),
+            motion=None if self.motion is None else self.motion.mirrored(),
         )
 
     def reversed(self) -> "PreparedSequence":
@@ -199,6 +206,7 @@ class PreparedSequence:
             timestamps=(t[0] + (t[-1] - t))[::-1] if len(t) else t,
             poses=None if self.poses is None else np.ascontiguousarray(self.poses[::-1]),
             source_index=np.ascontiguousarray(self.source_index[::-1]),
+            motion=None if self.motion is None else self.motion.reversed(),
         )
 
     def skipped(self, k: int) -> "PreparedSequence":
@@ -214,6 +222,7 @@ class PreparedSequence:
             timestamps=np.asarray(self.timestamps)[::k],
             poses=None if self.poses is None else np.ascontiguousarray(self.poses[::k]),
             source_index=np.asarray(self.source_index)[::k],
+            motion=None if self.motion is None else self.motion.skipped(k),
         )
 
     def select(self, a: int | None, b: int | None) -> "PreparedSequence":
@@ -230,6 +239,7 @@ class PreparedSequence:
             timestamps=np.asarray(self.timestamps)[a:b],
             poses=None if self.poses is None else self.poses[a:b],
             source_index=np.asarray(self.source_index)[a:b],
+            motion=None if self.motion is None else self.motion.select(a, b),
         )
 
 
@@ -304,8 +314,25 @@ def _load_cached(path: Path, key: str, n: int, cfg: PreprocessConfig) -> np.ndar
         return None
 
 
-def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True) -> PreparedSequence:
-    """Read, preprocess and cache every frame of ``seq`` (see module docstring)."""
+def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion: "MotionConfig | None" = None
+            ) -> PreparedSequence:
+    """Read, preprocess and cache every frame of ``seq`` (see module docstring).
+
+    ``motion``: also prepare the frames at the motion front-end's working size
+    (``sparsenav.motion``; undistorted gray, area-resized, cached the same way) as
+    ``PreparedSequence.motion``: what a model with motion features needs.
+    """
+    base = _prepare(seq, cfg, progress)
+    if motion is None:
+        return base
+    from sparsenav.motion.flow import working_size
+
+    w, h = working_size(motion, seq.camera.width, seq.camera.height)
+    mcfg = PreprocessConfig(width=w, height=h, undistort=cfg.undistort, cache=cfg.cache, cache_dir=cfg.cache_dir)
+    return replace(base, motion=_prepare(seq, mcfg, progress))
+
+
+def _prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool) -> PreparedSequence:
     n = len(seq)
     if n == 0:
         raise DataError(f"Sequence {seq.name} has no frames.")

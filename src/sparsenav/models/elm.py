@@ -47,6 +47,13 @@ copies. The construction is re-run on each fold's training part (same seeded can
 stream), the validation MSE of every (k, alpha) of the grids ``node_grid`` x ``alpha_grid``
 is summed over the folds, each output takes its best pair, and the final model is built on
 all rows with those choices (``n_nodes_``, ``alpha_``, ``validation_``).
+
+``direct_link=True`` (a random-vector functional-link variant) offers the standardised input
+columns themselves as the first candidate nodes (identity activation), before the random
+ones: the same orthogonal construction, eq. 16-18, then starts from the linear least-squares
+fit, and a node count of about the number of inputs is a ridge regression. A read-out of a
+few physically meaningful inputs (the motion features) extrapolates linearly where sigmoid
+nodes saturate (measured in docs/decisions.md, "Read-out").
 """
 
 from __future__ import annotations
@@ -120,6 +127,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         n_nodes: int | str | None = "auto",
         cv: int = 5,
         alpha_grid: Any = None,
+        direct_link: bool = False,
         random_state: int | None = 0,
         progress: bool = False,
     ):
@@ -131,6 +139,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         self.n_nodes = n_nodes
         self.cv = cv
         self.alpha_grid = alpha_grid
+        self.direct_link = direct_link
         self.random_state = random_state
         self.progress = progress
 
@@ -156,6 +165,8 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         if not (self.n_nodes is None or self.n_nodes == "auto"
                 or (isinstance(self.n_nodes, (int, np.integer)) and not isinstance(self.n_nodes, bool) and self.n_nodes >= 0)):
             raise UsageError(f"n_nodes must be a non-negative integer, None (all kept nodes) or 'auto', got {self.n_nodes!r}.")
+        if not isinstance(self.direct_link, (bool, np.bool_)):
+            raise UsageError(f"direct_link must be True or False, got {self.direct_link!r}.")
         if not isinstance(self.cv, (int, np.integer)) or self.cv < 2:
             raise UsageError(f"cv must be an integer of at least 2 (contiguous validation blocks), got {self.cv!r}.")
         if self.alpha_grid is not None:
@@ -243,8 +254,9 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             return np.array([k])
         if k_all == 0:
             return np.array([0])
-        g = np.unique(np.round(np.geomspace(1, k_all, _N_NODE_STEPS)).astype(int))
-        return np.concatenate([[0], g])
+        g = np.round(np.geomspace(1, k_all, _N_NODE_STEPS)).astype(int)
+        lin = [self.n_linear_] if 0 < getattr(self, "n_linear_", 0) <= k_all else []  # the direct links alone: ridge
+        return np.unique(np.concatenate([[0], g, lin])).astype(int)
 
     def _construct(self, X: np.ndarray, Y2: np.ndarray, sw: np.ndarray | None = None,
                    cw: np.ndarray | None = None) -> None:
@@ -274,7 +286,8 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         rng = np.random.default_rng(self.random_state)
 
         L = int(self.max_hidden)
-        cap = min(n, L)
+        lin_cols = np.flatnonzero(active) if self.direct_link else np.zeros(0, int)
+        cap = min(n, L + len(lin_cols))
         Q = np.empty((n, cap))
         R = np.zeros((cap, cap))
         C = np.zeros((cap, m_out))
@@ -284,17 +297,26 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         kept_b: list[np.ndarray] = []
         r = 0
         n_cand = 0
+        n_linear = 0
         done = res[0] <= self.e0
         bar = tqdm(total=L, desc="OI-ELM nodes", unit="node", disable=not self.progress, leave=False)
         try:
-            for start in range(0, L, _BLOCK):
+            blocks = [(None, 0)] if len(lin_cols) else []  # the direct links first, then random blocks
+            blocks += [(start, min(_BLOCK, L - start)) for start in range(0, L, _BLOCK)]
+            for start, bsz in blocks:
                 if done:
                     break
-                bsz = min(_BLOCK, L - start)
-                Wb = rng.standard_normal((n_feat, bsz)) * w_scale
-                Wb[~active] = 0.0
-                bb = rng.uniform(-1.0, 1.0, bsz)
-                Hb = act(Xs @ Wb + bb)  # (n, bsz) raw hidden outputs h_r
+                if start is None:  # direct links: the standardised (weighted) input columns themselves
+                    bsz = len(lin_cols)
+                    Wb = np.zeros((n_feat, bsz))
+                    Wb[lin_cols, np.arange(bsz)] = 1.0
+                    bb = np.zeros(bsz)
+                    Hb = Xs @ Wb
+                else:
+                    Wb = rng.standard_normal((n_feat, bsz)) * w_scale
+                    Wb[~active] = 0.0
+                    bb = rng.uniform(-1.0, 1.0, bsz)
+                    Hb = act(Xs @ Wb + bb)  # (n, bsz) raw hidden outputs h_r
                 if sw is not None:
                     Hb *= rw[:, None]
                 hn = np.linalg.norm(Hb, axis=0)
@@ -342,11 +364,15 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
                 if keep_j:
                     kept_w.append(Wb[:, keep_j])
                     kept_b.append(bb[keep_j])
-                bar.update(j + 1)
+                    if start is None:
+                        n_linear = len(keep_j)
+                if start is not None:
+                    bar.update(j + 1)
         finally:
             bar.close()
 
         self.n_features_in_ = n_feat
+        self.n_linear_ = n_linear
         self.n_hidden_ = r
         self.n_candidates_ = n_cand
         self.n_dropped_ = n_cand - r
@@ -409,6 +435,19 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             B[: key[0], j] = cache[key][:, j]
         return B
 
+    def set_choices(self, n_nodes: Any, alpha: Any) -> "OrthogonalIncrementalELM":
+        """Use the given node count and penalty per output (e.g. another fit's ``n_nodes_`` and
+        ``alpha_``; counts above the kept nodes are cut to them) and recompute the weights."""
+        check_is_fitted(self, "output_weights_")
+        m_out = self.orthogonal_weights_.shape[1]
+        k = np.minimum(np.broadcast_to(np.asarray(n_nodes, int), (m_out,)), self.n_hidden_)
+        a = np.broadcast_to(np.asarray(alpha, float), (m_out,))
+        if np.any(k < 0) or np.any(~np.isfinite(a)) or np.any(a < 0):
+            raise UsageError("set_choices needs non-negative node counts and penalties.")
+        self.n_nodes_, self.alpha_ = k.copy(), a.copy()
+        self.output_weights_ = self._combined_weights()
+        return self
+
     # ------------------------------------------------------------------ inference
     def equivalent_weights(self, n_nodes: int | None = None) -> np.ndarray:
         """Output weights beta (eq. 1) on the raw hidden outputs: the fitted ones (``None``), or
@@ -454,11 +493,15 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         act = ACTIVATIONS[self.activation]
         W = self.hidden_weights_[:, :k]
         inv_scale = 1.0 / self.x_scale_
+        lin = min(int(getattr(self, "n_linear_", 0)), k)  # the first nodes are direct links (no activation)
         out = np.empty((X.shape[0], k))
         for a in range(0, X.shape[0], _ROW_CHUNK):
             Xs = np.subtract(X[a:a + _ROW_CHUNK], self.x_mean_, dtype=np.float64)
             Xs *= inv_scale  # the same arithmetic as in fit
-            out[a:a + _ROW_CHUNK] = act(Xs @ W + self.hidden_biases_[:k])
+            P = Xs @ W + self.hidden_biases_[:k]
+            if lin < k:
+                P[:, lin:] = act(P[:, lin:])
+            out[a:a + _ROW_CHUNK] = P
         return out
 
     def _unscale(self, Ys: np.ndarray) -> np.ndarray:
@@ -548,6 +591,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             "n_features_in": int(self.n_features_in_),
             "n_candidates": int(self.n_candidates_),
             "n_train": float(self._n_train),
+            "n_linear": int(self.n_linear_),
             "validation": self.validation_,
         }
 
@@ -578,6 +622,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             est.n_candidates_ = int(meta.get("n_candidates", k))
             est.n_dropped_ = est.n_candidates_ - k
             est._n_train = float(meta["n_train"])
+            est.n_linear_ = int(meta.get("n_linear", 0))
             est.validation_ = meta.get("validation")
             est.output_weights_ = est._combined_weights()
         except (KeyError, TypeError, ValueError, UsageError) as e:

@@ -14,10 +14,14 @@ its metric scale (no ground truth at run time). Poses are integrated by eq. 21-2
 
 Decisions (not fixed by the paper / DESIGN.md):
 
-- Warm-up: until K1 frames are buffered the model has no sample; those frames keep
-  the previous pose (zero motion) and are emitted with ``ready = false`` and null
-  motion and turn. ``run_batch`` does the same (``predict_sequence`` repeats the first
-  prediction over those frames; the run discards it so both paths agree).
+- Warm-up: until K1 frames are buffered the model has no sample; frames 1..K1-2 move by
+  the model's warm-up motion (``NavigationModel.warmup_motion``, the mean training
+  motion) and are emitted with ``ready = false`` and a null turn; frame 0 has no motion.
+  ``run_batch`` and ``predict_sequence`` follow the same rule, so every path gives the
+  same trajectory.
+- Per frame the navigator makes what the model reads: the preprocessed frame (models
+  reading sparse codes) and/or the frame at the motion front-end's working size (motion
+  features, the flow partner); one undistortion each.
 - A frame that cannot be read/decoded (``None`` from a stream, ``DataError`` from a
   sequence) is skipped with a warning: it does not enter the buffer, so the next
   motion spans the gap. Skipped frames are counted (``Navigator.n_skipped``).
@@ -206,10 +210,20 @@ class Navigator:
         self.camera = camera
         self.cfg = cfg or RuntimeConfig()
         self.mode = str(getattr(model, "mode", "standalone"))
-        self.preprocessor = Preprocessor(preprocess_cfg or _model_preprocess_cfg(model), camera)
+        self.partner = getattr(model, "partner", "orb" if self.mode == "corrector" else None)
+        pre_cfg = preprocess_cfg or _model_preprocess_cfg(model)
+        self._codes = bool(getattr(model, "uses_codes", True))
+        self.preprocessor = Preprocessor(pre_cfg, camera)
+        self.motion_preprocessor = None
+        if getattr(model, "needs_motion_frames", False):
+            from sparsenav.data.config import PreprocessConfig
+
+            w, h = model.motion_size(camera)
+            self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera)
+            model.stream_setup(camera)
         self._baseline_cfg = baseline_cfg or _model_baseline_cfg(model)
         self._pool: ThreadPoolExecutor | None = None
-        if self.mode == "corrector" and self.cfg.orb_thread:
+        if self.partner == "orb" and self.cfg.orb_thread:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sparsenav-orb")
         self._restore: list[Callable[[], None]] = []
         self._numba_tid: int | None = None
@@ -252,7 +266,7 @@ class Navigator:
         """Forget the buffer, the pose and the counts (start of a new flight)."""
         self.model.reset()
         self.orb = None
-        if self.mode == "corrector":
+        if self.partner == "orb":
             from sparsenav.baseline.orb import OrbOdometry
 
             self.orb = OrbOdometry(self.camera, self._baseline_cfg)
@@ -296,31 +310,43 @@ class Navigator:
                 *, geometric: np.ndarray | None = None, t_received: float | None = None) -> FrameResult:
         """Run one frame through the pipeline and integrate its motion (eq. 21-22).
 
-        Corrector mode: ``geometric`` is this frame's unit-scale geometric motion
-        (dx, dz, yaw) from another odometry (e.g. the vehicle's own); without it the
-        built-in ORB odometry measures it on ``frame_gray``.
+        Corrector mode with the ORB partner: ``geometric`` is this frame's unit-scale
+        geometric motion (dx, dz, yaw) from another odometry (e.g. the vehicle's own);
+        without it the built-in ORB odometry measures it on ``frame_gray``. The flow
+        partner runs inside the model, on the model's own flow.
         """
         t0 = time.perf_counter() if t_received is None else t_received
         self._numba_threads()
         gray = _to_gray(frame_gray)
         index = len(self._frames) if frame is None else int(frame)
-        if self.mode == "corrector" and geometric is not None:
+        kw = {}
+        if self.motion_preprocessor is not None:
+            kw["motion_frame"] = self.motion_preprocessor(gray)
+
+        def frame_in():
+            return self.preprocessor(gray) if self._codes else None
+
+        if self.partner == "orb" and geometric is not None:
             geometric = np.asarray(geometric, float).reshape(3)
-            out = self.model.step(self.preprocessor(gray), geometric_motion=geometric)
+            out = self.model.step(frame_in(), geometric_motion=geometric, **kw)
         elif self.orb is not None:
             if self._pool is not None:  # ORB runs beside preprocessing and the features
                 fut = self._pool.submit(self.orb.step, gray)
-                out = self.model.step(self.preprocessor(gray), geometric_motion=lambda: orb_unit_motion(fut.result()))
+                out = self.model.step(frame_in(), geometric_motion=lambda: orb_unit_motion(fut.result()), **kw)
                 geometric = orb_unit_motion(fut.result())
             else:
                 step = self.orb.step(gray)
                 geometric = orb_unit_motion(step)
-                out = self.model.step(self.preprocessor(gray), geometric_motion=geometric)
+                out = self.model.step(frame_in(), geometric_motion=geometric, **kw)
         else:
             geometric = None
-            out = self.model.step(self.preprocessor(gray))
+            out = self.model.step(frame_in(), **kw)
         if out is None:
-            motion = np.full(3, np.nan)
+            # warm-up (no full stack yet): the model's warm-up motion, as predict_sequence reports it
+            warm = getattr(self.model, "last_warmup_motion", None)
+            if warm is None:
+                warm = self.model.warmup_motion
+            motion = np.full(3, np.nan) if not self._frames else np.asarray(warm, float).reshape(3)
             turn = None
             memb = None
         else:
@@ -462,9 +488,11 @@ def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool 
 
     t0 = time.perf_counter()
     mode = str(getattr(model, "mode", "standalone"))
-    prepared = prepare(seq, _model_preprocess_cfg(model), progress=progress)
+    cfg = getattr(model, "config", None)
+    prepared = prepare(seq, _model_preprocess_cfg(model), progress=progress,
+                       motion=cfg.motion if getattr(model, "needs_motion_frames", False) else None)
     geometric = None
-    if mode == "corrector":
+    if getattr(model, "partner", "orb" if mode == "corrector" else None) == "orb":
         from sparsenav.baseline.orb import run_orb
 
         orb = run_orb(seq, baseline_cfg or _model_baseline_cfg(model), progress=progress)
@@ -474,12 +502,7 @@ def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool 
     turns = np.asarray(turns).astype(int).copy()
     memb = np.asarray(memb, float).copy()
     n = len(motions)
-    # frames before the first full K1 stack carry no prediction (as in the stream)
-    warm = np.ones(n, bool)
-    warm[np.asarray(prepared.valid_indices(model.k1), int)] = False
-    motions[warm] = np.nan
-    turns[warm] = -1
-    memb[warm] = np.nan
+    # frames before the first full K1 stack: the warm-up motion, turn -1 (predict_sequence's rule, as the stream)
     poses = integrate_motions(motions)
     ms = (time.perf_counter() - t0) * 1000.0 / max(n, 1)
     ts = np.asarray(getattr(seq, "timestamps", np.arange(n) * 0.1), float)[:n]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -61,6 +63,18 @@ class TrainingConfig(BaseModel):
         "outlier and is replaced by the previous geometric motion (KITTI cars turn < 4 deg/frame at 10 Hz); "
         "null: off",
     )
+    features: Literal["motion", "codes", "motion+codes"] = Field(
+        "motion", description="what the decision rules read: 'motion' (dense optical flow features, sparsenav.motion; "
+        "the default, it generalises to unseen sequences), 'codes' (the paper's sparse codes of the 4-layer network) "
+        "or both, with the block weights chosen by validation (docs/decisions.md, 'Feature sets')")
+    partner: Literal["orb", "flow"] = Field(
+        "flow", description="corrector mode's geometric odometry: 'flow' (from the motion front-end's flow, OpenCV USAC) "
+        "or 'orb' (the paper's ORB-100 on the full-resolution frame)")
+    code_shares: list[float] = Field(
+        default_factory=lambda: [0.0, 0.1, 0.25, 0.5], description="features 'motion+codes': candidate shares of the "
+        "read-out's input variance given to the code block (the rest to the motion block), chosen by validation")
+    geometric_share: float = Field(0.25, gt=0.0, lt=1.0, description="corrector mode: share of the read-out's input "
+                                   "variance given to the geometric motion g (the rest to the features)")
     annealing: AnnealingConfig = Field(default_factory=AnnealingConfig)
     criterion: CriterionConfig = Field(default_factory=CriterionConfig)
     sweep: SweepConfig = Field(default_factory=SweepConfig)

@@ -1,34 +1,42 @@
 """Real-data protocols: train, run beside ORB-100 and the constant-motion floor, write results.
 
-``run_protocol`` trains the learned model (standalone, and the corrector when asked) on
-the training specs, or reuses given models, runs it on the evaluation frames, runs the
+``run_protocol`` trains the learned models (standalone, and the correctors when asked) on
+the training specs, or reuses given models, runs them on the evaluation frames, runs the
 ORB-100 baseline on exactly the same frames (scale: the ground-truth step length, "GT
 step scale", labelled so), computes the constant-motion floor and writes::
 
     OUT/summary.json          protocol, train labels, eval label, lengths, rows, notes
-    OUT/<method>/poses_kitti.txt, OUT/<method>/metrics.json   (model, corrector, orb100, orb100_const, floor)
-    OUT/gt_poses_kitti.txt, OUT/trajectories.png, OUT/model.npz (+ OUT/corrector_model.npz)
+    OUT/<method>/poses_kitti.txt, OUT/<method>/metrics.json
+    OUT/gt_poses_kitti.txt, OUT/trajectories.png, OUT/<model>.npz
+
+Methods (rows): ``model`` (standalone), ``corrector`` (corrector with the ORB-100 partner,
+the paper's Fig. 1), ``corrector_flow`` (corrector with the flow-odometry partner),
+``orb100`` (GT step scale), ``orb100_const`` and ``flow_const`` (each partner's unit motion
+at the constant mean training speed, rotation outliers held: exactly what the corrector
+sees, so a corrector against its ``_const`` row is what the correction learned), ``floor``.
+
+``run_loso`` is the headline protocol ``loso``: each of 00[0:200], 03[0:400], 07[0:160] held
+out in turn and trained on the other two, lengths 10-50 m; per fold a ``run_protocol``
+folder and the mean over the folds in ``OUT/summary.json``.
 
 Decisions:
 
 - The **constant-motion floor** moves every frame by the mean ground-truth motion
-  (dx, dz, yaw) of the original (not augmented) training sequences.
+  (dx, dz, yaw) of the original (not augmented) training sequences. Its **turn accuracy**
+  is the majority-class floor: every frame gets the most frequent training class.
 - Ground truth and every estimate start at the identity at the first evaluation frame.
 - **Turn accuracy** compares the model's class (argmax of eq. 5) with the ground-truth
   labels of ``models.labels.turn_labels`` on the evaluation frames that have a full
-  stack and a full look-ahead window; it is null for ORB and the floor.
-- The corrector's geometric input on the evaluation frames is ORB-100's unit motion:
-  it uses no ground truth (unlike the ORB row, which borrows the GT step length). The
-  extra row ``orb100_const`` is ORB-100 scaled by the constant mean training speed, with its
-  rotation outliers held as in ``NavigationModel.geometric_prior``, i.e.
-  exactly the corrector's input: the corrector's gain over it is what it learned.
-- When both are trained, the corrector starts from the standalone model's annealed
-  dictionaries (``fit(init=...)``, decision rules re-trained on the corrector's targets),
-  so the annealing runs once per protocol.
+  stack and a full look-ahead window; it is null for the odometry rows.
+- The correctors' geometric inputs on the evaluation frames use no ground truth (unlike
+  the ``orb100`` row, which borrows the GT step length).
+- When a codes model and an ORB corrector are both trained, the corrector starts from the
+  standalone model's annealed dictionaries (``fit(init=...)``), so the annealing runs once.
 - This module is part of the training package but only imports OpenCV (through the data
-  loaders and the ORB baseline) and matplotlib (plots) inside the functions that run them.
+  loaders, the ORB baseline and the motion front-end) and matplotlib (plots) inside the
+  functions that run them.
 
-``PROTOCOLS`` holds the protocols of the issue as specs relative to a KITTI root
+``PROTOCOLS`` holds the protocols as specs relative to a KITTI root
 (``protocol_specs(name, root)``), and ``results_markdown`` writes the tables.
 """
 
@@ -48,8 +56,8 @@ from sparsenav.errors import DataError, UsageError
 from sparsenav.io.atomic import atomic_write_json
 
 __all__ = [
-    "DataSpec", "spec_to_dict", "load_training_data", "run_protocol", "PROTOCOLS", "protocol_specs",
-    "results_markdown", "main",
+    "DataSpec", "spec_to_dict", "load_training_data", "run_protocol", "run_loso", "mean_rows", "PROTOCOLS",
+    "protocol_specs", "results_markdown", "main", "METHODS", "LOSO_FOLDS", "LOSO_LENGTHS",
 ]
 
 
@@ -96,7 +104,8 @@ def protocol_specs(name: str, kitti_root: str | Path) -> tuple[list[DataSpec], D
 
 
 def load_training_data(cfg: RootConfig, specs: list, progress: bool = True, orb: bool | None = None):
-    """Open and preprocess the sources; in corrector mode (or ``orb=True``) also run ORB on them.
+    """Open and preprocess the sources (with the motion front-end's frames); with ``orb`` (default:
+    a corrector with the ORB partner) also run ORB-100 on them.
 
     Returns ``(prepared, geometric)`` with ``geometric`` the per-sequence ORB unit motions or None.
     """
@@ -104,8 +113,8 @@ def load_training_data(cfg: RootConfig, specs: list, progress: bool = True, orb:
     from sparsenav.data.sources import open_sequences
 
     seqs = open_sequences(specs)
-    prepared = [prepare(s, cfg.preprocess, progress=progress) for s in seqs]
-    need = (cfg.training.mode == "corrector") if orb is None else orb
+    prepared = [prepare(s, cfg.preprocess, progress=progress, motion=cfg.motion) for s in seqs]
+    need = (cfg.training.mode == "corrector" and cfg.training.partner == "orb") if orb is None else orb
     geometric = None
     if need:
         from sparsenav.baseline.orb import run_orb
@@ -120,9 +129,19 @@ def _rebase(poses: np.ndarray) -> np.ndarray:
     return inv_se3(poses[0]) @ poses
 
 
-def _model_cfg(cfg: RootConfig, mode: str, mirror: bool | None) -> RootConfig:
+#: method -> (mode, partner, model file)
+METHODS: dict[str, tuple[str, str | None, str]] = {
+    "model": ("standalone", None, "model.npz"),
+    "corrector": ("corrector", "orb", "corrector_model.npz"),
+    "corrector_flow": ("corrector", "flow", "corrector_flow_model.npz"),
+}
+
+
+def _model_cfg(cfg: RootConfig, mode: str, partner: str | None, mirror: bool | None) -> RootConfig:
     c = cfg.model_copy(deep=True)
     c.training.mode = mode
+    if partner is not None:
+        c.training.partner = partner
     if mirror is not None:
         c.augment.mirror = bool(mirror)
     return RootConfig.model_validate(c.model_dump())
@@ -140,10 +159,12 @@ def run_protocol(
     methods: tuple[str, ...] = ("model", "corrector"),
     mirror: bool | None = None,
     note: str = "",
+    models_from: str | None = None,
 ) -> dict:
     """Run one protocol and write its results folder (see the module docstring).
 
-    ``models``: ``{"model": NavigationModel | path, "corrector": ...}`` to reuse trained models.
+    ``models``: ``{"model": NavigationModel | path, "corrector": ..., "corrector_flow": ...}`` to
+    reuse trained models (``models_from`` names where they come from, for the report).
     """
     from sparsenav.baseline.orb import run_orb, scale_from_gt
     from sparsenav.data.preprocess import prepare
@@ -152,8 +173,12 @@ def run_protocol(
     from sparsenav.geometry import integrate_motions
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.models.labels import turn_labels
+    from sparsenav.training.frontends import motion_track
     from sparsenav.training.pipeline import NavigationModel
 
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise UsageError(f"Unknown method(s) {', '.join(bad)}; choose from {', '.join(METHODS)}.")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     models = dict(models or {})
@@ -162,24 +187,28 @@ def run_protocol(
     eval_label = getattr(eval_spec, "label", str(eval_spec))
     t_train = 0.0
 
-    # ---- training data (prepared frames; ORB unit motions when a corrector is trained)
-    need_train = any(m not in models for m in methods)
+    # ---- training data (prepared frames; ORB unit motions when an ORB corrector is trained)
+    to_train = [m for m in methods if m not in models]
     prepared = geometric = None
-    if need_train:
-        prepared, geometric = load_training_data(cfg, train_specs, progress=progress, orb="corrector" in methods and "corrector" not in models)
+    if to_train:
+        prepared, geometric = load_training_data(cfg, train_specs, progress=progress,
+                                                 orb=any(METHODS[m][1] == "orb" for m in to_train))
     trained: dict[str, NavigationModel] = {}
     for m in methods:
         if m in models:
             obj = models[m]
             trained[m] = obj if isinstance(obj, NavigationModel) else NavigationModel.load(obj)
             continue
-        mode = "standalone" if m == "model" else "corrector"
+        mode, partner, fname = METHODS[m]
         t = time.perf_counter()
-        init = trained.get("model") if mode == "corrector" else None  # keep the annealed dictionaries
-        model = NavigationModel(_model_cfg(cfg, mode, mirror)).fit(
-            prepared, geometric if mode == "corrector" else None, progress=progress, init=init)
+        mcfg = _model_cfg(cfg, mode, partner, mirror)
+        base = trained.get("model")
+        init = base if (mode == "corrector" and base is not None and base.uses_codes and "codes" in mcfg.training.features) else None
+        model = NavigationModel(mcfg)
+        model.name = f"{name}: {m}"
+        model.fit(prepared, geometric if partner == "orb" else None, progress=progress, init=init)
         t_train += time.perf_counter() - t
-        model.save(out / ("model.npz" if m == "model" else "corrector_model.npz"))
+        model.save(out / fname)
         trained[m] = model
 
     # ---- the floor: mean training motion of the original sequences
@@ -190,7 +219,7 @@ def run_protocol(
     (seq,) = open_sequences([eval_spec])
     if seq.poses is None:
         raise DataError(f"The evaluation sequence {seq.name} has no ground truth.")
-    prep = prepare(seq, cfg.preprocess, progress=progress)
+    prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
     gt = _rebase(np.asarray(seq.poses, float))
     write_kitti_poses(out / "gt_poses_kitti.txt", gt)
     n = len(gt)
@@ -198,6 +227,7 @@ def run_protocol(
     lab = cfg.labels
     gt_labels = np.asarray(turn_labels(gt, lab.lookahead, lab.thresholds_deg))
     rows, trajs = [], {}
+    k1 = ref.k1
 
     def add(method: str, poses: np.ndarray, turns: np.ndarray | None, extra: dict) -> None:
         try:
@@ -206,7 +236,6 @@ def run_protocol(
             met = {"error": str(e), "t_err_pct": None, "r_err_deg_per_100m": None, "ate_m": None}
         acc = None
         if turns is not None:
-            k1 = extra.get("k1", 1)
             valid = np.arange(k1 - 1, max(k1 - 1, n - lab.lookahead))
             if len(valid):
                 acc = float(np.mean(turns[valid] == gt_labels[valid]))
@@ -219,14 +248,18 @@ def run_protocol(
                      "per_length": met.get("per_length"), "path_length_m": met.get("path_length_m")})
         trajs[method] = poses
 
+    flow_unit = None
     for m, model in trained.items():
-        g = orb.unit_motions() if model.mode == "corrector" else None
+        g = orb.unit_motions() if model.partner == "orb" else None
         t = time.perf_counter()
         motions, turns, _ = model.predict_sequence(prep, geometric=g)
         ms = (time.perf_counter() - t) * 1000.0 / n
+        if model.partner == "flow":
+            flow_unit = model.geometric_unit_motions(prep)
         s = model.summary_
         add(m, integrate_motions(motions), turns,
             {"k1": model.k1, "n_train_frames": s.get("n_samples"), "k2": s.get("k2"), "J": s.get("criterion", {}).get("j"),
+             "features": model.feature_set, "partner": model.partner,
              "ms_per_frame": ms, "train_seconds": s.get("timings", {}).get("total_s")})
     add("orb100", orb.poses(scale_from_gt(gt)), None,
         {"scale": "gt step length", "n_failed": int(orb.n_failed), "ms_per_frame": float(orb.ms_per_frame), "n_train_frames": 0})
@@ -235,10 +268,23 @@ def run_protocol(
     g_prior[0] = np.nan
     add("orb100_const", integrate_motions(g_prior), None,
         {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
-                  "(exactly the corrector's geometric input)", "n_train_frames": 0})
+                  "(exactly the ORB corrector's geometric input)", "n_train_frames": 0})
+    if "corrector_flow" in trained or flow_unit is not None:
+        if flow_unit is None:
+            flow_unit = motion_track(prep, cfg, with_partner=True).partner.unit_motions()
+        fp = ref.geometric_prior(flow_unit)
+        fp[0] = np.nan
+        tr = motion_track(prep, cfg, with_partner=True)
+        add("flow_const", integrate_motions(fp), None,
+            {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
+                      "(exactly the flow corrector's geometric input)", "n_failed": int(tr.partner.n_failed),
+             "ms_per_frame": float(np.mean(tr.ms[1:]) + tr.partner.ms_per_frame), "n_train_frames": 0})
     fm = np.tile(floor_motion, (n, 1))
     fm[0] = np.nan
-    add("floor", integrate_motions(fm), None, {"motion": floor_motion.tolist(), "n_train_frames": 0})
+    majority = int(ref.summary_.get("turn_majority_class", 0))
+    add("floor", integrate_motions(fm), np.full(n, majority),
+        {"motion": floor_motion.tolist(), "n_train_frames": 0,
+         "turn": f"majority training class {majority} for every frame"})
 
     try:
         from sparsenav.plots import plot_trajectory_panels
@@ -255,6 +301,72 @@ def run_protocol(
         "rows": rows,
         "notes": notes + ["orb100 uses the ground-truth step length as its scale (GT step scale)"],
         "mirror": bool(mirror) if mirror is not None else cfg.augment.mirror,
+        "features": ref.feature_set,
+    }
+    if models_from:
+        summary["models_from"] = models_from
+    atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+#: the leave-one-sequence-out folds: held-out sequence -> frames (the headline protocol)
+LOSO_FOLDS: dict[str, tuple[int, int]] = {"00": (0, 200), "03": (0, 400), "07": (0, 160)}
+LOSO_LENGTHS = [10.0, 20.0, 30.0, 40.0, 50.0]
+
+
+def mean_rows(fold_summaries: list[dict]) -> list[dict]:
+    """Rows with the mean of every numeric metric over the folds (methods present in every fold)."""
+    methods = [r["method"] for r in fold_summaries[0]["rows"]]
+    out = []
+    for m in methods:
+        rs = [next((r for r in s["rows"] if r["method"] == m), None) for s in fold_summaries]
+        if any(r is None for r in rs):
+            continue
+        row: dict[str, Any] = {"method": m}
+        for key in ("t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc"):
+            vals = [r.get(key) for r in rs]
+            row[key] = None if any(v is None for v in vals) else float(np.mean(vals))
+        row["frames"] = int(sum(r.get("frames") or 0 for r in rs))
+        row["n_train_frames"] = int(sum(r.get("n_train_frames") or 0 for r in rs))
+        out.append(row)
+    return out
+
+
+def run_loso(kitti_root: str | Path | None, cfg: RootConfig, out_dir: str | Path, progress: bool = True,
+             methods: tuple[str, ...] = ("model", "corrector", "corrector_flow"),
+             folds: dict[str, Any] | None = None, lengths: list[float] | None = None) -> dict:
+    """The ``loso`` protocol (module docstring): ``OUT/<fold>/`` per held-out sequence and ``OUT/summary.json``.
+
+    ``folds``: fold name -> the ``DataSpec`` held out (each trained on all the others); default
+    ``LOSO_FOLDS`` of the KITTI root ``kitti_root``.
+    """
+    if folds is None:
+        if kitti_root is None:
+            raise UsageError("run_loso needs a KITTI root or the fold specifications.")
+        folds = {s: _kitti(kitti_root, s, a, b) for s, (a, b) in LOSO_FOLDS.items()}
+    if len(folds) < 2:
+        raise UsageError("Leaving one sequence out needs at least two sequences.")
+    lengths = list(lengths or LOSO_LENGTHS)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    done = []
+    for held, spec in folds.items():
+        train = [sp for name, sp in folds.items() if name != held]
+        s = run_protocol(f"loso/{held}", train, spec, cfg, out / held, lengths,
+                         progress=progress, methods=methods,
+                         note=f"leave one sequence out: trained on {' + '.join(t.label for t in train)}, "
+                              f"{held} never seen in training")
+        done.append(s)
+    summary = {
+        "protocol": "loso",
+        "folds": list(folds),
+        "lengths_m": lengths,
+        "fold_summaries": done,
+        "mean_rows": mean_rows(done),
+        "features": cfg.training.features,
+        "notes": ["each fold: trained on the other two sequences (augmentation "
+                  f"{'mirror, ' if cfg.augment.mirror else ''}skip {cfg.augment.skip}), evaluated on frames it never saw",
+                  "orb100 uses the ground-truth step length as its scale (GT step scale)"],
     }
     atomic_write_json(out / "summary.json", summary)
     return summary
@@ -285,7 +397,9 @@ def results_markdown(summaries: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m sparsenav.training.experiments --kitti ROOT --out DIR [--protocol NAME ...] [--set k=v ...]``."""
+    """``python -m sparsenav.training.experiments --kitti ROOT --out DIR [--protocol NAME ...] [--preset paper]
+    [--set k=v ...] [--methods model,corrector,corrector_flow]``; ``--protocol loso`` runs the
+    leave-one-sequence-out folds."""
     import argparse
 
     from sparsenav.config import load_config
@@ -297,14 +411,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--protocol", action="append", default=None)
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[])
-    ap.add_argument("--methods", default="model,corrector")
+    ap.add_argument("--preset", default=None)
+    ap.add_argument("--methods", default=None)
     a = ap.parse_args(argv)
-    cfg = load_config(a.config, a.set)
-    names = a.protocol or list(PROTOCOLS)
-    methods = tuple(m for m in a.methods.split(",") if m)
+    cfg = load_config(a.config, a.set, preset=a.preset)
+    names = a.protocol or ["loso"] + list(PROTOCOLS)
     out = Path(a.out)
     done: list[dict] = []
     for name in names:
+        if name == "loso":
+            methods = tuple(m for m in (a.methods or "model,corrector,corrector_flow").split(",") if m)
+            s = run_loso(a.kitti, cfg, out / "loso", methods=methods)
+            print(json.dumps({"protocol": "loso", "mean_rows": s["mean_rows"]}))
+            continue
+        methods = tuple(m for m in (a.methods or "model,corrector").split(",") if m)
         train, ev, lengths, p = protocol_specs(name, a.kitti)
         reuse = None
         if name == "paper-unseen" and (out / "paper" / "model.npz").is_file():

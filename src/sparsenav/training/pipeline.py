@@ -1,65 +1,29 @@
-"""NavigationModel: extractor + orthogonal incremental ELM + turn classifier (paper Fig. 1, section 3).
+"""NavigationModel: front-ends + regularised OI-ELM + turn classifier (paper Fig. 1, section 3).
 
-Training (``fit``), the three stages of section 3:
+The recipe of ``fit`` (the decisions behind each step are in docs/decisions.md):
 
-1. **GSCNG pre-training** of the 4-layer extractor, layer by layer, on the training
-   stacks (``ConvSparseExtractor.fit``; patches come from at most ``_MAX_FIT_STACKS``
-   training stacks spread evenly over the samples).
-2. **Classifier training**, then **fine-tuning of the filters by simulated annealing**
-   (Fig. 3, eq. 19) maximising J of eq. 6 (``training.criterion``), the ELM and the
-   classifier re-trained at every step.
-3. **ELM training** for the displacement (standalone) or its correction (corrector).
+1. **Training set** (``training.samples``): the augmented copies of the training sequences,
+   their samples, targets, turn labels and validation groups (one per training sequence,
+   or contiguous blocks of a single sequence).
+2. **Front-ends** (``training.frontends``, ``training.codes``), by ``training.features``:
+   the motion front-end's dense-flow features (``motion``), and/or the paper's sparse codes
+   of the 4-layer network, pre-trained by GSCNG (``codes``, stage 1 of section 3). In
+   corrector mode the partner's geometric input g: ORB-100 (given) or the flow odometry on
+   the front-end's own flows (``training.geometric``).
+3. **Turn classifier**: the boosted information-extreme classifier (eq. 5, 13-15) on the
+   balanced n_z selection, fed the motion of the last ``motion.classifier_flows`` flows
+   and/or the codes.
+4. **Fine-tuning of the filters by simulated annealing** (Fig. 3, eq. 19) when there are
+   codes, maximising J of eq. 6 with ε measured by validation by sequence.
+5. **Read-out** (``training.readout``): the OI-ELM of eq. 16-18 with the ridge penalty and
+   node count per output chosen by validation by sequence; in corrector mode it learns
+   the correction of g, shrunk so that no validation fold gets worse than g.
 
-Decisions (the paper and DESIGN.md leave them open):
-
-- *Held-out frames.* The last ``elm.holdout_fraction`` of every training sequence's
-  samples (a contiguous tail, never a random pick, since neighbouring frames are near
-  copies) is held out. A sample of an augmented copy is held out when all its frames
-  come from the held-out tail of its original (via ``source_index``), used for training
-  when none does, and dropped when it straddles the cut. ε of eq. 6 is the MSE of the
-  standardised prediction on these frames; the ELM's node count is chosen on them
-  (``elm.select_on_holdout``) **per output** (dx, dz, yaw each take the prefix of hidden
-  nodes with the least held-out error, 0 nodes = the training mean), and the final ELM
-  is then re-fitted on all samples with the largest of these counts; each output is
-  predicted with its own count (one prefix solution per distinct count).
-- *Targets* are standardised per component (dx, dz, yaw) with the training mean and
-  standard deviation (the ELM also standardises its input columns itself).
-- *Annealing state*: the dictionaries of the layers in ``training.annealing.layers``
-  (default: layer 4 only, the affordable choice: the maps entering the lowest
-  perturbed layer are computed once and cached, every step recomputes only from that
-  layer up). After the eq. 19 move every atom is re-normalised to unit length (the
-  OMP coding assumes unit atoms); the state kept is the normalised one. During
-  annealing ε is measured with an ELM of ``training.annealing.elm_hidden`` nodes (a
-  smaller read-out than the final one, so that one step stays a fraction of a second);
-  the classifier's decision rules (support vectors, radii and Ē, eq. 13-15) are re-trained
-  at each step on its balanced n_z selection with the boosted trees (the binary feature
-  induction, fitted once on the pre-trained features) kept fixed: re-growing the trees
-  costs ~0.2 s per tree on thousands of features; after the annealing the classifier is
-  re-fitted in full (trees and rules) on the fine-tuned features.
-- *C_min* in a single training (``reference_complexity``): the complexity of the same
-  architecture at the smallest K1 of ``training.sweep.k1s`` and the smallest K2 the
-  network has in any of its banks. C does not change during annealing.
-- *Corrector mode* (Fig. 1): the geometric input g of frame i is the ORB unit motion
-  (``OrbResult.unit_motions()``, failures already held by constant velocity) with its
-  translation scaled by the mean training speed (metres per frame, a constant-speed
-  prior, so no ground truth at run time); a frame where g is not finite or has zero
-  translation reuses the previous g (before the first one: straight ahead at the mean
-  speed). The ELM's input is [features, g repeated ceil(F/9) times] (the ELM
-  standardises each column and draws weights N(0, 1/N), so three g columns among
-  thousands of features would be lost in the random hidden projections; repeated, the
-  g block carries a quarter of the pre-activation variance); it learns y - g and
-  outputs g + correction.
-- *Augmentation* (``augment.mirror``/``reverse``/``skip``): copies made by
-  ``PreparedSequence.mirrored()/reversed()/skipped(k)``. In corrector mode g is mirrored
-  (dx, yaw negated) or inverted and re-aligned for reversal; frame skipping has no
-  matching geometric stream and is not applied in corrector mode (noted in the summary).
-- *Label file* (``labels.label_file``): its frame numbers are those of the **first**
-  training sequence; it overrides that sequence's labels (and, class-mirrored, those of
-  its mirrored copy); the other sequences and time-reversed copies keep the
-  ground-truth labels.
-- *Frames before K1-1* (no full stack yet) in ``predict_sequence`` repeat the first
-  valid prediction (constant motion); ``step`` returns None until K1 frames are buffered.
-- Stacks are float32 in [0, 1] (``uint8 / 255``), exactly as ``PreparedSequence.stacks``.
+``predict_sequence`` (a whole ``PreparedSequence``) and ``step`` (one frame at a time) give
+the same numbers. Before the first full stack (frames 1..K1-2) both report the **warm-up
+motion**: the mean training motion (``warmup_motion``), or in corrector mode the partner's
+scaled motion g of that frame (the corrector's output with no correction); one rule, here,
+for the batch path, the streaming loop (``last_warmup_motion``) and the protocols.
 """
 
 from __future__ import annotations
@@ -69,23 +33,22 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence as Seq
+from typing import Any
 
 import numpy as np
 
 from sparsenav.config import RootConfig
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.training.annealing import simulated_annealing
 from sparsenav.training.criterion import complex_criterion
+from sparsenav.training.geometric import fill_geometric, geometric_ok, max_yaw_rad
 from sparsenav.training.modelfile import load_container, save_container
 
 __all__ = ["NavigationModel", "Prediction", "StepResult", "TURN_NAMES", "MODEL_FORMAT", "MODEL_VERSION"]
 
 MODEL_FORMAT = "sparsenav.navigation-model"
-MODEL_VERSION = 2  # 2: per-output ELM node counts (elm_nodes_per_output)
+MODEL_VERSION = 3  # 3: feature sets (motion front-end), ridge read-out, corrector shrinkage, flow partner
 TURN_NAMES = ("forward", "left45", "left90", "right45", "right90")
 N_CLASSES = 5
-_MAX_FIT_STACKS = 256
 _BATCH = 32
 
 
@@ -106,15 +69,6 @@ class StepResult:
     geometric: np.ndarray | None = None  #: the scaled geometric motion g used (corrector mode)
 
 
-# --- helpers ------------------------------------------------------------------------------
-def _progress(it, progress: bool, **kw):
-    if not progress:
-        return it
-    from tqdm.auto import tqdm
-
-    return tqdm(it, **kw)
-
-
 def _log(progress: bool, msg: str) -> None:
     if progress:
         import sys
@@ -133,57 +87,6 @@ def _blas_limit(n: int | None):
     return threadpool_limits(limits=int(n))
 
 
-def _geometric_ok(g: np.ndarray, max_yaw: float | None) -> np.ndarray:
-    """Rows of ORB unit motions ``(N,3)`` that are usable: finite, with a translation, and
-    (when ``max_yaw`` is set, radians) a plausible rotation."""
-    ok = np.all(np.isfinite(g), axis=1) & (np.hypot(g[:, 0], g[:, 1]) >= 1e-12)
-    if max_yaw is not None:
-        ok &= np.abs(np.nan_to_num(g[:, 2])) <= max_yaw
-    return ok
-
-
-def _fill_geometric(g: np.ndarray, speed: float, max_yaw: float | None = None) -> np.ndarray:
-    """Scale ORB unit motions by ``speed``; unusable rows (non-finite, zero translation, or a
-    yaw beyond ``max_yaw``: an ORB outlier) reuse the previous g."""
-    g = np.asarray(g, float)
-    if g.ndim != 2 or g.shape[1] != 3:
-        raise DataError(f"The geometric motions must be an (N, 3) array, got shape {g.shape}.")
-    out = np.empty_like(g)
-    prev = np.array([0.0, speed, 0.0])
-    bad = ~_geometric_ok(g, max_yaw)
-    for i in range(len(g)):  # sequential hold, N steps of 3 numbers
-        if not bad[i]:
-            prev = np.array([g[i, 0] * speed, g[i, 1] * speed, g[i, 2]])
-        out[i] = prev
-    return out
-
-
-def _invert_planar(m: np.ndarray) -> np.ndarray:
-    from sparsenav.geometry import inv_se3, planar_from_se3, se3_from_planar
-
-    return planar_from_se3(inv_se3(se3_from_planar(np.nan_to_num(m))))
-
-
-def _normalise_atoms(a: np.ndarray) -> np.ndarray:
-    flat = a.reshape(a.shape[0], -1)
-    n = np.linalg.norm(flat, axis=1, keepdims=True)
-    return (flat / np.maximum(n, 1e-12)).reshape(a.shape).astype(a.dtype, copy=False)
-
-
-def _rules_mean_criterion(clf: Any, F: np.ndarray, y: np.ndarray) -> float:
-    """Ē of the information-extreme rules (eq. 13-15) re-trained on new features, trees kept.
-
-    The boosted trees of ``clf`` (the binary feature induction) stay fixed; the support
-    vectors (eq. 14), radii and criteria (eq. 13, 15) are rebuilt for the codes of ``F``.
-    """
-    if hasattr(clf, "refit_rules"):  # public form, when the classifier offers it
-        return float(clf.refit_rules(F, y).mean_criterion_)
-    bits = np.asarray(clf.encode(F), bool)
-    yi = np.searchsorted(clf.classes_, y)
-    rules = clf._build_rules(bits, yi, len(clf.classes_))
-    return float(np.mean(rules["crit"]))
-
-
 def _memberships5(clf: Any, X: np.ndarray) -> np.ndarray:
     """Normalised memberships over the 5 classes (absent training classes get 0)."""
     p = np.asarray(clf.predict_proba(X), float)
@@ -193,24 +96,28 @@ def _memberships5(clf: Any, X: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
-class _Samples:
-    """Per-sample bookkeeping of the training set (all copies concatenated)."""
+def _unit_of_step(step: Any) -> np.ndarray:
+    """Planar unit motion (dx, dz, yaw) of an ``OrbStep`` (the reduction of ``OrbResult.unit_motions``)."""
+    R = np.asarray(step.R, float)
+    t = np.asarray(step.t_unit, float)
+    return np.array([t[0], t[2], math.atan2(R[0, 2], R[2, 2])])
 
-    copies: list  # (prepared, indices, geometric or None)
-    targets: np.ndarray  # (n, 3) metric motion
-    labels: np.ndarray  # (n,)
-    g: np.ndarray | None  # (n, 3) scaled geometric motion
-    train: np.ndarray  # bool
-    hold: np.ndarray  # bool
-    origin: np.ndarray  # (n,) index of the original sequence
+
+def _prepared(seq: Any, cfg: RootConfig, progress: bool) -> Any:
+    """A ``PreparedSequence`` as the model needs it (raw sequences are prepared here)."""
+    if hasattr(seq, "images") and hasattr(seq, "valid_indices"):
+        return seq
+    from sparsenav.data.preprocess import prepare
+
+    return prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
 
 
 class NavigationModel:
-    """The navigation system of Fig. 1 (see the module docstring for the training decisions)."""
+    """The navigation system of Fig. 1 (see the module docstring for the recipe)."""
 
     def __init__(self, cfg: RootConfig | None = None) -> None:
         self.config = cfg if cfg is not None else RootConfig()
+        self.name = "model"
         self._reset_buffers()
 
     # -- properties -------------------------------------------------------------------------
@@ -222,142 +129,102 @@ class NavigationModel:
     def k1(self) -> int:
         return self.config.extractor.k1
 
+    @property
+    def feature_set(self) -> str:
+        return self.config.training.features
+
+    @property
+    def uses_motion(self) -> bool:
+        return "motion" in self.feature_set
+
+    @property
+    def uses_codes(self) -> bool:
+        return "codes" in self.feature_set
+
+    @property
+    def partner(self) -> str | None:
+        """The corrector's geometric partner (``orb`` or ``flow``), None in standalone mode."""
+        return self.config.training.partner if self.mode == "corrector" else None
+
+    @property
+    def needs_motion_frames(self) -> bool:
+        """Whether ``step`` needs the working-size frame (motion features or the flow partner)."""
+        return self.uses_motion or self.partner == "flow"
+
+    @property
+    def warmup_motion(self) -> np.ndarray:
+        """The motion reported before the first full stack: the mean training motion."""
+        self._check_fitted()
+        return np.asarray(self.mean_motion_, float).copy()
+
+    @property
+    def _max_geo_yaw(self) -> float | None:
+        return max_yaw_rad(self.config.training.geometric_max_yaw_deg)
+
     def _check_fitted(self) -> None:
-        if not hasattr(self, "elm_"):
+        if not hasattr(self, "readout_"):
             raise UsageError("This NavigationModel is not trained yet: call fit() or load a model file.")
 
-    # -- data assembly -----------------------------------------------------------------------
-    def _copies(self, sequences: list, geometric: list | None, notes: list[str]) -> list[tuple]:
-        aug = self.config.augment
-        out = []
-        for o, seq in enumerate(sequences):
-            g = None if geometric is None else np.asarray(geometric[o], float)
-            out.append((o, seq, g, "original"))
-            if aug.mirror:
-                gm = None if g is None else g * np.array([-1.0, 1.0, -1.0])
-                out.append((o, seq.mirrored(), gm, "mirror"))
-            if aug.reverse:
-                gr = None
-                if g is not None:
-                    # reversed row j moves original frame N-j to N-1-j: the inverse of original row N-j
-                    inv = _invert_planar(g)
-                    gr = np.full_like(g, np.nan)
-                    gr[1:] = inv[::-1][:-1]
-                out.append((o, seq.reversed(), gr, "reverse"))
-            for k in aug.skip:
-                if k <= 1:
-                    continue
-                if g is not None:
-                    notes.append(f"frame skipping x{k} not applied in corrector mode (no geometric stream for skipped frames)")
-                    continue
-                out.append((o, seq.skipped(k), None, f"skip{k}"))
-        return out
+    def _check_config(self) -> None:
+        m = self.config.motion
+        if self.uses_motion and max(m.readout_flows, m.classifier_flows) > self.k1 - 1:
+            raise UsageError(f"motion.readout_flows and motion.classifier_flows must be at most K1-1 = {self.k1 - 1} "
+                             f"(the flows of a stack), got {m.readout_flows} and {m.classifier_flows}.")
 
-    def _assemble(self, sequences: list, geometric: list | None, notes: list[str]) -> _Samples:
-        from sparsenav.models.labels import turn_labels
+    # -- input blocks ----------------------------------------------------------------------------
+    def _readout_matrix(self, M: np.ndarray | None, C: np.ndarray | None, G: np.ndarray | None) -> np.ndarray:
+        parts = [p for p in (M, C, G) if p is not None]
+        return np.hstack([np.asarray(p, np.float32) for p in parts]) if len(parts) > 1 else np.asarray(parts[0], np.float32)
 
-        k1 = self.k1
-        lab = self.config.labels
-        frac = self.config.elm.holdout_fraction
-        cutoffs = []
-        for seq in sequences:
-            v = np.asarray(seq.valid_indices(k1))
-            if len(v) < 4:
-                raise DataError(f"Sequence {seq.name} has {len(seq.images)} frames; training needs at least K1+3 = {k1 + 3}.")
-            src = np.asarray(seq.source_index)
-            pos = min(len(v) - 1, max(1, int(round((1.0 - frac) * len(v)))))
-            cutoffs.append(src[v[pos] - k1 + 1])
-        copies, T, L, G, TR, HO, OR = [], [], [], [], [], [], []
-        for o, seq, g, kind in self._copies(sequences, geometric, notes):
-            if seq.poses is None:
-                raise DataError(f"Sequence {seq.name} has no ground truth; training needs poses.")
-            v = np.asarray(seq.valid_indices(k1))
-            tg = np.asarray(seq.targets(), float)[v]
-            lb_all = np.asarray(turn_labels(seq.poses, lab.lookahead, lab.thresholds_deg))
-            if lab.label_file and o == 0 and kind in ("original", "mirror"):
-                from sparsenav.models.labels import MIRROR_CLASS, apply_label_file
+    def _classifier_matrix(self, M: np.ndarray | None, C: np.ndarray | None) -> np.ndarray:
+        return self._readout_matrix(M, C, None)
 
-                base = np.asarray(turn_labels(sequences[0].poses, lab.lookahead, lab.thresholds_deg))
-                manual = apply_label_file(base, lab.label_file, np.asarray(sequences[0].source_index))
-                lb_all = manual if kind == "original" else MIRROR_CLASS[manual]
-            lb = lb_all[v]
-            src = np.asarray(seq.source_index)
-            win = np.stack([src[v - d] for d in range(k1)], axis=1)
-            hold = np.all(win >= cutoffs[o], axis=1)
-            train = np.all(win < cutoffs[o], axis=1)
-            keep = (hold | train) & np.all(np.isfinite(tg), axis=1)
-            copies.append((seq, v[keep], kind))
-            T.append(tg[keep])
-            L.append(lb[keep])
-            TR.append(train[keep])
-            HO.append(hold[keep])
-            OR.append(np.full(int(keep.sum()), o))
-            if geometric is not None:
-                G.append(g[v[keep]])
-        return _Samples(
-            copies=copies,
-            targets=np.concatenate(T),
-            labels=np.concatenate(L).astype(int),
-            g=np.concatenate(G) if G else None,
-            train=np.concatenate(TR),
-            hold=np.concatenate(HO),
-            origin=np.concatenate(OR),
-        )
+    def _column_weights(self, sizes: dict[str, int], code_share: float) -> np.ndarray:
+        """Per-column factors of the read-out input [motion, codes, g] (``frontends.block_weights``)."""
+        from sparsenav.training.frontends import block_weights
 
-    def _iter_stacks(self, samples: _Samples, progress: bool, desc: str):
-        """Yield ``(slice, stacks)`` batches over all samples in order."""
-        k1 = self.k1
-        total = sum(len(ix) for _, ix, _ in samples.copies)
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
+        names = [n for n in ("motion", "codes", "g") if sizes.get(n)]
+        feat = {"motion": 1.0 - code_share if "codes" in names else 1.0, "codes": code_share if "motion" in names else 1.0}
+        g_share = self.config.training.geometric_share if "g" in names else 0.0
+        shares = [feat[n] * (1.0 - g_share) if n != "g" else g_share for n in names]
+        self.block_shares_ = {n: float(s) for n, s in zip(names, shares)}
+        return block_weights([sizes[n] for n in names], shares)
 
-            bar = tqdm(total=total, desc=desc, unit="stack", leave=False)
-        start = 0
-        for seq, ix, _ in samples.copies:
-            for b in range(0, len(ix), _BATCH):
-                idx = ix[b : b + _BATCH]
-                stacks = np.asarray(seq.stacks(k1, idx), np.float32)
-                yield slice(start, start + len(idx)), stacks
-                start += len(idx)
-                if bar is not None:
-                    bar.update(len(idx))
-        if bar is not None:
-            bar.close()
+    # -- fit ---------------------------------------------------------------------------------------
+    def fit(self, sequences: list, geometric: list[np.ndarray] | None = None, progress: bool = True, *,
+            init: "NavigationModel | None" = None, anneal: bool | None = None, checkpoint: str | Path | None = None,
+            resume: str | Path | None = None) -> "NavigationModel":
+        """Train on ``sequences`` (``PreparedSequence`` list, prepared with ``motion=cfg.motion`` when
+        the model reads motion; raw ``Sequence`` objects are prepared here).
 
-    # -- fit -----------------------------------------------------------------------------------
-    def fit(
-        self,
-        sequences: list,
-        geometric: list[np.ndarray] | None = None,
-        progress: bool = True,
-        *,
-        init: "NavigationModel | None" = None,
-        anneal: bool | None = None,
-        checkpoint: str | Path | None = None,
-        resume: str | Path | None = None,
-    ) -> "NavigationModel":
-        """Train stages 1-3 on ``sequences`` (``PreparedSequence`` list).
-
-        ``geometric``: per sequence the frame-aligned ORB unit motions ``(N,3)``
-        (required in corrector mode). ``init``: start from that model's dictionaries
-        (stage 1 skipped; annealed again only when ``anneal`` is True). ``anneal``
-        defaults to ``training.annealing.enabled`` (or False with ``init``).
-        ``checkpoint``/``resume``: annealing checkpoint file to write / continue from.
+        ``geometric``: per sequence the frame-aligned ORB unit motions ``(N,3)`` (corrector mode with
+        the ``orb`` partner). ``init``: start from that model's dictionaries (GSCNG skipped; annealed
+        again only when ``anneal`` is True). ``anneal`` defaults to ``training.annealing.enabled``
+        (or False with ``init``). ``checkpoint``/``resume``: annealing checkpoint file to write /
+        continue from.
         """
         with _blas_limit(self.config.training.blas_threads):
-            return self._fit(sequences, geometric, progress, init=init, anneal=anneal, checkpoint=checkpoint, resume=resume)
+            return self._fit(sequences, geometric, progress, init=init, anneal=anneal, checkpoint=checkpoint,
+                             resume=resume)
 
     def _fit(self, sequences, geometric, progress, *, init, anneal, checkpoint, resume) -> "NavigationModel":
-        from sparsenav.features.network import ConvSparseExtractor
+        from sparsenav.models.labels import balanced_selection
+        from sparsenav.training import codes as codes_stage
+        from sparsenav.training.frontends import motion_track, stacked_flows
+        from sparsenav.training.readout import drift_shrinkage, fit_readout, validation_error
+        from sparsenav.training.samples import assemble
 
         t0 = time.perf_counter()
         cfg = self.config
+        self._check_config()
         if not sequences:
             raise UsageError("Training needs at least one sequence.")
-        if self.mode == "corrector":
+        sequences = [_prepared(s, cfg, progress) for s in sequences]
+        partner = self.partner
+        if partner == "orb":
             if geometric is None or len(geometric) != len(sequences):
-                raise UsageError("Corrector mode needs the ORB unit motions of every training sequence (geometric=...).")
+                raise UsageError("Corrector mode with the ORB partner needs the ORB unit motions of every training "
+                                 "sequence (geometric=...).")
             for seq, g in zip(sequences, geometric):
                 if len(g) != len(seq.images):
                     raise DataError(f"The geometric motions of {seq.name} have {len(g)} rows for {len(seq.images)} frames.")
@@ -367,195 +234,156 @@ class NavigationModel:
             init._check_fitted()
             if init.k1 != self.k1:
                 raise UsageError(f"--init model has K1 = {init.k1} but the configuration asks for K1 = {self.k1}.")
-            cfg.extractor = init.config.extractor.model_copy(deep=True)
+            if self.uses_codes and init.uses_codes:
+                cfg.extractor = init.config.extractor.model_copy(deep=True)
         do_anneal = (cfg.training.annealing.enabled if init is None else False) if anneal is None else bool(anneal)
-        notes: list[str] = []
+        do_anneal = do_anneal and self.uses_codes and cfg.training.annealing.epochs_max > 0
         timings: dict[str, float] = {}
+        tag = f"[{self.name}]"
 
-        # mean training speed (metres per frame) for the corrector's constant-speed prior
+        # mean training speed (metres per frame) and motion of the original sequences
         steps = np.concatenate([np.asarray(s.targets(), float)[1:] for s in sequences])
         self.mean_speed_ = float(np.nanmean(np.hypot(steps[:, 0], steps[:, 1])))
         self.mean_motion_ = np.nanmean(steps, axis=0)
-        geo_scaled = None
-        if geometric is not None:
-            geo_scaled = [_fill_geometric(g, self.mean_speed_, self._max_geo_yaw) for g in geometric]
 
-        _log(progress, "assembling training samples ...")
-        samples = self._assemble(sequences, geo_scaled, notes)
-        n = len(samples.targets)
-        if samples.train.sum() < 4 or samples.hold.sum() < 2:
-            raise DataError(f"Too few training samples ({int(samples.train.sum())} training, {int(samples.hold.sum())} held out).")
+        # ---- 1. training set
+        _log(progress, f"{tag} training set: {len(sequences)} sequence(s), features {self.feature_set}, mode {self.mode}"
+                       + (f" (partner {partner})" if partner else ""))
+        ts = assemble(sequences, cfg, geometric, need_partner=partner)
+        notes = list(ts.notes)
+        if ts.n < 4:
+            raise DataError(f"Too few training samples ({ts.n}).")
 
-        # ---- stage 1: GSCNG pre-training
+        # ---- 2. front-ends
         t = time.perf_counter()
-        if init is not None:
-            self.extractor_ = ConvSparseExtractor.from_arrays(cfg.extractor, init._ext_arrays, init._ext_meta)
-            timings["stage1_gscng_s"] = 0.0
-        else:
-            _log(progress, "stage 1/3: GSCNG pre-training of the extractor")
-            pick = np.flatnonzero(samples.train)
-            if len(pick) > _MAX_FIT_STACKS:
-                pick = pick[np.linspace(0, len(pick) - 1, _MAX_FIT_STACKS).round().astype(int)]
-            stacks = self._gather_stacks(samples, pick)
-            shape = (int(stacks.shape[2]), int(stacks.shape[3]))
-            self.extractor_ = ConvSparseExtractor(cfg.extractor, input_shape=shape).fit(stacks, progress=progress)
-            del stacks
-            timings["stage1_gscng_s"] = time.perf_counter() - t
-        ext = self.extractor_
+        M_r = M_c = G = None
+        if self.needs_motion_frames:
+            _log(progress, f"{tag} motion front-end: dense flow of {len(ts.copies)} copies")
+            tracks = [motion_track(c.seq, cfg, with_partner=partner == "flow", progress=progress) for c in ts.copies]
+            if partner == "flow":
+                for c, tr in zip(ts.copies, tracks):
+                    c.g_unit = tr.partner.unit_motions()
+            if self.uses_motion:
+                mc = cfg.motion
+                M_r = np.concatenate([stacked_flows(tr.features, c.indices, mc.readout_flows) for c, tr in zip(ts.copies, tracks)])
+                ccols = self._classifier_cols()
+                M_c = np.concatenate([stacked_flows(tr.features, c.indices, mc.classifier_flows)[:, ccols]
+                                      for c, tr in zip(ts.copies, tracks)])
+        if partner is not None:
+            G = np.concatenate([fill_geometric(c.g_unit, self.mean_speed_, self._max_geo_yaw)[c.indices] for c in ts.copies])
+        timings["motion_s"] = time.perf_counter() - t
 
-        # ---- cache the maps entering the lowest annealed layer (or the features when not annealing)
         t = time.perf_counter()
-        layers = sorted(set(cfg.training.annealing.layers))  # 1-based, as in the paper's Fig. 2
-        filter_layers = [int(l) + 1 for l in ext.filter_layers]
-        bad = [l for l in layers if l not in filter_layers]
-        if bad:
-            raise UsageError(f"training.annealing.layers {bad} are not layers of the network (it has {sorted(set(filter_layers))}).")
-        low = layers[0] - 1  # the extractor's 0-based index of the lowest annealed layer
-        cache: np.ndarray | None = None
-        feats_parts = []
-        for sl, stacks in self._iter_stacks(samples, progress, "features"):
-            if do_anneal:
-                m_in = stacks if low == 0 else ext.layer_outputs(stacks, keep=[low - 1])[low - 1]
-                if cache is None:
-                    cache = np.empty((n,) + m_in.shape[1:], np.float32)
-                cache[sl] = m_in
-                feats_parts.append(np.asarray(ext.forward_from(low, m_in), np.float32))
+        C = cache = None
+        ext = None
+        if self.uses_codes:
+            from sparsenav.features.network import ConvSparseExtractor
+
+            if init is not None and init.uses_codes:
+                ext = ConvSparseExtractor.from_arrays(cfg.extractor, init._ext_arrays, init._ext_meta)
+                timings["stage1_gscng_s"] = 0.0
             else:
-                feats_parts.append(np.asarray(ext.transform(stacks), np.float32))
-        feats = np.concatenate(feats_parts)
+                _log(progress, f"{tag} stage 1/3: GSCNG pre-training of the extractor")
+                ext = codes_stage.pretrain(ts, cfg, progress)
+                timings["stage1_gscng_s"] = time.perf_counter() - t
+            C, cache = codes_stage.code_features(ext, ts, cfg, keep_cache=do_anneal, progress=progress)
         timings["features_s"] = time.perf_counter() - t
 
-        # classifier: balanced n_z selection of the samples
-        from sparsenav.models.labels import balanced_selection
-
-        sel = np.asarray(balanced_selection(samples.labels, cfg.labels.n_per_class, cfg.classifier.random_state))
+        # ---- 3. classifier (its trees fixed during the annealing)
+        # frame-skipped copies teach the read-out speeds; a turn label covers a time window
+        # (labels.lookahead frames) that a skipped copy does not keep, so they do not train the classifier
+        unskipped = np.concatenate([np.full(len(c.indices), c.skip == 1) for c in ts.copies])
+        pool = np.flatnonzero(unskipped)
+        if cfg.labels.selection == "balanced":
+            sel = pool[np.asarray(balanced_selection(ts.labels[pool], cfg.labels.n_per_class, cfg.classifier.random_state), int)]
+        else:
+            sel = pool
         if len(sel) == 0:
             raise DataError("No labelled samples to train the turn classifier.")
+        clf_trees = self._new_classifier().fit(self._classifier_matrix(M_c, C)[sel], ts.labels[sel])
 
-        resid = samples.targets - (samples.g if samples.g is not None else 0.0)
-        resid = samples.targets - (samples.g if samples.g is not None else 0.0)
-        self._t_mu = resid[samples.train].mean(axis=0)
-        self._t_sd = np.maximum(resid[samples.train].std(axis=0), 1e-9)
-        y_std = (resid - self._t_mu) / self._t_sd
+        # ---- block weights of the read-out input
+        sizes = {"motion": 0 if M_r is None else M_r.shape[1], "codes": 0 if C is None else C.shape[1],
+                 "g": 0 if G is None else 3}
+        code_share = self._choose_code_share(M_r, C, G, ts, sizes, notes) if (M_r is not None and C is not None) else 1.0
+        cw = self._column_weights(sizes, code_share)
+        Y = ts.targets
+        target = Y if G is None else Y - G
 
-        c_now = float(ext.complexity())
-        c_min = float(self.reference_complexity())
+        c_now = float(ext.complexity()) if ext is not None else 1.0
+        c_min = float(codes_stage.reference_complexity(ext, cfg)) if ext is not None else 1.0
         crit = cfg.training.criterion
 
-        clf_trees = self._new_classifier().fit(feats[sel], samples.labels[sel])
-
-        def evaluate(F: np.ndarray, n_hidden: int) -> tuple[float, dict]:
-            X = self._inputs(F, samples.g)
-            e_bar = _rules_mean_criterion(clf_trees, F[sel], samples.labels[sel])
-            elm = self._new_elm(n_hidden).fit(X[samples.train], y_std[samples.train])
-            curves = elm.holdout_curve(X[samples.hold], y_std[samples.hold], per_output=True)
-            eps = float(np.mean(np.min(curves, axis=0)))  # each output at its best node count
-            v = complex_criterion(e_bar, eps, c_now, crit.e_max, crit.eps_min, c_min)
-            return v.j, {**v.as_dict(), "e_bar": e_bar, "eps": eps}
-
-        # ---- stage 2: classifier, then annealing of the filters
-        _log(progress, "stage 2/3: classifier training and simulated-annealing fine-tuning")
+        # ---- 4. annealing of the filters (J of eq. 6, ε by validation by sequence)
+        _log(progress, f"{tag} stage 2/3: classifier training" + (" and simulated-annealing fine-tuning" if do_anneal else ""))
         t = time.perf_counter()
-        j0, f0 = evaluate(feats, cfg.training.annealing.elm_hidden)
         history = None
-        ann_info: dict[str, Any] = {"enabled": do_anneal}
-        if do_anneal and cfg.training.annealing.epochs_max > 0:
-            all_filters = [np.array(f) for f in ext.get_filters()]
-            idx = [i for i, l in enumerate(filter_layers) if l in layers]
-            step = cfg.training.annealing.step_size
+        ann_info: dict[str, Any] = {"enabled": bool(do_anneal)}
+        if do_anneal:
+            eps_of = self._annealing_epsilon(ts, target, cw, self._readout_matrix(M_r, C, G))
 
-            def neighbour(state, rng):
-                return [_normalise_atoms(a + rng.uniform(-1.0, 1.0, a.shape).astype(a.dtype) * step) for a in state]
+            def evaluate(F: np.ndarray) -> tuple[float, dict]:
+                e_bar = float(clf_trees.refit_rules(self._classifier_matrix(M_c, F)[sel], ts.labels[sel]).mean_criterion_)
+                eps = eps_of(self._readout_matrix(M_r, F, G))
+                v = complex_criterion(e_bar, eps, c_now, crit.e_max, crit.eps_min, c_min)
+                return v.j, {**v.as_dict(), "e_bar": e_bar, "eps": eps}
 
-            def objective(state):
-                filt = list(all_filters)
-                for i, a in zip(idx, state):
-                    filt[i] = a
-                ext.set_filters(filt)
-                F = np.asarray(ext.forward_from(low, cache), np.float32)
-                return evaluate(F, cfg.training.annealing.elm_hidden)
-
-            res = simulated_annealing(
-                objective, [all_filters[i] for i in idx], cfg.training.annealing, neighbour=neighbour,
-                rng=cfg.training.annealing.random_state, progress=progress, resume=resume, checkpoint=checkpoint,
-            )
-            filt = list(all_filters)
-            for i, a in zip(idx, res.best_state):
-                filt[i] = a
-            ext.set_filters(filt)
-            feats = np.asarray(ext.forward_from(low, cache), np.float32)
-            history = res.history
-            it = max(1, res.iterations - res.start_iteration)
-            ann_info.update(
-                iterations=int(res.iterations), resumed_from=int(res.start_iteration),
-                interrupted=bool(res.interrupted), seconds=res.seconds,
-                seconds_per_iteration=res.seconds / it, best_j=res.best_value, initial_j=j0, layers=layers,
-            )
-            if res.interrupted:
-                notes.append(f"annealing interrupted at iteration {res.iterations}; the best state so far was kept")
-        # freeze the dictionaries as they will be stored: the in-memory extractor is rebuilt from
-        # the stored arrays (from_arrays re-normalises, which moves float32 atoms by an ulp and
-        # can flip OMP selections), so a saved and re-loaded model predicts bit for bit the same
-        if init is not None and history is None:  # --init without annealing: the very same stored arrays
-            self._ext_arrays, self._ext_meta = init._ext_arrays, init._ext_meta
-        else:
-            self._ext_arrays = {k: np.array(v) for k, v in ext.to_arrays().items()}
-            self._ext_meta = ext.metadata()
-        self.extractor_ = ext = ConvSparseExtractor.from_arrays(cfg.extractor, self._ext_arrays, self._ext_meta)
-        if cache is not None:
-            feats = np.asarray(ext.forward_from(low, cache), np.float32)
-        else:
-            feats = np.concatenate([np.asarray(ext.transform(st), np.float32)
-                                    for _, st in self._iter_stacks(samples, False, "features")])
+            j0, f0 = evaluate(C)
+            history, info, C = codes_stage.anneal(ext, cache, cfg, evaluate, progress, resume=resume, checkpoint=checkpoint)
+            ann_info.update(info, initial_j=j0, epsilon="validation by sequence (grouped folds)")
+            if info["interrupted"]:
+                notes.append(f"annealing interrupted at iteration {info['iterations']}; the best state so far was kept")
+        if ext is not None:
+            if init is not None and init.uses_codes and history is None:  # the very same stored arrays
+                self._ext_arrays, self._ext_meta = init._ext_arrays, init._ext_meta
+                self.extractor_ = ConvSparseExtractor.from_arrays(cfg.extractor, self._ext_arrays, self._ext_meta)
+            else:
+                self._ext_arrays, self._ext_meta, self.extractor_ = codes_stage.freeze(ext, cfg)
+            C = codes_stage.recompute(self.extractor_, ts, cfg, cache)
         del cache
         timings["stage2_anneal_s"] = time.perf_counter() - t
         self.annealing_history_ = history
+        self.classifier_ = self._new_classifier().fit(self._classifier_matrix(M_c, C)[sel], ts.labels[sel])
 
-        # final classifier on the (fine-tuned) features
-        self.classifier_ = self._new_classifier().fit(feats[sel], samples.labels[sel])
-
-        # ---- stage 3: ELM with the node count chosen on held-out frames
-        _log(progress, "stage 3/3: ELM training")
+        # ---- 5. read-out
+        _log(progress, f"{tag} stage 3/3: ELM read-out (penalty and nodes by validation over {ts.n_groups} groups)")
         t = time.perf_counter()
-        X = self._inputs(feats, samples.g)
-        elm = self._new_elm(cfg.elm.max_hidden).fit(X[samples.train], y_std[samples.train])
-        curves = elm.holdout_curve(X[samples.hold], y_std[samples.hold], per_output=True)  # (k+1, 3)
-        if cfg.elm.select_on_holdout:
-            n_out = [int(np.argmin(curves[:, k])) for k in range(curves.shape[1])]
-        else:
-            n_out = [int(elm.n_hidden_)] * curves.shape[1]
-        eps_hold = float(np.mean([curves[n, k] for k, n in enumerate(n_out)]))
-        keep = np.unique(np.round(np.geomspace(1, len(curves), 60)).astype(int) - 1)
-        hold_curve = {"nodes": keep.tolist(), "mse_dx_dz_yaw": curves[keep].tolist()}
-        # final read-out on all samples (training + held out), with the selected node counts
-        n_nodes = max(1, max(n_out))
-        self.elm_ = self._new_elm(n_nodes).fit(X, y_std)
-        self.n_nodes_ = [min(n, int(self.elm_.n_hidden_)) for n in n_out]
+        X = self._readout_matrix(M_r, C, G)
+        self.readout_ = fit_readout(X, Y, ts.groups, cfg.elm, g=G, column_weights=cw)
+        if G is not None:
+            drift_shrinkage(self.readout_, ts, G, step=cfg.evaluation.step)
         timings["stage3_elm_s"] = time.perf_counter() - t
 
         e_bar = float(self.classifier_.mean_criterion_)
-        final = complex_criterion(e_bar, eps_hold, c_now, crit.e_max, crit.eps_min, c_min)
+        eps = validation_error(self.readout_.elm)
+        final = complex_criterion(e_bar, float("nan") if eps is None else eps, c_now, crit.e_max, crit.eps_min, c_min)
         timings["total_s"] = time.perf_counter() - t0
-        train_acc = float(np.mean(np.asarray(self.classifier_.predict(feats[sel])) == samples.labels[sel]))
+        Xc = self._classifier_matrix(M_c, C)
+        train_acc = float(np.mean(np.asarray(self.classifier_.predict(Xc[sel])) == ts.labels[sel]))
         self.summary_ = {
             "mode": self.mode,
+            "features": self.feature_set,
+            "partner": partner,
             "k1": self.k1,
-            "k2": [int(k) for k in np.atleast_1d(ext.k2_)],
-            "filter_layers": [int(l) for l in filter_layers],
-            "n_features": int(ext.n_features_),
-            "input_shape": list(ext.input_shape),
-            "criterion": {**final.as_dict(), "e_bar": e_bar, "eps": eps_hold, "C": c_now, "C_min": c_min,
-                          "e_max": crit.e_max, "eps_min": crit.eps_min},
-            "criterion_before_annealing": f0,
+            "k2": [int(k) for k in np.atleast_1d(self.extractor_.k2_)] if ext is not None else [],
+            "filter_layers": [int(lay) + 1 for lay in self.extractor_.filter_layers] if ext is not None else [],
+            "n_features": int(X.shape[1]),
+            "n_motion_features": 0 if M_r is None else int(M_r.shape[1]),
+            "n_code_features": 0 if C is None else int(C.shape[1]),
+            "block_shares": self.block_shares_,
+            "criterion": {**final.as_dict(), "e_bar": e_bar, "eps": eps, "C": c_now, "C_min": c_min,
+                          "e_max": crit.e_max, "eps_min": crit.eps_min,
+                          "epsilon": "validation MSE of the standardised targets, by sequence"},
             "annealing": ann_info,
-            "elm": {"n_hidden": int(getattr(self.elm_, "n_hidden_", n_nodes)), "selected_nodes": self.n_nodes_,
-                    "holdout_mse_std": eps_hold, "holdout_curve": hold_curve},
-            "classifier": {"train_accuracy": train_acc, "n_samples": int(len(sel)),
-                           "class_counts": np.bincount(samples.labels[sel], minlength=N_CLASSES).tolist()},
-            "n_samples": int(n), "n_train": int(samples.train.sum()), "n_holdout": int(samples.hold.sum()),
+            "readout": self.readout_.info,
+            "classifier": {"train_accuracy": train_acc, "n_samples": int(len(sel)), "selection": cfg.labels.selection,
+                           "class_counts": np.bincount(ts.labels[sel], minlength=N_CLASSES).tolist()},
+            "turn_majority_class": int(np.bincount(ts.labels[pool], minlength=N_CLASSES).argmax()),
+            "n_samples": int(ts.n), "n_groups": ts.n_groups,
+            "validation": "leave one training sequence out" if len(sequences) >= 2 else f"{cfg.elm.cv} contiguous blocks",
             "mean_speed_m_per_frame": self.mean_speed_,
             "sources": [str(getattr(s, "name", f"seq{i}")) for i, s in enumerate(sequences)],
-            "augmentation": sorted({kind for _, _, kind in samples.copies}),
+            "augmentation": sorted({c.kind for c in ts.copies}),
             "timings": timings,
             "init": init is not None,
             "notes": sorted(set(notes)),
@@ -563,24 +391,63 @@ class NavigationModel:
         self._reset_buffers()
         return self
 
-    def _gather_stacks(self, samples: _Samples, positions: np.ndarray) -> np.ndarray:
-        out = []
-        start = 0
-        for seq, ix, _ in samples.copies:
-            mine = positions[(positions >= start) & (positions < start + len(ix))] - start
-            if len(mine):
-                out.append(np.asarray(seq.stacks(self.k1, ix[mine]), np.float32))
-            start += len(ix)
-        return np.concatenate(out)
+    def _motion_names(self) -> list[str]:
+        from sparsenav.motion.features import FlowFeatures
+
+        ff = FlowFeatures(np.array([[100.0, 0, 50], [0, 100.0, 25], [0, 0, 1]]), (100, 50), self.config.motion)
+        return list(ff.names)
+
+    def _classifier_cols(self) -> np.ndarray:
+        from sparsenav.training.frontends import classifier_columns
+
+        m = self.config.motion
+        return classifier_columns(self._motion_names(), m.classifier_inputs, m.classifier_flows)
+
+    def _annealing_epsilon(self, ts: Any, target: np.ndarray, cw: np.ndarray, X0: np.ndarray):
+        """ε of eq. 6 during the annealing: the validation MSE (standardised targets) of a small
+        ELM (``training.annealing.elm_hidden`` nodes) on the grouped folds, with its penalty and
+        node counts chosen once on the pre-trained features."""
+        from sparsenav.models.validation import validation_folds
+        from sparsenav.training.readout import new_elm
+
+        acfg = self.config.training.annealing
+        ecfg = self.config.elm
+        probe = new_elm(ecfg, max_hidden=acfg.elm_hidden).fit(X0, target, groups=ts.groups, column_weights=cw)
+        nodes, alphas = probe.n_nodes_, probe.alpha_
+        folds = validation_folds(len(target), ts.groups, ecfg.cv)
+        sd = np.maximum(target.std(axis=0), 1e-12)
+
+        def eps_of(X: np.ndarray) -> float:
+            sse = np.zeros(target.shape[1])
+            n = 0
+            for tr, va in folds:
+                e = new_elm(ecfg, max_hidden=acfg.elm_hidden, alpha=0.0, n_nodes=None).fit(X[tr], target[tr], column_weights=cw)
+                e.set_choices(nodes, alphas)
+                sse += (((np.asarray(e.predict(X[va])).reshape(len(va), -1) - target[va]) / sd) ** 2).sum(axis=0)
+                n += len(va)
+            return float(np.mean(sse / max(n, 1)))
+
+        return eps_of
+
+    def _choose_code_share(self, M: np.ndarray, C: np.ndarray, G: np.ndarray | None, ts: Any, sizes: dict, notes: list) -> float:
+        """``motion+codes``: the code block's share of the read-out's input variance, chosen among
+        ``training.code_shares`` by the read-out's own validation by sequence."""
+        from sparsenav.training.readout import new_elm, validation_error
+
+        X = self._readout_matrix(M, C, G)
+        target = ts.targets if G is None else ts.targets - G
+        scores = {}
+        for s in self.config.training.code_shares:
+            cw = self._column_weights(sizes, float(s))
+            e = new_elm(self.config.elm).fit(X, target, groups=ts.groups, column_weights=cw)
+            scores[float(s)] = validation_error(e)
+        best = min(scores, key=lambda k: np.inf if scores[k] is None else scores[k])
+        notes.append("code share chosen by validation: " + ", ".join(f"{k:g}: {v:.4f}" for k, v in scores.items() if v is not None)
+                     + f" -> {best:g}")
+        self.code_share_scores_ = scores
+        return best
 
     # -- components ---------------------------------------------------------------------------
-    def _new_elm(self, n_hidden: int):
-        from sparsenav.models.elm import OrthogonalIncrementalELM
-
-        e = self.config.elm
-        return OrthogonalIncrementalELM(max_hidden=int(n_hidden), e0=e.e0, eps=e.eps, activation=e.activation,
-                                        random_state=e.random_state)
-
     def _new_classifier(self):
         from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier
 
@@ -588,185 +455,244 @@ class NavigationModel:
         return BoostedInformationExtremeClassifier(n_estimators=c.n_estimators, max_depth=c.max_depth, tol=c.tol,
                                                    zeta=c.zeta, random_state=c.random_state)
 
-    def _inputs(self, F: np.ndarray, g: np.ndarray | None) -> np.ndarray:
-        """The ELM input: the features, and in corrector mode g repeated ``_g_repeat`` times.
-
-        The ELM standardises every column and draws hidden weights N(0, 1/N), so three g
-        columns among thousands of features would barely reach the hidden nodes; repeating
-        them R = ceil(F/9) times gives the g block a quarter of the pre-activation variance.
-        """
-        if self.mode != "corrector":
-            return F
-        if g is None:
-            raise UsageError("A corrector-mode model needs the geometric (ORB) motion of every frame.")
-        r = max(1, math.ceil(F.shape[1] / 9))
-        return np.hstack([F, np.tile(np.asarray(g, np.float32), (1, r))])
-
     def reference_complexity(self) -> int:
-        """C_min of a single training: this architecture at the smallest K1 of the sweep and the smallest K2."""
-        ext = self.extractor_
-        c = self.config.extractor
-        k1_min = min(min(self.config.training.sweep.k1s), self.k1)
-        k2_min = int(np.min(ext.k2_))
-        return int(ext.complexity_of(k1_min, k2_min, ext.input_shape, c.layer1_kernels, c.kernels, c.strides,
-                                     c.n_nonzero, c.sign_split, c.omp_tol is not None))
+        """C_min of a single training (codes models): this architecture at the smallest K1 of the sweep and K2."""
+        from sparsenav.training.codes import reference_complexity
+
+        if not hasattr(self, "extractor_"):
+            raise UsageError("This model has no convolutional network (training.features is 'motion').")
+        return reference_complexity(self.extractor_, self.config)
 
     # -- inference ------------------------------------------------------------------------------
-    def _decide(self, F: np.ndarray, g: np.ndarray | None) -> Prediction:
-        X = self._inputs(F.astype(np.float32), g)
-        y = np.empty((len(X), len(self.n_nodes_)))
-        # each output with its own held-out node count: one hidden-layer pass for all of them,
-        # and their output weights kept until the ELM changes (a streamed frame is one row)
-        cache = self.__dict__.get("_betas")
-        if cache is None or cache[0] is not self.elm_ or cache[1] != tuple(self.n_nodes_):
-            betas = {n: self.elm_.equivalent_weights(n) for n in sorted(set(self.n_nodes_))}
-            cache = self._betas = (self.elm_, tuple(self.n_nodes_), betas)
-        for n, yn in self.elm_.predict_prefixes(X, cache[2]).items():
-            cols = [k for k, m in enumerate(self.n_nodes_) if m == n]
-            y[:, cols] = yn[:, cols]
-        y = y * self._t_sd + self._t_mu
-        if g is not None and self.mode == "corrector":
-            y = y + g
-        mem = _memberships5(self.classifier_, F)
+    def _decide(self, M_r, M_c, C, G) -> Prediction:
+        X = self._readout_matrix(M_r, C, G)
+        y = self.readout_.predict(X, G)
+        mem = _memberships5(self.classifier_, self._classifier_matrix(M_c, C))
         return Prediction(motions=np.asarray(y, float), turn=np.argmax(mem, axis=1).astype(int), memberships=mem)
 
+    def _codes_of(self, stacks: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(self.extractor_.transform(stacks[b : b + _BATCH]), np.float32)
+                               for b in range(0, len(stacks), _BATCH)])
+
     def predict(self, stacks: np.ndarray, geometric: np.ndarray | None = None) -> Prediction:
-        """Per stack ``(n, K1, H, W)`` float32 in [0,1]; ``geometric``: ``(n,3)`` ORB unit motions (corrector)."""
+        """Per stack ``(n, K1, H, W)`` float32 in [0,1] (models reading codes only; a model with
+        motion features needs the frames' flow: use ``predict_sequence`` or ``step``)."""
         self._check_fitted()
+        if self.needs_motion_frames:
+            raise UsageError("This model reads motion (optical flow between frames): use predict_sequence() or step().")
         stacks = np.asarray(stacks, np.float32)
         if stacks.ndim != 4 or stacks.shape[1] != self.k1:
             raise DataError(f"predict expects stacks of shape (n, {self.k1}, H, W), got {stacks.shape}.")
-        g = None
+        G = None
         if self.mode == "corrector":
             if geometric is None:
                 raise UsageError("A corrector-mode model needs the geometric (ORB) motion of every stack.")
-            g = _fill_geometric(np.asarray(geometric, float).reshape(-1, 3), self.mean_speed_, self._max_geo_yaw)
-        F = np.concatenate([np.asarray(self.extractor_.transform(stacks[b : b + _BATCH]), np.float32)
-                            for b in range(0, len(stacks), _BATCH)])
-        return self._decide(F, g)
+            G = fill_geometric(np.asarray(geometric, float).reshape(-1, 3), self.mean_speed_, self._max_geo_yaw)
+        return self._decide(None, None, self._codes_of(stacks), G)
 
     def predict_sequence(self, prepared: Any, geometric: np.ndarray | None = None, progress: bool = False):
         """Frame-aligned ``(motions (N,3), turns (N,), memberships (N,5))`` for a ``PreparedSequence``.
 
-        Row 0 of motions is NaN; rows 1..K1-2 (no full stack yet) repeat the first valid prediction.
+        Row 0 of motions is NaN (no previous frame); rows 1..K1-2 (no full stack yet) are the
+        warm-up motion (``warmup_motion``), with turn -1 and NaN memberships. ``geometric``: the
+        ORB unit motions ``(N,3)`` of a corrector with the ORB partner.
         """
         with _blas_limit(self.config.training.blas_threads):
             return self._predict_sequence(prepared, geometric, progress)
 
+    def geometric_unit_motions(self, prepared: Any, geometric: np.ndarray | None = None) -> np.ndarray | None:
+        """The partner's unit motions ``(N,3)`` for a sequence: ``geometric`` (ORB) or the flow odometry."""
+        if self.mode != "corrector":
+            return None
+        if self.partner == "flow":
+            from sparsenav.training.frontends import motion_track
+
+            return motion_track(prepared, self.config, with_partner=True).partner.unit_motions()
+        if geometric is None:
+            raise UsageError("A corrector-mode model with the ORB partner needs the geometric (ORB) motions of the sequence.")
+        return np.asarray(geometric, float)
+
     def _predict_sequence(self, prepared: Any, geometric: np.ndarray | None, progress: bool):
+        from sparsenav.training.frontends import motion_track, stacked_flows
+
         self._check_fitted()
+        prepared = _prepared(prepared, self.config, progress)
         N = len(prepared.images)
         v = np.asarray(prepared.valid_indices(self.k1))
         if len(v) == 0:
             raise DataError(f"Sequence {prepared.name} has {N} frames; the model needs at least K1 = {self.k1}.")
-        g_all = None
+        G = G_all = None
         if self.mode == "corrector":
-            if geometric is None:
-                raise UsageError("A corrector-mode model needs the geometric (ORB) motions of the sequence.")
-            if len(geometric) != N:
-                raise DataError(f"The geometric motions have {len(geometric)} rows for {N} frames of {prepared.name}.")
-            g_all = _fill_geometric(geometric, self.mean_speed_, self._max_geo_yaw)
-        feats = []
-        for b in _progress(range(0, len(v), _BATCH), progress, desc="predict", unit="batch", leave=False):
-            feats.append(np.asarray(self.extractor_.transform(prepared.stacks(self.k1, v[b : b + _BATCH])), np.float32))
-        pred = self._decide(np.concatenate(feats), None if g_all is None else g_all[v])
+            unit = self.geometric_unit_motions(prepared, geometric)
+            if len(unit) != N:
+                raise DataError(f"The geometric motions have {len(unit)} rows for {N} frames of {prepared.name}.")
+            G_all = fill_geometric(unit, self.mean_speed_, self._max_geo_yaw)
+            G = G_all[v]
+        M_r = M_c = C = None
+        if self.uses_motion:
+            tr = motion_track(prepared, self.config, with_partner=self.partner == "flow", progress=progress)
+            M_r = stacked_flows(tr.features, v, self.config.motion.readout_flows)
+            M_c = stacked_flows(tr.features, v, self.config.motion.classifier_flows)[:, self._classifier_cols()]
+        if self.uses_codes:
+            C = np.concatenate([np.asarray(self.extractor_.transform(prepared.stacks(self.k1, v[b : b + _BATCH])), np.float32)
+                                for b in range(0, len(v), _BATCH)])
+        pred = self._decide(M_r, M_c, C, G)
         motions = np.full((N, 3), np.nan)
-        turns = np.zeros(N, int)
-        mem = np.zeros((N, N_CLASSES))
+        turns = np.full(N, -1, int)
+        mem = np.full((N, N_CLASSES), np.nan)
         motions[v] = pred.motions
         turns[v] = pred.turn
         mem[v] = pred.memberships
-        first = v[0]
-        motions[1:first] = pred.motions[0]
-        turns[:first] = pred.turn[0]
-        mem[:first] = pred.memberships[0]
+        motions[1 : v[0]] = self.warmup_motion if G_all is None else G_all[1 : v[0]]
         return motions, turns, mem
 
+    # -- streaming ----------------------------------------------------------------------------------
     def _reset_buffers(self) -> None:
         self._buf: deque = deque(maxlen=max(1, self.k1))
         self._count = 0
         self._last_g: np.ndarray | None = None
+        fe = self.__dict__.get("_fe")
+        if fe is not None:
+            fe.reset()
+        hist = self.__dict__.get("_hist")
+        if hist is not None:
+            hist.reset()
+        odo = self.__dict__.get("_flow_odo")
+        if odo is not None:
+            odo.reset()
 
     def reset(self) -> None:
         """Forget the buffered frames (start of a new stream)."""
         self._reset_buffers()
 
-    def step(self, frame: np.ndarray, geometric_motion: Any = None) -> StepResult | None:
-        """Feed one preprocessed uint8 frame; None until K1 frames are buffered.
+    def motion_size(self, camera: Any) -> tuple[int, int]:
+        """The ``(width, height)`` of the working-size frames ``step`` needs for a raw camera."""
+        from sparsenav.motion.flow import working_size
 
-        ``geometric_motion``: this frame's ORB unit motion (3,) in corrector mode; None,
-        non-finite or zero translation reuses the previous g. It may also be a callable
-        returning it: it is called once the features are computed, so that a geometric
-        odometry can run in another thread meanwhile (the features do not depend on it).
+        return working_size(self.config.motion, int(camera.width), int(camera.height))
+
+    def stream_setup(self, camera: Any) -> None:
+        """Prepare ``step`` for frames of ``camera`` (the raw calibration): the motion front-end
+        and the flow odometry at the working size. Needed when ``needs_motion_frames``."""
+        from sparsenav.motion.frontend import FeatureHistory, MotionFrontEnd
+
+        self._check_fitted()
+        if not self.needs_motion_frames:
+            return
+        w, h = self.motion_size(camera)
+        K = np.asarray(camera.scaled(w, h).K, float)
+        self._fe = MotionFrontEnd(self.config.motion, K, (w, h))
+        m = self.config.motion
+        self._hist = FeatureHistory(max(m.readout_flows, m.classifier_flows))
+        self._ccols = self._classifier_cols()
+        self._flow_odo = None
+        if self.partner == "flow":
+            from sparsenav.baseline.flow_odometry import FlowOdometry
+
+            self._flow_odo = FlowOdometry(K, (w, h), self.config.baseline.flow)
+        self._reset_buffers()
+
+    def step(self, frame: np.ndarray | None = None, geometric_motion: Any = None, *,
+             motion_frame: np.ndarray | None = None) -> StepResult | None:
+        """Feed one frame; None until K1 frames are buffered (then the warm-up motion applies).
+
+        ``frame``: the preprocessed uint8 frame (models reading codes); ``motion_frame``: the
+        same frame at the motion working size (models reading motion or with the flow partner,
+        after ``stream_setup``). ``geometric_motion``: this frame's ORB unit motion (3,) for a
+        corrector with the ORB partner; None, non-finite or zero translation reuses the previous
+        g. It may also be a callable returning it: it is called once the features are computed,
+        so that a geometric odometry can run in another thread meanwhile.
         """
         self._check_fitted()
-        f = np.asarray(frame)
-        if f.ndim != 2:
-            raise DataError(f"step expects one gray (H, W) frame, got shape {f.shape}.")
-        if self._buf and self._buf[-1].shape != f.shape:
-            raise DataError(f"Frame of shape {f.shape} after frames of shape {self._buf[-1].shape}.")
-        self._buf.append(f.astype(np.float32) / 255.0 if f.dtype == np.uint8 else f.astype(np.float32))
         index = self._count
+        if self.uses_codes:
+            if frame is None:
+                raise UsageError("This model reads sparse codes: step() needs the preprocessed frame.")
+            f = np.asarray(frame)
+            if f.ndim != 2:
+                raise DataError(f"step expects one gray (H, W) frame, got shape {f.shape}.")
+            if self._buf and self._buf[-1].shape != f.shape:
+                raise DataError(f"Frame of shape {f.shape} after frames of shape {self._buf[-1].shape}.")
+        flow_unit = None
+        if self.needs_motion_frames:
+            if self.__dict__.get("_fe") is None:
+                raise UsageError("This model reads motion: call stream_setup(camera) before step().")
+            if motion_frame is None:
+                raise UsageError("This model reads motion: step() needs motion_frame, the frame at the working size.")
+            st = self._fe.step(np.asarray(motion_frame))
+            if st is not None:
+                self._hist.push(st.features)
+                if self._flow_odo is not None:
+                    flow_unit = _unit_of_step(self._flow_odo.step(st.flow))
         self._count += 1
-        F = None
-        if len(self._buf) >= self.k1:
-            F = np.asarray(self.extractor_.transform(np.stack(self._buf)[None]), np.float32)
+        if self.uses_codes:
+            f = np.asarray(frame)
+            self._buf.append(f.astype(np.float32) / 255.0 if f.dtype == np.uint8 else f.astype(np.float32))
+        ready = self._count >= self.k1
+        C = None
+        if ready and self.uses_codes:
+            C = np.asarray(self.extractor_.transform(np.stack(self._buf)[None]), np.float32)
         g = None
         if self.mode == "corrector":
-            if callable(geometric_motion):
-                geometric_motion = geometric_motion()
-            prev = self._last_g if self._last_g is not None else np.array([0.0, 1.0, 0.0])
-            gm = None if geometric_motion is None else np.asarray(geometric_motion, float).reshape(3)
-            ok = gm is not None and bool(_geometric_ok(gm[None], self._max_geo_yaw)[0])
-            unit = gm if ok else prev
-            self._last_g = unit
-            g = _fill_geometric(unit[None], self.mean_speed_)
-        if F is None:
+            gm = flow_unit
+            if self.partner == "orb":
+                if callable(geometric_motion):
+                    geometric_motion = geometric_motion()
+                gm = None if geometric_motion is None else np.asarray(geometric_motion, float).reshape(3)
+            ok = gm is not None and bool(geometric_ok(gm[None], self._max_geo_yaw)[0])
+            if ok:
+                self._last_g = fill_geometric(gm[None], self.mean_speed_)[0]
+            g = (self._last_g if self._last_g is not None else np.array([0.0, self.mean_speed_, 0.0]))[None]
+        if not ready:
+            self.last_warmup_motion = self.warmup_motion if g is None else g[0].copy()
             return None
-        p = self._decide(F, g)
+        M_r = M_c = None
+        if self.uses_motion:
+            m = self.config.motion
+            M_r = self._hist.stacked(m.readout_flows)[None]
+            M_c = self._hist.stacked(m.classifier_flows)[self._ccols][None]
+        p = self._decide(M_r, M_c, C, g)
         t = int(p.turn[0])
         return StepResult(index=index, motion=p.motions[0], turn=t, turn_name=TURN_NAMES[t],
                           memberships=p.memberships[0], geometric=None if g is None else g[0])
 
     def geometric_prior(self, unit_motions: np.ndarray) -> np.ndarray:
-        """The corrector's geometric input g for frame-aligned ORB unit motions ``(N,3)``:
-        scaled by the mean training speed, failures and rotation outliers held (no ground truth)."""
-        check_speed = getattr(self, "mean_speed_", None)
-        if check_speed is None:
+        """The corrector's geometric input g for frame-aligned unit motions ``(N,3)``: scaled by the
+        mean training speed, failures and rotation outliers held (no ground truth)."""
+        speed = getattr(self, "mean_speed_", None)
+        if speed is None:
             raise UsageError("geometric_prior needs a fitted model (its mean training speed).")
-        return _fill_geometric(np.asarray(unit_motions, float), float(check_speed), self._max_geo_yaw)
-
-    @property
-    def _max_geo_yaw(self) -> float | None:
-        """The corrector's ORB rotation-outlier gate in radians (None: off)."""
-        deg = self.config.training.geometric_max_yaw_deg
-        return None if deg is None else math.radians(deg)
+        return fill_geometric(np.asarray(unit_motions, float), float(speed), self._max_geo_yaw)
 
     # -- persistence -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """One ``.npz`` (arrays) with JSON metadata (format version, config, summary); atomic."""
         self._check_fitted()
         arrays: dict[str, np.ndarray] = {}
-        ea, em = self._ext_arrays, self._ext_meta
-        arrays.update({f"extractor/{k}": v for k, v in ea.items()})
-        la, lm = self.elm_.to_arrays(), self.elm_.metadata()
-        arrays.update({f"elm/{k}": v for k, v in la.items()})
-        ca, cm = self.classifier_.to_arrays(), self.classifier_.metadata()
-        arrays.update({f"classifier/{k}": v for k, v in ca.items()})
-        arrays.update({"scaler/t_mu": self._t_mu, "scaler/t_sd": self._t_sd, "mean_motion": np.asarray(self.mean_motion_)})
-        if self.annealing_history_ is not None:
-            arrays.update({f"history/{k}": np.asarray(v) for k, v in self.annealing_history_.items()})
-        meta = {
+        meta: dict[str, Any] = {
             "config": self.config.model_dump(mode="json"),
             "mode": self.mode,
             "k1": self.k1,
+            "features": self.feature_set,
+            "partner": self.partner,
             "mean_speed": self.mean_speed_,
-            "elm_nodes_per_output": self.n_nodes_,
-            "extractor": em,
-            "elm": lm,
-            "classifier": cm,
+            "block_shares": self.block_shares_,
             "summary": self.summary_,
         }
+        if self.uses_codes:
+            arrays.update({f"extractor/{k}": v for k, v in self._ext_arrays.items()})
+            meta["extractor"] = self._ext_meta
+        elm = self.readout_.elm
+        arrays.update({f"elm/{k}": v for k, v in elm.to_arrays().items()})
+        meta["elm"] = elm.metadata()
+        meta["readout_info"] = self.readout_.info
+        if self.readout_.shrink is not None:
+            arrays["readout/shrink"] = np.asarray(self.readout_.shrink, float)
+        arrays.update({f"classifier/{k}": v for k, v in self.classifier_.to_arrays().items()})
+        meta["classifier"] = self.classifier_.metadata()
+        arrays["mean_motion"] = np.asarray(self.mean_motion_)
+        if self.annealing_history_ is not None:
+            arrays.update({f"history/{k}": np.asarray(v) for k, v in self.annealing_history_.items()})
         save_container(path, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
 
     @classmethod
@@ -774,9 +700,9 @@ class NavigationModel:
         """Load a model file (``allow_pickle=False``); other versions / damaged files raise ``ModelFileError``."""
         from pydantic import ValidationError
 
-        from sparsenav.features.network import ConvSparseExtractor
         from sparsenav.models.elm import OrthogonalIncrementalELM
         from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier
+        from sparsenav.training.readout import ReadOut
 
         arrays, meta = load_container(path, MODEL_FORMAT, MODEL_VERSION, what="model")
         try:
@@ -789,15 +715,21 @@ class NavigationModel:
 
         m = cls(cfg)
         try:
-            m._ext_arrays, m._ext_meta = sub("extractor"), meta["extractor"]
-            m.extractor_ = ConvSparseExtractor.from_arrays(cfg.extractor, m._ext_arrays, m._ext_meta)
-            m.elm_ = OrthogonalIncrementalELM.from_arrays(sub("elm"), meta["elm"])
+            if m.uses_codes:
+                from sparsenav.features.network import ConvSparseExtractor
+
+                m._ext_arrays, m._ext_meta = sub("extractor"), meta["extractor"]
+                m.extractor_ = ConvSparseExtractor.from_arrays(cfg.extractor, m._ext_arrays, m._ext_meta)
+            elm = OrthogonalIncrementalELM.from_arrays(sub("elm"), meta["elm"])
+            shrink = arrays.get("readout/shrink")
+            if m.mode == "corrector" and shrink is None:
+                raise KeyError("readout/shrink")
+            m.readout_ = ReadOut(elm=elm, shrink=None if shrink is None else np.asarray(shrink, float),
+                                 info=meta.get("readout_info", {}))
             m.classifier_ = BoostedInformationExtremeClassifier.from_arrays(sub("classifier"), meta["classifier"])
-            sc = sub("scaler")
-            m._t_mu, m._t_sd = sc["t_mu"], sc["t_sd"]
             m.mean_speed_ = float(meta["mean_speed"])
-            m.n_nodes_ = [int(n) for n in meta["elm_nodes_per_output"]]
-            m.mean_motion_ = arrays["mean_motion"]
+            m.mean_motion_ = np.asarray(arrays["mean_motion"], float)
+            m.block_shares_ = dict(meta.get("block_shares", {}))
             m.summary_ = meta.get("summary", {})
         except KeyError as e:
             raise ModelFileError(f"The model file {path} is incomplete (missing {e}).") from None

@@ -281,6 +281,9 @@ def run_sweep(
     """
     from sparsenav.training.experiments import spec_to_dict
 
+    if "codes" not in cfg.training.features:
+        raise UsageError("The nu x K1 study varies the sparse-coding network: it needs training.features codes or "
+                         "motion+codes (e.g. load_config(preset='paper')).")
     nus = list(nus if nus is not None else cfg.training.sweep.nus)
     k1s = list(k1s if k1s is not None else cfg.training.sweep.k1s)
     if not nus or not k1s:

@@ -1,0 +1,239 @@
+"""Motion features from one dense flow field, in normalised camera coordinates.
+
+A pixel (u, v) of the working-size frame has normalised coordinates
+``x = (u - cx) / fx``, ``y = (v - cy) / fy`` (intrinsics of the calibration scaled to the
+working size), and its flow (du, dv) pixels becomes ``(a, b) = (du / fx, dv / fy)``:
+units that do not depend on the camera or the resolution, so a read-out learned on one
+camera applies to another.
+
+For a camera moving by T = (Tx, Ty, Tz) and rotating by Ω = (Ωx, Ωy, Ωz) between the frames
+(small motion, camera axes x right, y down, z forward), a static point at depth Z flows by
+(Longuet-Higgins and Prazdny 1980)::
+
+    a = (-Tx + x Tz) / Z + x y Ωx - (1 + x²) Ωy + y Ωz
+    b = (-Ty + y Tz) / Z + (1 + y²) Ωx - x y Ωy - x Ωz
+
+Ωy is the yaw (positive: a right turn, ``sparsenav.geometry``). Two regions come from the
+calibration, not from pixel rows: the **horizon** is the row of the principal point
+(y = 0, a camera mounted level), ``horizon_margin`` wide.
+
+- **Above the horizon** the scene is far, so the flow is rotation-dominated: a robust fit
+  of the rotational terms alone gives (Ωx, Ωy, Ωz) and the median of ``-a / (1 + x²)``
+  gives the yaw directly.
+- **Below the horizon** the scene is taken as the ground plane at height h, where
+  ``1 / Z = y / h``: the flow is linear in (Ω, T / h). A robust fit gives all six, and
+  ``(b - rotational part) / y²`` is ``Tz / h``: forward speed over camera height. Its
+  median in three bands of the ground (central columns; and the horizontal expansion
+  ``a / (x y)`` in the outer columns) is a second, simpler estimate, computed with the
+  exact plane relation (a ground point at (x, y) is at (x, y) / (1 + y Tz/h) in the
+  other frame) so that fast motion is not under-read by the first-order formula.
+
+Robust fits are iteratively re-weighted least squares with Huber weights (scale from the
+median absolute residual), on flow samples every ``sample_step`` pixels. Grid statistics
+are the mean and median of (a, b) in each cell of a ``grid`` (columns x rows) over the frame.
+
+``FlowFeatures(K, size, cfg)(flow)`` returns one vector; ``names`` labels its entries.
+Everything is numpy (no OpenCV): the flow itself comes from ``sparsenav.motion.flow``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sparsenav.errors import DataError
+from sparsenav.motion.config import MotionConfig
+
+__all__ = ["FlowFeatures", "GEOMETRIC_NAMES"]
+
+GEOMETRIC_NAMES = (
+    "upper_wx", "upper_wy", "upper_wz",  # rotation fit above the horizon
+    "ground_wx", "ground_wy", "ground_wz", "ground_tx_h", "ground_ty_h", "ground_tz_h",  # ground-plane fit
+    "upper_yaw_median", "ground_yaw_median",  # robust one-number yaw estimates
+    "band0_tz_h_vertical", "band1_tz_h_vertical", "band2_tz_h_vertical",  # Tz/h per ground band, from b
+    "band0_tz_h_expansion", "band1_tz_h_expansion", "band2_tz_h_expansion",  # Tz/h per ground band, from a
+    "upper_residual", "ground_residual", "ground_inliers",  # fit quality
+)
+N_BANDS = 3
+_HUBER = 1.345
+_IRLS_ITERS = 3
+_CENTRAL = 0.35  # |x| below this: the central columns of the ground median
+
+
+def _irls(AT: np.ndarray, y: np.ndarray, iters: int = _IRLS_ITERS) -> tuple[np.ndarray, float, float]:
+    """Huber IRLS solution of ``A θ ≈ y`` with ``AT = A^T`` (unknowns x rows, C-contiguous);
+    returns (θ, robust residual scale, inlier fraction).
+
+    Each iteration solves the weighted normal equations (a few unknowns, thousands of rows);
+    the scale is 1.4826 times the median absolute residual."""
+    good = np.isfinite(y)
+    if not good.all():
+        AT, y = np.ascontiguousarray(AT[:, good]), y[good]
+    p, n = AT.shape
+    if n < p:
+        return np.zeros(p), 0.0, 0.0
+    w = np.ones(n)
+    theta = np.zeros(p)
+    scale = 0.0
+    ridge = 1e-12 * np.eye(p)
+    r = np.abs(y)
+    for _ in range(iters):
+        Aw = AT * w
+        try:
+            theta = np.linalg.solve(Aw @ AT.T + ridge, Aw @ y)
+        except np.linalg.LinAlgError:
+            return np.zeros(p), 0.0, 0.0
+        r = y - theta @ AT
+        np.abs(r, out=r)
+        scale = 1.4826 * float(np.partition(r, n // 2)[n // 2]) + 1e-12
+        w = np.minimum(1.0, (_HUBER * scale) / np.maximum(r, 1e-12))
+    inl = float(np.mean(r <= 2.5 * scale))
+    return theta, scale, inl
+
+
+def _median(v: np.ndarray) -> float:
+    """Median of a 1-D array (the mean of the two middle values for an even length); 0 when empty."""
+    n = len(v)
+    if n == 0:
+        return 0.0
+    h = n // 2
+    part = np.partition(v, [h - 1, h] if n % 2 == 0 else h)
+    return float(part[h]) if n % 2 else 0.5 * float(part[h - 1] + part[h])
+
+
+def _median_ratio(num: np.ndarray, den: np.ndarray) -> float:
+    """Median of num / den over the entries with a usable denominator (0 when none)."""
+    ok = np.abs(den) > 1e-9
+    return _median(num[ok] / den[ok]) if ok.any() else 0.0
+
+
+class FlowFeatures:
+    """Feature vector of one flow field (see module docstring).
+
+    ``K``: 3x3 intrinsics at the working size; ``size``: ``(width, height)`` of the flow.
+    """
+
+    def __init__(self, K: np.ndarray, size: tuple[int, int], cfg: MotionConfig | None = None) -> None:
+        self.cfg = cfg or MotionConfig()
+        K = np.asarray(K, float)
+        if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise DataError(f"The motion front-end needs a 3x3 camera matrix with positive focal lengths, got {K.tolist()}.")
+        self.K = K
+        self.width, self.height = int(size[0]), int(size[1])
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        self._fx, self._fy = fx, fy
+        s = int(self.cfg.sample_step)
+        vv, uu = np.mgrid[s // 2 : self.height : s, s // 2 : self.width : s]
+        x = (uu.ravel() - cx) / fx
+        y = (vv.ravel() - cy) / fy
+        self._flat = (vv.ravel() * self.width + uu.ravel()).astype(np.intp)
+        m = float(self.cfg.horizon_margin)
+        up = y < -m
+        gr = y > m
+        self._up_idx = self._flat[up]
+        self._gr_idx = self._flat[gr]
+        xu, yu = x[up], y[up]
+        xg, yg = x[gr], y[gr]
+        self._inv_xu1 = 1.0 / (1.0 + xu ** 2)
+        self._inv_xg1 = 1.0 / (1.0 + xg ** 2)
+        # rotation-only model above the horizon: [a; b] = A_up @ (wx, wy, wz) (stored as A_up^T)
+        self._A_up = np.ascontiguousarray(np.concatenate([
+            np.stack([xu * yu, -(1.0 + xu ** 2), yu], axis=1),
+            np.stack([1.0 + yu ** 2, -xu * yu, -xu], axis=1),
+        ]).T)  # transposed: unknowns x rows
+        # ground plane (1/Z = y/h): [a; b] = A_gr @ (wx, wy, wz, tx/h, ty/h, tz/h) (stored as A_gr^T)
+        z = np.zeros_like(xg)
+        self._A_gr = np.ascontiguousarray(np.concatenate([
+            np.stack([xg * yg, -(1.0 + xg ** 2), yg, -yg, z, xg * yg], axis=1),
+            np.stack([1.0 + yg ** 2, -xg * yg, -xg, z, -yg, yg ** 2], axis=1),
+        ]).T)  # transposed: unknowns x rows
+        self._xg, self._yg = xg, yg
+        # ground bands: thirds of the ground's extent in y (from the calibration, not pixel rows);
+        # vertical estimates use the central columns, expansion estimates the outer ones
+        ymax = float(yg.max()) if len(yg) else m
+        edges = np.linspace(m, ymax + 1e-9, N_BANDS + 1)
+        band = np.clip(np.searchsorted(edges, yg, side="right") - 1, 0, N_BANDS - 1)
+        central = np.abs(xg) < _CENTRAL
+        self._band_c, self._band_o = [], []
+        for k in range(N_BANDS):
+            for dst, sel in ((self._band_c, (band == k) & central), (self._band_o, (band == k) & ~central)):
+                ix = np.flatnonzero(sel)
+                dst.append((ix, xg[ix], yg[ix]))
+        self._n_up, self._n_gr = int(up.sum()), int(gr.sum())
+        # grid cells: the same number of samples in every cell
+        gx, gy = (int(v) for v in self.cfg.grid)
+        if gx < 1 or gy < 1:
+            raise DataError(f"The flow grid must have at least one cell each way, got {self.cfg.grid}.")
+        ce = np.linspace(0, self.width, gx + 1)
+        re = np.linspace(0, self.height, gy + 1)
+        nc = max(1, int((ce[1] - ce[0]) // s))
+        nr = max(1, int((re[1] - re[0]) // s))
+        cells = []
+        for r in range(gy):
+            rows = np.linspace(re[r], re[r + 1] - 1, nr).round().astype(int)
+            for c in range(gx):
+                cols = np.linspace(ce[c], ce[c + 1] - 1, nc).round().astype(int)
+                cells.append((rows[:, None] * self.width + cols[None, :]).ravel())
+        self._cells = np.stack(cells).astype(np.intp)  # (gx*gy, nr*nc)
+        names: list[str] = []
+        if "grid" in self.cfg.groups:
+            for stat in ("mean", "median"):
+                for comp in ("a", "b"):
+                    names += [f"grid_{stat}_{comp}_{r}_{c}" for r in range(gy) for c in range(gx)]
+        if "geometric" in self.cfg.groups:
+            names += list(GEOMETRIC_NAMES)
+        if not names:
+            raise DataError("motion.groups is empty: choose grid and/or geometric.")
+        self.names = tuple(names)
+
+    @property
+    def n_features(self) -> int:
+        return len(self.names)
+
+    def normalised(self, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flattened (a, b) = (du / fx, dv / fy) of a ``(h, w, 2)`` pixel flow."""
+        f = np.asarray(flow)
+        if f.shape != (self.height, self.width, 2):
+            raise DataError(f"A flow of shape {f.shape} does not match the {self.width}x{self.height} working size.")
+        f = f.reshape(-1, 2)
+        return f[:, 0] / self._fx, f[:, 1] / self._fy
+
+    def __call__(self, flow: np.ndarray) -> np.ndarray:
+        a, b = self.normalised(flow)
+        parts = []
+        if "grid" in self.cfg.groups:
+            ca, cb = a[self._cells], b[self._cells]
+            parts += [ca.mean(axis=1), cb.mean(axis=1), np.median(ca, axis=1), np.median(cb, axis=1)]
+        if "geometric" in self.cfg.groups:
+            parts.append(self._geometric(a, b))
+        return np.concatenate(parts).astype(np.float32)
+
+    def _geometric(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(GEOMETRIC_NAMES))
+        w_up = np.zeros(3)
+        if self._n_up >= 3:
+            au, bu = a[self._up_idx], b[self._up_idx]
+            w_up, s_u, _ = _irls(self._A_up, np.concatenate([au, bu]))
+            out[0:3] = w_up
+            out[9] = -_median(au * self._inv_xu1)
+            out[17] = s_u
+        if self._n_gr >= 6:
+            ag, bg = a[self._gr_idx], b[self._gr_idx]
+            th_g, s_g, inl = _irls(self._A_gr, np.concatenate([ag, bg]))
+            out[3:9] = th_g
+            out[10] = -_median(ag * self._inv_xg1)
+            # translational part of the ground flow: the flow minus the rotation seen above the horizon
+            wx, wy, wz = w_up if self._n_up >= 3 else th_g[:3]
+            # exact ground-plane relation (not first order): a ground point at (x, y) of one frame is at
+            # (x, y) / (1 + y Tz/h) in the other, so Tz/h = b / (y (y -/+ b)) for backward / forward flow
+            sgn = -1.0 if self.cfg.backward else 1.0
+            for k, (c, xc, yc) in enumerate(self._band_c):
+                if len(c):
+                    tb = bg[c] - ((1.0 + yc * yc) * wx - xc * yc * wy - xc * wz)
+                    out[11 + k] = _median_ratio(tb, yc * (yc + sgn * tb))
+            for k, (o, xo, yo) in enumerate(self._band_o):
+                if len(o):
+                    ta = ag[o] - (xo * yo * wx - (1.0 + xo * xo) * wy + yo * wz)
+                    out[14 + k] = _median_ratio(ta, yo * (xo + sgn * ta))
+            out[18] = s_g
+            out[19] = inl
+        return out

@@ -1,0 +1,209 @@
+"""The motion front-end: one dense flow per frame, its features, reused by every consumer.
+
+``MotionFrontEnd(cfg, K, size)`` is the per-stream state (the previous frame and the
+previous frame's estimate). ``step(frame)`` takes the undistorted gray frame at the
+working size and returns a :class:`MotionStep` (the features of the flow from the previous
+frame and the flow itself, which the flow odometry partner reuses), or None for the first
+frame. ``track_sequence(images, K, cfg)`` runs it over a whole array of frames.
+
+**Motion-compensated flow** (``cfg.compensate``, the default). DIS matches translated
+patches; under fast forward motion the ground near the bottom of the frame zooms by up to a
+third between frames and the flow there is under-read, more the faster the vehicle
+(measured: docs/decisions.md, "Motion front-end"). So the previous frame is first warped by
+the homographies the previous frame's estimate predicts — below the horizon the ground
+plane's ``K R^T (I - (T/h) n^T) K^-1`` (n the ground normal, T/h the forward speed over
+camera height), above it the rotation's ``K R^T K^-1`` — and DIS measures only the residual
+between that prediction and the current frame. The flow returned is the full one: the
+current pixel q came from ``H^-1 (q + r(q))`` of the previous frame, r the residual. The
+prior is the previous estimate (rotation fitted above the horizon, forward speed of the
+middle ground band); the first frame of a stream has none and is measured directly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from sparsenav.errors import DataError, UsageError
+from sparsenav.geometry import rodrigues
+from sparsenav.motion.config import MotionConfig
+from sparsenav.motion.features import GEOMETRIC_NAMES, FlowFeatures
+from sparsenav.motion.flow import DenseFlow
+
+__all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "MAX_PRIOR_ROTATION", "MAX_PRIOR_SPEED"]
+
+#: the compensation prior is clipped to plausible motions (rad per frame, Tz/h per frame)
+MAX_PRIOR_ROTATION = 0.15
+MAX_PRIOR_SPEED = 2.0
+_GROUND_NORMAL = np.array([0.0, 1.0, 0.0])
+
+
+@dataclass
+class MotionStep:
+    features: np.ndarray  #: (F,) float32 features of the flow from the previous frame
+    flow: np.ndarray  #: (h, w, 2) float32: the pixel motion of each current pixel since the previous frame
+    ms: float  #: time of the step (flow, compensation and features) in milliseconds
+
+
+class MotionFrontEnd:
+    """Dense flow and its features, frame by frame (see module docstring).
+
+    ``K``: 3x3 intrinsics of the working-size frames; ``size``: their ``(width, height)``.
+    """
+
+    def __init__(self, cfg: MotionConfig | None, K: np.ndarray, size: tuple[int, int]) -> None:
+        self.cfg = cfg or MotionConfig()
+        if self.cfg.compensate and not self.cfg.backward:
+            raise UsageError("motion.compensate needs motion.backward (the compensated flow is measured backwards).")
+        self.K = np.asarray(K, float)
+        self.size = (int(size[0]), int(size[1]))
+        self.features = FlowFeatures(self.K, self.size, self.cfg)
+        self._flow = DenseFlow(self.cfg)
+        w, h = self.size
+        self._Kinv = np.linalg.inv(self.K)
+        vv, uu = np.mgrid[0:h, 0:w]
+        self._qx = uu.ravel().astype(np.float32)
+        self._qy = vv.ravel().astype(np.float32)
+        # rows 0..n_top-1 lie above the horizon (the principal point's row): compensated by rotation
+        self._n_top = int(np.clip(np.ceil(self.K[1, 2]), 0, h))
+        off = self.features.n_features - len(GEOMETRIC_NAMES) if "geometric" in self.cfg.groups else None
+        self._rot_idx = None if off is None else [off + GEOMETRIC_NAMES.index(n) for n in ("upper_wx", "upper_wy", "upper_wz")]
+        self._tz_idx = None if off is None else off + GEOMETRIC_NAMES.index("band1_tz_h_vertical")
+        self.reset()
+
+    @property
+    def n_features(self) -> int:
+        return self.features.n_features
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.features.names
+
+    def reset(self) -> None:
+        """Forget the previous frame and the prior (start of a new stream)."""
+        self._prev: np.ndarray | None = None
+        self._prior: tuple[np.ndarray, float] | None = None
+
+    def _check(self, frame: np.ndarray) -> np.ndarray:
+        f = np.ascontiguousarray(frame)
+        if f.ndim != 2 or f.dtype != np.uint8:
+            raise DataError(f"The motion front-end needs gray uint8 frames, got {f.dtype} of shape {f.shape}.")
+        if (f.shape[1], f.shape[0]) != self.size:
+            raise DataError(f"A {f.shape[1]}x{f.shape[0]} frame does not match the {self.size[0]}x{self.size[1]} flow working size.")
+        return f
+
+    def _homographies(self) -> tuple[np.ndarray, np.ndarray]:
+        rot, tz = self._prior
+        Rt = rodrigues(rot[None])[0].T
+        Hg = self.K @ Rt @ (np.eye(3) - np.outer([0.0, 0.0, tz], _GROUND_NORMAL)) @ self._Kinv
+        Hr = self.K @ Rt @ self._Kinv
+        return Hg, Hr
+
+    def _compensated(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+        Hg, Hr = self._homographies()
+        w, h = self.size
+        top = self._n_top  # rows above the horizon use the rotation, the rest the ground plane
+        warped = np.empty_like(prev)
+        if top:
+            warped[:top] = cv2.warpPerspective(prev, Hr, (w, h), flags=cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REPLICATE)[:top]
+        if top < h:
+            warped[top:] = cv2.warpPerspective(prev, Hg, (w, h), flags=cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REPLICATE)[top:]
+        r = self._flow(warped, cur).reshape(-1, 2)  # negated backward residual: cur(q) ~ warped(q - r(q))
+        flow = np.empty((h * w, 2), np.float32)
+        split = top * w
+        for sl, H in ((slice(0, split), Hr), (slice(split, h * w), Hg)):
+            if sl.start == sl.stop:
+                continue
+            Hi = np.linalg.inv(H).astype(np.float32)
+            px = self._qx[sl] - r[sl, 0]
+            py = self._qy[sl] - r[sl, 1]
+            z = Hi[2, 0] * px + Hi[2, 1] * py + Hi[2, 2]
+            flow[sl, 0] = self._qx[sl] - (Hi[0, 0] * px + Hi[0, 1] * py + Hi[0, 2]) / z
+            flow[sl, 1] = self._qy[sl] - (Hi[1, 0] * px + Hi[1, 1] * py + Hi[1, 2]) / z
+        return flow.reshape(h, w, 2)
+
+    def _update_prior(self, feats: np.ndarray) -> None:
+        if self._rot_idx is None or not self.cfg.compensate:
+            return
+        rot = np.asarray(feats[self._rot_idx], float)
+        tz = float(feats[self._tz_idx])
+        if not (np.all(np.isfinite(rot)) and np.isfinite(tz)):
+            self._prior = None
+            return
+        self._prior = (np.clip(rot, -MAX_PRIOR_ROTATION, MAX_PRIOR_ROTATION), float(np.clip(tz, 0.0, MAX_PRIOR_SPEED)))
+
+    def step(self, frame: np.ndarray) -> MotionStep | None:
+        """Features and flow of ``frame`` against the previous one (None for the first frame)."""
+        cur = self._check(frame)
+        prev, self._prev = self._prev, cur
+        if prev is None:
+            return None
+        t0 = time.perf_counter()
+        if self.cfg.compensate and self._prior is not None:
+            flow = self._compensated(prev, cur)
+        else:
+            flow = self._flow(prev, cur)
+        feats = self.features(flow)
+        self._update_prior(feats)
+        return MotionStep(features=feats, flow=flow, ms=(time.perf_counter() - t0) * 1e3)
+
+
+def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None = None, *, consumers: tuple = (),
+                   progress: bool = False, desc: str = "flow") -> tuple[np.ndarray, np.ndarray]:
+    """Run the front-end over frames ``(N, h, w)`` uint8: frame-aligned features ``(N, F)``
+    (row 0 NaN) and the per-frame milliseconds ``(N,)``.
+
+    Each of ``consumers`` (e.g. a flow odometry) gets ``consumer.step_flow(i, flow)`` for every
+    frame i >= 1, so the flow is computed once for all of them.
+    """
+    imgs = np.asarray(images)
+    if imgs.ndim != 3:
+        raise DataError(f"track_sequence needs frames of shape (N, h, w), got {imgs.shape}.")
+    n, h, w = imgs.shape
+    fe = MotionFrontEnd(cfg, K, (w, h))
+    F = np.full((n, fe.n_features), np.nan, np.float32)
+    ms = np.zeros(n)
+    it = range(n)
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=desc, unit="frame", leave=False, file=sys.stderr)
+    for i in it:
+        st = fe.step(imgs[i])
+        if st is None:
+            continue
+        F[i] = st.features
+        ms[i] = st.ms
+        for c in consumers:
+            c.step_flow(i, st.flow)
+    return F, ms
+
+
+class FeatureHistory:
+    """The last ``n`` per-frame feature vectors of a stream, newest first, for stacks of flows."""
+
+    def __init__(self, n: int) -> None:
+        self._d: deque = deque(maxlen=max(1, int(n)))
+
+    def push(self, f: np.ndarray) -> None:
+        self._d.appendleft(np.asarray(f, np.float32))
+
+    def reset(self) -> None:
+        self._d.clear()
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def stacked(self, k: int) -> np.ndarray:
+        """The newest ``k`` vectors concatenated (newest first)."""
+        if k > len(self._d):
+            raise UsageError(f"{k} flows asked for, {len(self._d)} buffered.")
+        return np.concatenate([self._d[j] for j in range(k)])

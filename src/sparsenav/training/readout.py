@@ -1,0 +1,216 @@
+"""The displacement read-out: the regularised OI-ELM, and the corrector's shrunk correction.
+
+``fit_readout(X, Y, groups, cfg, g=None, column_weights=None)`` fits the
+``OrthogonalIncrementalELM`` (eq. 16-18 with the ridge penalty and node count per output
+chosen by validation by sequence, ``models.elm``) and returns a :class:`ReadOut`.
+
+**Corrector mode** (paper Fig. 1): the ELM learns the correction ``y - g`` of the
+geometric partner's motion g, and the read-out outputs ``g + s * correction``. The
+correction must never make its input worse on a validation fold: per output, ``s`` in
+[0, 1] is the least-squares shrinkage of the out-of-fold corrections (each fold's ELM
+trained without that fold, with the node counts and penalties chosen on all training
+data), lowered to the smallest of the folds' own optimal shrinkages ``B_f / D_f`` (``B_f``
+the fold's sum of correction x (y - g), ``D_f`` its sum of squared corrections). A fold's
+mean square error falls monotonically from s = 0 up to its own optimum, so every fold
+improves on g (the weaker condition ``s <= 2 B_f / D_f`` would only keep it from getting
+worse, with no margin for a sequence the folds have not seen); a fold where the
+correction points the wrong way (``B_f <= 0``) gives ``s = 0``: g passes unchanged.
+
+``drift_shrinkage`` then judges the correction where it matters, on the drift of the
+trajectory (KITTI t_err and r_err of eq. 21-22's integration): on every validation fold's
+original frames (a whole training sequence, or a contiguous block of one) the corrected
+motions ``g + s * oof`` are integrated, and the least-squares ``s`` is lowered until **no
+fold's t_err or r_err exceeds g's own**: first the yaw's (r_err depends on it alone: the
+largest of the least-squares value and the grid 1, 3/4, .., 0 below it that passes), then,
+with that yaw, dx and dz (kept when they pass, else the pair of the grid with the lowest
+mean relative t_err that passes); ``s = 0`` (g unchanged) always passes. (The out-of-fold
+models see one sequence fewer than the final one, so the drift they show is pessimistic:
+the check vetoes, it does not tune.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ReadOut", "fit_readout", "new_elm", "validation_error", "shrinkage", "drift_shrinkage", "SHRINK_GRID"]
+
+#: the shrinkages tried per output by ``drift_shrinkage``
+SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def new_elm(cfg: Any, **over: Any):
+    """An ``OrthogonalIncrementalELM`` from ``ELMConfig`` (keyword overrides win)."""
+    from sparsenav.models.elm import OrthogonalIncrementalELM
+
+    p = dict(max_hidden=int(cfg.max_hidden), e0=cfg.e0, eps=cfg.eps, activation=cfg.activation, alpha=cfg.alpha,
+             n_nodes=cfg.n_nodes, cv=cfg.cv, direct_link=cfg.direct_link, random_state=cfg.random_state)
+    p.update(over)
+    return OrthogonalIncrementalELM(**p)
+
+
+def validation_error(elm: Any) -> float | None:
+    """ε of eq. 6 from a fitted ELM's validation: the standardised validation MSE of each output
+    at its chosen (nodes, penalty), averaged over the outputs (None when it did not validate)."""
+    v = getattr(elm, "validation_", None)
+    if not v:
+        return None
+    mse = np.asarray(v["mse"], float)  # (nodes, alphas, outputs)
+    return float(np.mean(mse.reshape(-1, mse.shape[-1]).min(axis=0)))
+
+
+def shrinkage(c: np.ndarray, r: np.ndarray, folds: list[np.ndarray]) -> np.ndarray:
+    """Per output, the shrinkage s in [0, 1] of corrections ``c`` against residuals ``r = y - g``
+    (rows of the out-of-fold predictions; ``folds``: the row indices of each fold), such that
+    no fold gets worse than g alone (module docstring)."""
+    c = np.asarray(c, float)
+    r = np.asarray(r, float)
+    D = (c * c).sum(axis=0)
+    B = (c * r).sum(axis=0)
+    s = np.where(D > 0, B / np.maximum(D, 1e-300), 0.0)
+    for ix in folds:
+        Df = (c[ix] ** 2).sum(axis=0)
+        Bf = (c[ix] * r[ix]).sum(axis=0)
+        cap = np.where(Df > 0, np.where(Bf > 0, Bf / np.maximum(Df, 1e-300), 0.0), np.inf)
+        s = np.minimum(s, cap)
+    return np.clip(s, 0.0, 1.0)
+
+
+@dataclass
+class ReadOut:
+    """The fitted read-out (``elm``) and, in corrector mode, the shrinkage ``shrink`` (3,)."""
+
+    elm: Any
+    shrink: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    def predict(self, X: np.ndarray, g: np.ndarray | None = None) -> np.ndarray:
+        y = np.asarray(self.elm.predict(X), float).reshape(len(X), -1)
+        if self.shrink is None:
+            return y
+        if g is None:
+            from sparsenav.errors import UsageError
+
+            raise UsageError("A corrector read-out needs the geometric motion g of every sample.")
+        return np.asarray(g, float) + self.shrink * y
+
+
+def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: np.ndarray | None = None,
+                column_weights: np.ndarray | None = None, progress: bool = False) -> ReadOut:
+    """Fit the read-out (module docstring); ``cfg`` is the ``ELMConfig``."""
+    from sparsenav.models.validation import validation_folds
+
+    target = Y if g is None else Y - g
+    elm = new_elm(cfg, progress=progress).fit(X, target, groups=groups, column_weights=column_weights)
+    info: dict[str, Any] = {"n_hidden": int(elm.n_hidden_), "nodes_per_output": [int(k) for k in elm.n_nodes_],
+                            "alpha_per_output": [float(a) for a in elm.alpha_], "validation_mse_std": validation_error(elm),
+                            "n_folds": (elm.validation_ or {}).get("n_folds", 0)}
+    if g is None:
+        return ReadOut(elm=elm, info=info)
+    folds = validation_folds(len(X), groups, cfg.cv)
+    if not folds:
+        info["shrink_note"] = "too few samples to validate the correction: it is not applied"
+        return ReadOut(elm=elm, shrink=np.zeros(target.shape[1]), info=info)
+    oof = np.zeros_like(target)
+    rows = []
+    for tr, va in folds:
+        sub = new_elm(cfg, alpha=0.0, n_nodes=None).fit(X[tr], target[tr], column_weights=column_weights)
+        sub.set_choices(elm.n_nodes_, elm.alpha_)
+        oof[va] = np.asarray(sub.predict(X[va]), float).reshape(len(va), -1)
+        rows.append(va)
+    # folds may overlap only in the leave-one-group-out case with a single group; here each row once
+    s = shrinkage(oof[np.concatenate(rows)], target[np.concatenate(rows)],
+                  [np.arange(sum(len(r) for r in rows[:i]), sum(len(r) for r in rows[: i + 1])) for i in range(len(rows))])
+    mse_g = [float(np.mean(target[va] ** 2)) for va in rows]
+    mse_c = [float(np.mean((target[va] - s * oof[va]) ** 2)) for va in rows]
+    info.update(shrink=[float(v) for v in s], shrink_mse_rule=[float(v) for v in s], fold_mse_geometric=mse_g,
+                fold_mse_corrected=mse_c)
+    ro = ReadOut(elm=elm, shrink=s, info=info)
+    ro.oof_ = oof  # the out-of-fold corrections, for drift_shrinkage
+    return ro
+
+
+def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10) -> None:
+    """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``."""
+    import itertools
+
+    from sparsenav.errors import DataError
+    from sparsenav.evaluation.metrics import default_lengths, kitti_errors
+    from sparsenav.geometry import integrate_motions, inv_se3, path_length
+
+    oof = getattr(ro, "oof_", None)
+    if oof is None or ro.shrink is None:
+        return
+    cap = np.asarray(ro.shrink, float)
+    folds = []
+    for c, sl in zip(ts.copies, ts.slices()):
+        if c.kind != "original":
+            continue
+        rows = np.arange(sl.start, sl.stop)
+        for grp in np.unique(ts.groups[rows]):
+            r = rows[ts.groups[rows] == grp]
+            frames = c.indices[r - sl.start]
+            a, b = int(frames[0]) - 1, int(frames[-1]) + 1  # the motion of frames[0] starts at frames[0]-1
+            if b - a < 3 or np.any(np.diff(frames) != 1):
+                continue
+            gt = np.asarray(c.seq.poses[a:b], float)
+            gt = inv_se3(gt[0]) @ gt
+            lens = default_lengths(path_length(gt))
+            if not lens:
+                continue
+            folds.append((r, gt, lens))
+    if not folds:
+        ro.info["shrink_note"] = "no validation fold long enough for a drift metric: the MSE rule's shrinkage is kept"
+        return
+
+    def drift(s: np.ndarray) -> list[tuple[float, float]]:
+        out = []
+        for r, gt, lens in folds:
+            m = np.full((len(r) + 1, 3), np.nan)
+            m[1:] = G[r] + s * oof[r]
+            try:
+                e = kitti_errors(gt, integrate_motions(m), lengths=lens, step=step)
+            except DataError:
+                return []
+            out.append((e.t_err_pct, e.r_err_deg_per_100m))
+        return out
+
+    base = drift(np.zeros(3))
+    if not base:
+        return
+
+    def worse(d: list, k: int) -> bool:  # k: 0 t_err, 1 r_err
+        return not d or any(x[k] > x0[k] + 1e-9 for x, x0 in zip(d, base))
+
+    # rotation first: r_err depends on the yaw correction only (the largest grid value up to the
+    # least-squares one that leaves every fold's r_err no worse than g's)
+    s = cap.copy()
+    yaw_steps = [cap[2]] + [v for v in SHRINK_GRID[::-1] if v < cap[2]]
+    for v in yaw_steps:
+        s[2] = v
+        if v == 0 or not worse(drift(s * np.array([0.0, 0.0, 1.0])), 1):
+            break
+    # then translation, with that yaw: the least-squares dx, dz, or the best grid pair under which no
+    # fold's t_err (nor r_err) is worse than g's
+    d = drift(s)
+    if worse(d, 0) or worse(d, 1):
+        best, best_score = np.array([0.0, 0.0, s[2]]), np.inf
+        for cx in [v for v in SHRINK_GRID if v <= cap[0] + 1e-12]:
+            for cz in [v for v in SHRINK_GRID if v <= cap[1] + 1e-12]:
+                c = np.array([cx, cz, s[2]])
+                dc = drift(c)
+                if worse(dc, 0) or worse(dc, 1):
+                    continue
+                score = float(np.mean([x[0] / max(x0[0], 1e-9) for x, x0 in zip(dc, base)]))
+                if score < best_score:
+                    best, best_score = c, score
+        if not np.isfinite(best_score):
+            best = np.zeros(3)
+        s = best
+    ro.shrink = s
+    ro.info.update(shrink=[float(v) for v in s], shrink_rule="least squares on the out-of-fold corrections, lowered "
+                   "until no validation fold's t_err or r_err is worse than g's",
+                   fold_drift_geometric=[list(x) for x in base], fold_drift_corrected=[list(x) for x in drift(s)],
+                   fold_drift_least_squares=[list(x) for x in drift(cap)])
