@@ -25,7 +25,7 @@ def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path):
     model = tmp_path / "m.npz"
     NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)], progress=False).save(model)
     source = {"kind": "synthetic", "length": 40, "seed": 3, "frames": [None, None]}
-    r = _run_worker({"model": str(model), "source": source, "frames": 12, "max_s": 0.0})
+    r = _run_worker({"model": str(model), "source": source, "frames": 12, "max_s": 0.0, "time_orb": True})
     assert r["mode"] == "standalone" and r["same_thread_stream_rounds"] == 1
     assert r["same_thread"]["n"] == 12 - 2  # frames before the first full K1 = 3 stack give no prediction
     assert r["same_thread"]["ms_per_frame_all_frames"] > 0

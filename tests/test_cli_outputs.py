@@ -90,8 +90,9 @@ def test_report_out_is_a_file(a_file, tmp_path, monkeypatch):
 
 
 def test_eval_json_is_a_folder(tmp_path):
-    from sparsenav.io.posefiles import write_kitti_poses
     import numpy as np
+
+    from sparsenav.io.posefiles import write_kitti_poses
 
     p = np.tile(np.eye(4), (5, 1, 1))
     p[:, 2, 3] = np.arange(5) * 2.0

@@ -12,21 +12,28 @@ import cv2
 import numpy as np
 import pytest
 
-from sparsenav.data.sources import SourceSpec
 from sparsenav.data.asl import AslSequence
 from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.data.calib import (
-    default_camera, load_calibration, read_kitti_calib, read_sensor_yaml, undistort,
+    default_camera,
+    load_calibration,
+    read_kitti_calib,
+    read_sensor_yaml,
+    undistort,
 )
 from sparsenav.data.folder import ImageFolderSequence, associate_nearest, read_gray
 from sparsenav.data.kitti import KittiSequence
-from sparsenav.data.sources import open_sequences, open_source, require_ground_truth
+from sparsenav.data.sources import SourceSpec, open_sequences, open_source, require_ground_truth
 from sparsenav.data.tum_rgbd import TumRgbdSequence
 from sparsenav.data.video import CameraStream, VideoSequence, VideoStream
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import inv_se3, se3
 from sparsenav.io.posefiles import (
-    quat_to_rotmat, read_kitti_poses, rotmat_to_quat, write_kitti_poses, write_tum_poses,
+    quat_to_rotmat,
+    read_kitti_poses,
+    rotmat_to_quat,
+    write_kitti_poses,
+    write_tum_poses,
 )
 
 EUROC_T_BS = np.array([

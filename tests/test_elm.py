@@ -10,7 +10,6 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.models import OrthogonalIncrementalELM
 
-
 #: the paper's construction without the ridge read-out: eq. 17 output weights on all kept nodes
 EQ17 = {"alpha": 0.0, "n_nodes": None}
 
@@ -290,7 +289,7 @@ def test_groups_leave_one_group_out():
         assert len(tr) + len(va) == len(g)
     one = validation_folds(50, np.zeros(50), cv=5)  # one group: contiguous blocks
     assert len(one) == 5
-    for tr, va in one:
+    for _tr, va in one:
         assert np.all(np.diff(va) == 1)  # a block of consecutive rows
     X, Y = _smooth(100, 13)
     m = OrthogonalIncrementalELM(max_hidden=40).fit(X, Y, groups=np.repeat([0, 1, 2, 3], 25))

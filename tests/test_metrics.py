@@ -10,7 +10,14 @@ from hypothesis import strategies as st
 from sparsenav import geometry as g
 from sparsenav.errors import DataError, InsufficientLengthError, UsageError
 from sparsenav.evaluation.metrics import (
-    ate, evaluate_trajectory, kitti_errors, parse_lengths, rpe, suggest_lengths, trajectory_distances, umeyama,
+    ate,
+    evaluate_trajectory,
+    kitti_errors,
+    parse_lengths,
+    rpe,
+    suggest_lengths,
+    trajectory_distances,
+    umeyama,
 )
 
 

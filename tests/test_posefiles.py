@@ -12,8 +12,14 @@ from scipy.spatial.transform import Rotation
 
 from sparsenav.errors import DataError
 from sparsenav.io.posefiles import (
-    detect_pose_format, quat_to_rotmat, read_kitti_poses, read_poses_any, read_tum_poses,
-    rotmat_to_quat, write_kitti_poses, write_tum_poses,
+    detect_pose_format,
+    quat_to_rotmat,
+    read_kitti_poses,
+    read_poses_any,
+    read_tum_poses,
+    rotmat_to_quat,
+    write_kitti_poses,
+    write_tum_poses,
 )
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)

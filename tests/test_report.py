@@ -446,3 +446,13 @@ def test_loso_without_mean_rows_or_fold_files(tmp_path: Path) -> None:
     text = _section(build_report(tmp_path / "run", tmp_path / "rep")[0].read_text(), "Leave one sequence out")
     corr = next(ln for ln in text.splitlines() if ln.startswith("| ORB-100 + model corrector |"))
     assert "19.00" in corr and "58.33" in corr
+
+
+def test_equal_errors_are_said_equal_and_no_worse():
+    from sparsenav.report.verdicts import _how, compare, no_worse
+
+    a = {"t_err_pct": 5.0, "r_err_deg_per_100m": 8.2}
+    b = {"t_err_pct": 22.0, "r_err_deg_per_100m": 8.2}
+    assert compare(a, b) == "lower_t" and _how(compare(a, b), a, b) == "lower t_err, equal r_err"
+    assert no_worse(a, b) and not no_worse(b, a)
+    assert _how("loses", b, a) == "higher t_err, equal r_err"

@@ -7,7 +7,6 @@ absent); encodings, calibration, ground-truth topics and every error use small f
 from __future__ import annotations
 
 import pickle
-import shutil
 from pathlib import Path
 
 import cv2
@@ -51,7 +50,7 @@ class BagWriter:
             self.w = Writer(path, version=9, storage_plugin=plugin)
         self.conns: dict[str, object] = {}
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         self.w.open()
         return self
 

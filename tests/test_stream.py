@@ -11,11 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from sparsenav.data.sources import SourceSpec
 from sparsenav.config import load_config
 from sparsenav.data.base import StreamSource
 from sparsenav.data.preprocess import prepare
-from sparsenav.data.sources import open_source
+from sparsenav.data.sources import SourceSpec, open_source
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.geometry import integrate_motions, motions_from_poses, rotation_angle
 from sparsenav.runtime.config import RuntimeConfig
@@ -187,7 +186,8 @@ def test_stop_event_ends_the_loop_and_keeps_what_was_processed(models, flight):
     stop = threading.Event()
     nav = Navigator(models["standalone"], flight.camera)
     n = 0
-    for r in navigate(flight, nav, stop=stop):
+    r = None
+    for r in navigate(flight, nav, stop=stop):  # noqa: B007 - the last result is checked below
         n += 1
         if n == 7:
             stop.set()

@@ -7,8 +7,9 @@ as YAML (so ``[5,3,1]``, ``true`` and ``1e-3`` work) and validated by the model.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError

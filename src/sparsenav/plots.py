@@ -9,7 +9,7 @@ the first camera (x right, z forward): ground truth dotted, estimates solid.
 from __future__ import annotations
 
 import os
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 

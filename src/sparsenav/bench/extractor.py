@@ -130,12 +130,12 @@ def bench_extractor(
             for layer in (1, 2, 3):
                 dst = np.empty(shapes[3], np.float32) if layer == 3 else None
                 lin = lists
-                per_layer.append(_probed(lambda: ext._layer_from_lists(layer, lin, dst), probe))
+                per_layer.append(_probed(lambda layer=layer, lin=lin, dst=dst: ext._layer_from_lists(layer, lin, dst), probe))
                 lists = ext._layer_from_lists(layer, lin, dst)
         else:
             for layer in range(4):  # into a reused output map, as transform does
                 m_in, dst = m, np.empty(shapes[layer], np.float32)
-                per_layer.append(_probed(lambda: ext._run_layer(layer, m_in, dst), probe))
+                per_layer.append(_probed(lambda layer=layer, m_in=m_in, dst=dst: ext._run_layer(layer, m_in, dst), probe))
                 m = dst
         best_pass = _best(lambda: ext.transform(test), 3) / len(test)
         roof_before = roofline_gmacs()

@@ -1,15 +1,20 @@
 """``sparsenav bench pipeline``: per-frame latency of the whole navigation pipeline.
 
 Measures, on one thread (BLAS, numba and OpenCV limited to 1 thread), streaming frames
-one at a time from the source exactly as ``sparsenav run`` does:
+one at a time from the source exactly as ``sparsenav run`` does, four models:
 
-- the standalone pipeline per frame (``Navigator.process``: preprocessing, extractor,
-  ELM, classifier, pose integration), in ms and frames/s;
-- the corrector per frame (the same plus ORB-100 on the full-resolution frame), with
-  ORB in the same thread (``corrector_frames_per_s``) and, for information, in its
-  worker thread (``corrector_threaded_frames_per_s``);
+- ``standalone``: the default model (motion features: undistortion and resize of the
+  frame to the flow's working size, motion-compensated DIS flow, its features, the
+  ELM read-out and the turn classifier, pose integration), in ms and frames/s;
+- ``corrector_flow``: the default corrector, whose partner is the flow odometry on the
+  model's own flow (the essential matrix by USAC on the flow's grid);
+- ``corrector``: the corrector with the paper's partner, ORB-100 on the full-resolution
+  frame, with ORB in the same thread and, for information, in its worker thread
+  (``corrector_threaded_frames_per_s``);
+- ``paper``: for information, the paper's configuration (``--preset paper``: the 4-layer
+  sparse-coding network), standalone;
 - the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run, with the
-  model's essential-matrix estimator (``orb_ms_per_frame``) and, on the same frames, with
+  models' essential-matrix estimator (``orb_ms_per_frame``) and, on the same frames, with
   each of them (``orb_ms_per_frame_by_estimator``: classic RANSAC, USAC, MAGSAC++);
 - every timed frame between two machine-state probes (:mod:`sparsenav.bench.machine`): the
   headline figures are the mean over the frames the probes find uncontended (another
@@ -18,25 +23,21 @@ one at a time from the source exactly as ``sparsenav run`` does:
   frames and the headline is all frames (``machine_state`` says which). Each pass streams
   the frames again (a fresh ``Navigator``) until 40 frames ran uncontended or a minute has
   passed (``*_stream_rounds`` in the results);
-- the peak resident memory of the streaming process (``peak_mb``: each mode streams in
+- the peak resident memory of each streaming process (``peak_mb``: each mode streams in
   its own fresh subprocess, so training or other work never inflates the figure; a short
   run of each mode before it fills numba's on-disk cache, so that the figure is the steady
-  state of an installed system, not a first run's one-off compilation).
+  state of an installed system, not a first run's one-off compilation), with where it
+  grows (``peak_mb_after_imports``, ``_after_load``, ``_after_warmup``).
 
 Decisions: frames before the first full K1 stack (no prediction yet) are not timed; a
 warm-up pass over the first K1 + 1 frames loads the compiled kernels before timing, and
 the garbage of start-up is collected (``gc.collect()``) before the timed passes;
-reading/decoding the frame from disk is not part of the latency (a camera delivers it);
-without ``--model`` the two models are trained first on the source's frames at the
-paper's optimum configuration: K1 = 5 and the default nu, which this implementation calibrates to
-the paper's optimum K2 = 21 (the paper's nu = 0.7; see ``features.config``), annealing off — the filters' number
-and so the per-frame cost are the same with or without annealing. The models train on the first 60 frames: a
-model grows its dictionaries on its training part only (the last ``elm.holdout_fraction`` of the frames is held
-out), so this is about the 40 stacks ``bench extractor`` grows them on. GSCNG grows more atoms from more varied
-patches (nu = 0.45 gives K2 = 20 on 40 stacks of KITTI 07 but 35 on all 160), and the benchmark is meant to
-time the K2 ~ 21 configuration: 60 frames give K2 = 19 / 10 / 6 (171 M multiply-adds per frame, against
-175 M in ``bench extractor``); 40 frames gave 15 / 7 / 4 (133 M), the figure of the benchmarks before
-2026-12-16 night. ``config.k2`` and ``config.complexity_madds`` in the results say what was timed.
+reading/decoding the frame from disk is not part of the latency (a camera delivers it).
+Without ``--model`` and friends the models are trained first on the source's first
+``train_frames`` frames with the default configuration (and ``--preset paper`` for
+``paper``: K1 = 5, the default nu, annealing off, which does not change the per-frame cost;
+60 frames grow K2 = 19 / 10 / 6, 171 M multiply-adds per frame, about the 40 stacks of
+``bench extractor``). ``config`` in the results says what was timed.
 """
 
 from __future__ import annotations
@@ -56,7 +57,15 @@ import numpy as np
 
 __all__ = ["bench_pipeline", "TARGETS"]
 
-TARGETS = {"standalone_frames_per_s": 60.0, "corrector_frames_per_s": 40.0, "peak_mb": 300.0}
+TARGETS = {"standalone_frames_per_s": 60.0, "corrector_flow_frames_per_s": 40.0, "corrector_frames_per_s": 40.0,
+           "peak_mb": 300.0}
+#: the benchmark's models: key -> (description, configuration overrides)
+MODES = {
+    "standalone": ("default model (motion features)", ["training.mode=standalone"]),
+    "corrector_flow": ("corrector, flow-odometry partner", ["training.mode=corrector", "training.partner=flow"]),
+    "corrector": ("corrector, ORB-100 partner", ["training.mode=corrector", "training.partner=orb"]),
+    "paper": ("the paper's configuration (sparse codes), standalone", ["training.mode=standalone"]),
+}
 
 
 def _one_thread() -> None:
@@ -122,7 +131,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     min_uncontended, max_s = int(args.get("min_uncontended", 40)), float(args.get("max_s", 60.0))
     out: dict[str, Any] = {"mode": model.mode, "frames": n, "peak_mb_after_imports": peak_imports,
                            "peak_mb_after_load": _peak_mb()}
-    passes = [("same_thread", False)] + ([("threaded", True)] if model.mode == "corrector" else [])
+    passes = [("same_thread", False)] + ([("threaded", True)] if model.partner == "orb" else [])
     # warm-up: the first frames load the compiled kernels (about a second), which is start-up
     # time, not per-frame latency
     warm = Navigator(model, seq.camera, RuntimeConfig(orb_thread=False))
@@ -142,7 +151,8 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
         ms, pairs = [], []
         # the standalone pass also times ORB-100 with each essential-matrix estimator on the same
         # frames (the model's own first); each OrbOdometry sees every frame, as in a stream
-        estimators = [own] + [e for e in ESTIMATORS if e != own] if (model.mode == "standalone" and name == "same_thread") else []
+        estimators = ([own] + [e for e in ESTIMATORS if e != own]
+                      if (args.get("time_orb") and name == "same_thread") else [])
         orb_ms: dict[str, list[float]] = {e: [] for e in estimators}
         orb_pairs: dict[str, list[tuple[float, float]]] = {e: [] for e in estimators}
         t_start, rounds = time.perf_counter(), 0
@@ -207,46 +217,58 @@ def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progr
     from sparsenav.data.preprocess import prepare
     from sparsenav.training.pipeline import NavigationModel
 
-    sets = ["extractor.k1=5", "training.annealing.enabled=false", f"training.mode={mode}",
-            f"baseline.estimator={orb_estimator}"]
+    sets = ["extractor.k1=5", "training.annealing.enabled=false", f"baseline.estimator={orb_estimator}"] + MODES[mode][1]
     if quick:
         sets += ["extractor.gscng.n_patches=2000", "extractor.gscng.max_epochs=3", "extractor.gscng.max_nodes=32",
                  "elm.max_hidden=100"]
-    cfg = load_config(None, sets)
+    cfg = load_config(None, sets, preset="paper" if mode == "paper" else None)
     seq = _open(spec)
     seq = seq.select(0, min(len(seq), train_frames))
     prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
     geo = ([run_orb(seq, cfg.baseline, progress=progress).unit_motions()]
-           if mode == "corrector" and cfg.training.partner == "orb" else None)
+           if cfg.training.mode == "corrector" and cfg.training.partner == "orb" else None)
     NavigationModel(cfg).fit([prep], geometric=geo, progress=progress).save(path)
 
 
 def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Path | None = None,
+                   flow_corrector_model: str | Path | None = None, paper_model: str | Path | None = None,
                    source: dict[str, Any] | None = None, frames: int = 150, train_frames: int = 60,
-                   progress: bool = True, quick: bool = False, orb_estimator: str = "ransac") -> dict[str, Any]:
+                   progress: bool = True, quick: bool = False, orb_estimator: str = "ransac",
+                   modes: tuple[str, ...] = tuple(MODES)) -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready results (see module docstring).
 
-    ``orb_estimator`` is the ORB baseline's essential-matrix estimator of the models the
-    benchmark trains (``BaselineConfig.estimator``); given models keep their own.
+    ``model`` / ``flow_corrector_model`` / ``corrector_model`` / ``paper_model``: the model
+    files to time (default: trained here). ``orb_estimator`` is ORB-100's essential-matrix
+    estimator of the models the benchmark trains; given models keep their own. ``modes``:
+    which of ``MODES`` to time.
 
     ``source`` is a ``SourceSpec`` as a dict; default KITTI 07 from ../shared/data when
     present, else a synthetic flight at KITTI-like resolution.
     """
+    from sparsenav.errors import UsageError
     from sparsenav.report import machine_info
+    from sparsenav.training.pipeline import NavigationModel
 
+    bad = [m for m in modes if m not in MODES]
+    if bad or "standalone" not in modes:
+        raise UsageError(f"bench pipeline modes must include 'standalone' and come from {', '.join(MODES)}.")
     if source is None:
         source = default_source()
     t_all = time.perf_counter()
-    res: dict[str, Any] = {"source": source, "threads": 1, "targets": TARGETS}
+    given = {"standalone": model, "corrector": corrector_model, "corrector_flow": flow_corrector_model, "paper": paper_model}
+    res: dict[str, Any] = {"source": source, "threads": 1, "targets": {k: v for k, v in TARGETS.items()
+                                                                        if k == "peak_mb" or k[: -len("_frames_per_s")] in modes},
+                           "modes": {m: MODES[m][0] for m in modes}}
+    runs: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="sparsenav-bench-") as tmp:
         paths = {}
-        for mode, given in (("standalone", model), ("corrector", corrector_model)):
-            if given is not None:
-                paths[mode] = str(given)
+        for mode in modes:
+            if given[mode] is not None:
+                paths[mode] = str(given[mode])
                 continue
             p = Path(tmp) / f"{mode}.npz"
             if progress:
-                print(f"training a {mode} model for the benchmark (K1=5, default nu, no annealing) ...", file=sys.stderr)
+                print(f"training the {MODES[mode][0]} for the benchmark ...", file=sys.stderr)
             t = time.perf_counter()
             _train(source, mode, p, train_frames, progress, quick, orb_estimator)
             res[f"{mode}_train_s"] = time.perf_counter() - t
@@ -256,55 +278,59 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         # cold-cache compile raised the streaming process's peak by about 20 MB)
         if progress:
             print("filling the compiled-kernel cache ...", file=sys.stderr)
-        for mode in ("standalone", "corrector"):
+        for mode in modes:
             _run_worker({"model": paths[mode], "source": source, "frames": min(frames, 12), "max_s": 0.0})
-        if progress:
-            print("streaming (standalone) ...", file=sys.stderr)
-        sa = _run_worker({"model": paths["standalone"], "source": source, "frames": frames})
-        if progress:
-            print("streaming (corrector) ...", file=sys.stderr)
-        co = _run_worker({"model": paths["corrector"], "source": source, "frames": frames})
-        from sparsenav.training.pipeline import NavigationModel
-
-        m = NavigationModel.load(paths["standalone"])
-        ext = m.extractor_
-        res["config"] = {"k1": m.k1, "nu": m.config.extractor.gscng.nu,
-                         "k2": [int(k) for k in np.atleast_1d(ext.k2_)],
-                         "complexity_madds": int(ext.complexity()),
-                         "image": [m.config.preprocess.width, m.config.preprocess.height],
-                         "orb_nfeatures": m.config.baseline.nfeatures,
-                         "orb_estimator": {"standalone": m.config.baseline.estimator,
-                                           "corrector": NavigationModel.load(paths["corrector"]).config.baseline.estimator}}
+        for mode in modes:
+            if progress:
+                print(f"streaming ({MODES[mode][0]}) ...", file=sys.stderr)
+            runs[mode] = _run_worker({"model": paths[mode], "source": source, "frames": frames,
+                                      "time_orb": mode == "standalone"})
+        config: dict[str, Any] = {}
+        for mode in modes:
+            m = NavigationModel.load(paths[mode])
+            c: dict[str, Any] = {"features": m.feature_set, "partner": m.partner, "k1": m.k1}
+            if m.needs_motion_frames:
+                c["motion"] = {"working_size": list(m.motion_size(_open(source).camera)), "preset": m.config.motion.preset,
+                               "compensate": m.config.motion.compensate}
+            if m.uses_codes:
+                ext = m.extractor_
+                c.update({"nu": m.config.extractor.gscng.nu, "k2": [int(k) for k in np.atleast_1d(ext.k2_)],
+                          "complexity_madds": int(ext.complexity()),
+                          "image": [m.config.preprocess.width, m.config.preprocess.height]})
+            if m.partner == "orb":
+                c.update({"orb_nfeatures": m.config.baseline.nfeatures, "orb_estimator": m.config.baseline.estimator})
+            config[mode] = c
+        res["config"] = config
+    sa = runs["standalone"]
+    keys = ("frames_per_s", "ms_per_frame", "p50_ms", "p95_ms", "frames_per_s_all_frames", "frames_uncontended")
+    res.update({f"{mode}_{key}": w["same_thread"][key] for mode, w in runs.items() for key in keys})
+    co = runs.get("corrector", {})
     res.update({
-        **{f"{mode}_{key}": w["same_thread"][key] for mode, w in (("standalone", sa), ("corrector", co))
-           for key in ("frames_per_s", "ms_per_frame", "p50_ms", "p95_ms", "frames_per_s_all_frames", "frames_uncontended")},
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
+        "corrector_threaded_frames_per_s_all_frames": co.get("threaded", {}).get("frames_per_s_all_frames"),
         "orb_ms_per_frame": sa.get("orb_ms_per_frame"),
         "orb_estimator": sa.get("orb_estimator"),
         "orb_ms_per_frame_by_estimator": {e: v["ms_per_frame"] for e, v in sa.get("orb_by_estimator", {}).items()},
         "orb_by_estimator": sa.get("orb_by_estimator"),
         "timing": ("mean over the frames the machine-state probe finds uncontended (sparsenav.bench.machine); "
                    "*_all_frames: every frame"),
-        "corrector_threaded_frames_per_s_all_frames": co.get("threaded", {}).get("frames_per_s_all_frames"),
         "orb_ms_per_frame_all_frames": sa.get("orb_ms_per_frame_all_frames"),
-        "machine_state": {k: v["same_thread"].get("machine_state") for k, v in (("standalone", sa), ("corrector", co))},
+        "machine_state": {k: v["same_thread"].get("machine_state") for k, v in runs.items()},
         "probe_gmacs_min_median_max": [sa["same_thread"].get(f"probe_gmacs_{q}") for q in ("min", "median", "max")],
-        "peak_mb": max(sa["peak_mb"], co["peak_mb"]),
-        "peak_mb_standalone": sa["peak_mb"],
-        "peak_mb_corrector": co["peak_mb"],
+        "peak_mb": max(w["peak_mb"] for w in runs.values()),
+        **{f"peak_mb_{mode}": w["peak_mb"] for mode, w in runs.items()},
+        "peak_mb_steps": {mode: {k: w.get(k) for k in ("peak_mb_after_imports", "peak_mb_after_load",
+                                                         "peak_mb_after_warmup", "peak_mb")} for mode, w in runs.items()},
         "peak_mb_after_imports": sa.get("peak_mb_after_imports"),
         "peak_mb_after_model_load": sa.get("peak_mb_after_load"),
         "frames_timed": sa["same_thread"]["n"],
-        "stream_rounds": {"standalone": sa.get("same_thread_stream_rounds"), "corrector": co.get("same_thread_stream_rounds"),
+        "stream_rounds": {**{m: w.get("same_thread_stream_rounds") for m, w in runs.items()},
                           "corrector_threaded": co.get("threaded_stream_rounds")},
         "machine": machine_info(),
         "wall_s": time.perf_counter() - t_all,
     })
-    res["meets_targets"] = {
-        "standalone_frames_per_s": res["standalone_frames_per_s"] >= TARGETS["standalone_frames_per_s"],
-        "corrector_frames_per_s": res["corrector_frames_per_s"] >= TARGETS["corrector_frames_per_s"],
-        "peak_mb": res["peak_mb"] < TARGETS["peak_mb"],
-    }
+    res["meets_targets"] = {k: (res.get(k, float("nan")) < v if k == "peak_mb" else res.get(k, float("nan")) >= v)
+                            for k, v in res["targets"].items()}
     return res
 
 
@@ -323,23 +349,22 @@ def format_results(r: dict[str, Any]) -> str:
         return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
     ok = r.get("meets_targets", {})
-    lines = [
-        f"source: {r['source'].get('kind')} {r['source'].get('sequence') or ''}  config: {r.get('config')}",
-        f"standalone  {f(r['standalone_ms_per_frame'], 2)} ms/frame (median {f(r.get('standalone_p50_ms'), 2)})  "
-        f"{f(r['standalone_frames_per_s'])} frames/s  "
-        f"(target >= 60: {'met' if ok.get('standalone_frames_per_s') else 'NOT met'})",
-        f"corrector   {f(r['corrector_ms_per_frame'], 2)} ms/frame (median {f(r.get('corrector_p50_ms'), 2)})  "
-        f"{f(r['corrector_frames_per_s'])} frames/s  "
-        f"(target >= 40: {'met' if ok.get('corrector_frames_per_s') else 'NOT met'}); ORB in a thread: "
-        f"{f(r.get('corrector_threaded_frames_per_s'))} frames/s",
-        f"ORB-100     {f(r['orb_ms_per_frame'], 2)} ms/frame ({r.get('orb_estimator')}); by estimator: "
+    lines = [f"source: {r['source'].get('kind')} {r['source'].get('sequence') or ''}"]
+    for mode, what in r.get("modes", {}).items():
+        t = r["targets"].get(f"{mode}_frames_per_s")
+        tgt = "for information" if t is None else f"target >= {t:g}: {'met' if ok.get(f'{mode}_frames_per_s') else 'NOT met'}"
+        extra = (f"; ORB in a thread: {f(r.get('corrector_threaded_frames_per_s'))} frames/s" if mode == "corrector" else "")
+        lines.append(f"{mode:15s} {f(r.get(f'{mode}_ms_per_frame'), 2)} ms/frame (median {f(r.get(f'{mode}_p50_ms'), 2)})  "
+                     f"{f(r.get(f'{mode}_frames_per_s'))} frames/s ({tgt}){extra}  [{what}; peak {f(r.get(f'peak_mb_{mode}'))} MB]")
+    lines += [
+        f"ORB-100         {f(r['orb_ms_per_frame'], 2)} ms/frame ({r.get('orb_estimator')}); by estimator: "
         + ", ".join(f"{e} {f(v, 2)}" for e, v in (r.get("orb_ms_per_frame_by_estimator") or {}).items()) + " ms/frame",
-        f"all frames (contended ones included): standalone {f(r.get('standalone_frames_per_s_all_frames'))}, "
-        f"corrector {f(r.get('corrector_frames_per_s_all_frames'))} frames/s, ORB-100 "
-        f"{f(r.get('orb_ms_per_frame_all_frames'), 2)} ms/frame; uncontended frames: standalone "
-        f"{r.get('standalone_frames_uncontended')} of {r.get('frames_timed')}, corrector {r.get('corrector_frames_uncontended')}",
+        "all frames (contended ones included): " + ", ".join(
+            f"{m} {f(r.get(f'{m}_frames_per_s_all_frames'))}" for m in r.get("modes", {})) + " frames/s; uncontended frames: "
+        + ", ".join(f"{m} {r.get(f'{m}_frames_uncontended')}" for m in r.get("modes", {})) + f" of {r.get('frames_timed')}",
         f"headline figures from: {r.get('machine_state')}",
         f"peak memory {f(r['peak_mb'])} MB while streaming (target < 300: {'met' if ok.get('peak_mb') else 'NOT met'})",
+        f"configuration: {r.get('config')}",
     ]
     return "\n".join(lines)
 

@@ -15,6 +15,7 @@ _COMMAND_MODULES = [
     "sparsenav.cli.train_cmds",     # train, sweep
     "sparsenav.cli.run_cmds",       # run, report, demo
     "sparsenav.cli.bench_pipeline",  # bench pipeline
+    "sparsenav.cli.bench_motion",   # bench motion
 ]
 
 for _m in _COMMAND_MODULES:

@@ -12,13 +12,17 @@ from sparsenav.errors import UsageError
 
 
 @bench_app.command("pipeline", help=(
-    "Per-frame latency and frames/s of the standalone pipeline and the corrector on one thread, ORB-100's "
-    "per-frame time and the peak memory while streaming.\n\n"
+    "Per-frame latency and frames/s on one thread of the default model (motion features), the corrector "
+    "with each partner (flow odometry, ORB-100) and the paper's configuration, ORB-100's per-frame time and "
+    "the peak memory while streaming.\n\n"
     "Example: sparsenav bench pipeline --kitti ../shared/data/kitti --json runs/bench_pipeline.json"))
 @friendly_errors
 def bench_pipeline_cmd(
-    model: Annotated[Optional[Path], typer.Option("--model", help="Standalone model file (default: train one at K1=5 and the default nu, the paper optimum).")] = None,
-    corrector_model: Annotated[Optional[Path], typer.Option("--corrector-model", help="Corrector model file (default: train one).")] = None,
+    model: Annotated[Optional[Path], typer.Option("--model", help="Standalone model file (default: train one with the default configuration).")] = None,
+    corrector_model: Annotated[Optional[Path], typer.Option("--corrector-model", help="Corrector model with the ORB-100 partner (default: train one).")] = None,
+    flow_corrector_model: Annotated[Optional[Path], typer.Option("--flow-corrector-model", help="Corrector model with the flow partner (default: train one).")] = None,
+    paper_model: Annotated[Optional[Path], typer.Option("--paper-model", help="Model of the paper's configuration (default: train one with --preset paper).")] = None,
+    skip_paper: Annotated[bool, typer.Option("--skip-paper", help="Do not time the paper's configuration.")] = False,
     kitti: KittiOpt = None,
     sequence: Annotated[str, typer.Option("--sequence", help="KITTI sequence to stream.")] = "07",
     synthetic: Annotated[bool, typer.Option("--synthetic", help="Stream a synthetic flight instead of KITTI.")] = False,
@@ -36,7 +40,7 @@ def bench_pipeline_cmd(
         raise UsageError("--frames must be at least 2.")
     if orb_estimator not in ESTIMATORS:
         raise UsageError(f"--orb-estimator must be one of {', '.join(ESTIMATORS)}, got {orb_estimator!r}.")
-    for p in (model, corrector_model):
+    for p in (model, corrector_model, flow_corrector_model, paper_model):
         if p is not None and not p.is_file():
             raise UsageError(f"Model file {p} does not exist.")
     if synthetic:
@@ -45,8 +49,12 @@ def bench_pipeline_cmd(
         source = {"kind": "kitti", "path": str(kitti), "sequence": sequence, "frames": [None, None]}
     else:
         source = default_source()
-    res = bench_pipeline(model=model, corrector_model=corrector_model, source=source, frames=frames,
-                         progress=progress, orb_estimator=orb_estimator)
+    from sparsenav.bench.pipeline import MODES
+
+    modes = tuple(m for m in MODES if not (skip_paper and m == "paper"))
+    res = bench_pipeline(model=model, corrector_model=corrector_model, flow_corrector_model=flow_corrector_model,
+                         paper_model=paper_model, source=source, frames=frames, progress=progress,
+                         orb_estimator=orb_estimator, modes=modes)
     typer.echo(format_results(res))
     if json_path is not None:
         atomic_write_json(json_path, res)

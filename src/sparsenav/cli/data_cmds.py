@@ -20,10 +20,31 @@ import yaml
 from pydantic import BaseModel
 
 from sparsenav.cli.common import (
-    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
-    AslOpt, CalibOpt, CameraOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt,
-    SeedOpt, SequenceOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, friendly_errors,
-    make_config, parse_sources, check_outputs,
+    AslOpt,
+    CalibOpt,
+    CameraInfoTopicOpt,
+    CameraOpt,
+    ConfigOpt,
+    FramesOpt,
+    GtTopicOpt,
+    ImagesOpt,
+    KittiOpt,
+    LengthOpt,
+    PosesOpt,
+    RosbagOpt,
+    SeedOpt,
+    SequenceOpt,
+    SetOpt,
+    SyntheticOpt,
+    TopicOpt,
+    TumOpt,
+    VideoOpt,
+    app,
+    check_outputs,
+    echo_table,
+    friendly_errors,
+    make_config,
+    parse_sources,
 )
 from sparsenav.data.base import CameraModel, Sequence, StreamSource
 from sparsenav.data.sources import open_source

@@ -24,10 +24,34 @@ from typing import Annotated, Optional
 import typer
 
 from sparsenav.cli.common import (
-    CameraInfoTopicOpt, GtTopicOpt, RosbagOpt, TopicOpt,
-    AslOpt, CalibOpt, ConfigOpt, FramesOpt, ImagesOpt, KittiOpt, LengthOpt, PosesOpt, SeedOpt, SequenceOpt,
-    PresetOpt, SetOpt, SyntheticOpt, TumOpt, VideoOpt, app, echo_table, eprint, friendly_errors, make_config, parse_sources,
-    check_input_file, check_model_file, check_outputs,
+    AslOpt,
+    CalibOpt,
+    CameraInfoTopicOpt,
+    ConfigOpt,
+    FramesOpt,
+    GtTopicOpt,
+    ImagesOpt,
+    KittiOpt,
+    LengthOpt,
+    PosesOpt,
+    PresetOpt,
+    RosbagOpt,
+    SeedOpt,
+    SequenceOpt,
+    SetOpt,
+    SyntheticOpt,
+    TopicOpt,
+    TumOpt,
+    VideoOpt,
+    app,
+    check_input_file,
+    check_model_file,
+    check_outputs,
+    echo_table,
+    eprint,
+    friendly_errors,
+    make_config,
+    parse_sources,
 )
 from sparsenav.errors import UsageError
 

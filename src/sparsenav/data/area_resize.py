@@ -139,7 +139,7 @@ class AreaResize:
         return cv2.resize(img, self.dst_size, interpolation=cv2.INTER_AREA)
 
     def _resize(self, img: np.ndarray) -> np.ndarray:
-        (W, H), (w, h) = self.src_size, self.dst_size
+        (_, H), (w, h) = self.src_size, self.dst_size
         sc = self._scratch
         if not hasattr(sc, "hT"):
             sc.hT, sc.hb = np.empty((w, H), np.float32), np.empty((H, w), np.float32)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import re
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 
@@ -50,7 +50,7 @@ class CameraModel:
     def cy(self) -> float:
         return float(self.K[1, 2])
 
-    def scaled(self, width: int, height: int) -> "CameraModel":
+    def scaled(self, width: int, height: int) -> CameraModel:
         """Intrinsics for the image resized to ``width`` x ``height`` (distortion dropped)."""
         sx, sy = width / self.width, height / self.height
         K = self.K.astype(float).copy()
@@ -124,7 +124,7 @@ class Sequence(ABC):
         dt = np.median(np.diff(t))
         return float(1.0 / dt) if dt > 0 else float("nan")
 
-    def select(self, start: int | None, stop: int | None) -> "Sequence":
+    def select(self, start: int | None, stop: int | None) -> Sequence:
         """A view of frames ``start:stop`` (Python slice semantics, no negative step)."""
         import copy
 
@@ -164,7 +164,7 @@ class StreamSource(ABC):
     @abstractmethod
     def stream(self) -> Iterator[tuple[int, float, np.ndarray | None]]: ...
 
-    def close(self) -> None:  # pragma: no cover - optional
+    def close(self) -> None:  # noqa: B027 - optional, a no-op unless the source holds a device
         pass
 
 

@@ -226,7 +226,7 @@ class ImageListSequence(Sequence):
         return (f"ground truth {self.ground_truth_path} misses {int((~ok).sum())} of {len(ok)} frames "
                 f"(frames {miss_txt}){hint}")
 
-    def select(self, start: int | None, stop: int | None) -> "Sequence":
+    def select(self, start: int | None, stop: int | None) -> Sequence:
         view = super().select(start, stop)
         if self._gt_ok is not None and self.poses is None:
             o, n = view._offset, len(view)

@@ -143,7 +143,7 @@ class PreparedSequence:
     raw_camera: CameraModel
     source_index: np.ndarray  # (N,) original frame numbers
     #: the same frames at the motion front-end's working size (``prepare(..., motion=cfg)``), or None
-    motion: "PreparedSequence | None" = None
+    motion: PreparedSequence | None = None
 
     def __len__(self) -> int:
         return int(len(self.images))
@@ -183,7 +183,7 @@ class PreparedSequence:
         return out
 
     # -- augmentation -------------------------------------------------------------------
-    def mirrored(self) -> "PreparedSequence":
+    def mirrored(self) -> PreparedSequence:
         """Left-right mirrored copy: dx and yaw negated, dz kept (``geometry.mirror_poses``)."""
         K = np.asarray(self.camera.K, float).copy()
         K[0, 2] = self.camera.width - 1 - K[0, 2]
@@ -196,7 +196,7 @@ class PreparedSequence:
             motion=None if self.motion is None else self.motion.mirrored(),
         )
 
-    def reversed(self) -> "PreparedSequence":
+    def reversed(self) -> PreparedSequence:
         """Time-reversed copy: each step becomes the inverse of the original one (motion negated)."""
         t = np.asarray(self.timestamps, float)
         return replace(
@@ -209,7 +209,7 @@ class PreparedSequence:
             motion=None if self.motion is None else self.motion.reversed(),
         )
 
-    def skipped(self, k: int) -> "PreparedSequence":
+    def skipped(self, k: int) -> PreparedSequence:
         """Every k-th frame (speed times k)."""
         if k < 1:
             raise UsageError(f"Frame skip must be at least 1, got {k}.")
@@ -225,7 +225,7 @@ class PreparedSequence:
             motion=None if self.motion is None else self.motion.skipped(k),
         )
 
-    def select(self, a: int | None, b: int | None) -> "PreparedSequence":
+    def select(self, a: int | None, b: int | None) -> PreparedSequence:
         """Frames ``a:b`` (slice semantics, non-negative)."""
         n = len(self)
         a = 0 if a is None else a
@@ -286,7 +286,7 @@ def cache_path(seq: Sequence, cfg: PreprocessConfig) -> Path:
     return cache_dir(cfg) / f"frames-{_cache_key(seq, cfg)}.npz"
 
 
-_MEMO: "OrderedDict[str, PreparedSequence]" = OrderedDict()
+_MEMO: OrderedDict[str, PreparedSequence] = OrderedDict()
 _MEMO_LOCK = threading.Lock()
 
 
@@ -314,7 +314,7 @@ def _load_cached(path: Path, key: str, n: int, cfg: PreprocessConfig) -> np.ndar
         return None
 
 
-def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion: "MotionConfig | None" = None
+def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion: MotionConfig | None = None
             ) -> PreparedSequence:
     """Read, preprocess and cache every frame of ``seq`` (see module docstring).
 

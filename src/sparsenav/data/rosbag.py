@@ -50,8 +50,9 @@ from __future__ import annotations
 import dataclasses
 import os
 import weakref
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 

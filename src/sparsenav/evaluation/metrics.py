@@ -40,8 +40,8 @@ Segment lengths when none are given (``default_lengths``, the one rule of every 
 
 from __future__ import annotations
 
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
-from typing import Sequence as Seq
 
 import numpy as np
 
@@ -223,10 +223,10 @@ def kitti_errors(gt: np.ndarray, est: np.ndarray, lengths: Seq[float] | None = N
             f"({', '.join(_fmt_len(x) for x in lens)} m):{hint}."
         )
     f = firsts[fi]
-    l = last[fi, li]
+    lst = last[fi, li]
     seg_len = L[li]
-    d_gt = inv_se3(gt[f]) @ gt[l]
-    d_est = inv_se3(est[f]) @ est[l]
+    d_gt = inv_se3(gt[f]) @ gt[lst]
+    d_est = inv_se3(est[f]) @ est[lst]
     E = inv_se3(d_est) @ d_gt
     t_err = np.linalg.norm(E[:, :3, 3], axis=1) / seg_len
     r_err = rotation_angle(E[:, :3, :3]) / seg_len

@@ -232,13 +232,13 @@ class GSCNG:
         self.random_state = random_state
 
     @classmethod
-    def from_config(cls, cfg, random_state: int | None = 0) -> "GSCNG":
+    def from_config(cls, cfg, random_state: int | None = 0) -> GSCNG:
         """Build from a :class:`sparsenav.features.config.GSCNGConfig`."""
         return cls(nu=cfg.nu, eps_b=cfg.eps_b, eps_n=cfg.eps_n, eta0=cfg.eta0, eta_final=cfg.eta_final,
                    t_max=cfg.t_max, a_max=cfg.a_max, max_epochs=cfg.max_epochs, max_nodes=cfg.max_nodes,
                    random_state=random_state)
 
-    def fit(self, X: np.ndarray) -> "GSCNG":
+    def fit(self, X: np.ndarray) -> GSCNG:
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] < 1:
             raise DataError("GSCNG needs a 2-D array of patch vectors (n_samples, dim).")

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numba import njit
@@ -76,8 +76,19 @@ from sparsenav.checks import all_finite
 from sparsenav.errors import DataError, ModelFileError, UsageError
 from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import (_EPS32, _NO_LIST_CH, _NO_LIST_VAL, _NO_SCALE, _omp_scratch, _omp_small_blocked,
-                                   _omp_small_core, _omp_tables, omp_encode, omp_macs_per_pixel, small_omp_mode)
+from sparsenav.features.omp import (
+    _EPS32,
+    _NO_LIST_CH,
+    _NO_LIST_VAL,
+    _NO_SCALE,
+    _omp_scratch,
+    _omp_small_blocked,
+    _omp_small_core,
+    _omp_tables,
+    omp_encode,
+    omp_macs_per_pixel,
+    small_omp_mode,
+)
 
 __all__ = ["ConvSparseExtractor"]
 
@@ -714,7 +725,7 @@ class ConvSparseExtractor:
         stacks = self._check_stacks(stacks)
         keep = set(range(4)) if keep is None else {int(k) for k in keep}
         shapes = self.map_shapes()[1:]
-        outs = [np.empty((len(stacks), *shapes[l]), np.float32) if l in keep else None for l in range(4)]
+        outs = [np.empty((len(stacks), *shapes[k]), np.float32) if k in keep else None for k in range(4)]
         last = max(keep) if keep else -1
         for i in tqdm(range(len(stacks)), desc="layer maps", disable=not progress, leave=False):
             m = stacks[i]
@@ -725,7 +736,7 @@ class ConvSparseExtractor:
         return outs
 
     # ------------------------------------------------------------------ training
-    def fit(self, stacks: np.ndarray, progress: bool = True) -> "ConvSparseExtractor":
+    def fit(self, stacks: np.ndarray, progress: bool = True) -> ConvSparseExtractor:
         """Learn the dictionaries layer by layer by GSCNG on patches of the training stacks."""
         stacks = self._check_stacks(stacks)
         cfg = self.cfg
@@ -809,7 +820,7 @@ class ConvSparseExtractor:
         }
 
     @classmethod
-    def from_arrays(cls, cfg: ExtractorConfig | None, arrays: dict, meta: dict) -> "ConvSparseExtractor":
+    def from_arrays(cls, cfg: ExtractorConfig | None, arrays: dict, meta: dict) -> ConvSparseExtractor:
         """Rebuild a fitted extractor from ``to_arrays()`` / ``metadata()`` (no code is run)."""
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise ModelFileError("The model file holds no sparsenav feature extractor.")

@@ -16,11 +16,11 @@ import os
 import stat
 import tempfile
 import threading
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
 import numpy as np
-
 
 _UMASK_LOCK = threading.Lock()
 

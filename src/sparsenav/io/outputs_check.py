@@ -13,8 +13,9 @@ Each problem is a ``UsageError`` (exit code 2) naming the option and the path.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, Union
+from typing import Union
 
 from sparsenav.errors import UsageError
 

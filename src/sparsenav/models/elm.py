@@ -77,7 +77,7 @@ __all__ = ["OrthogonalIncrementalELM", "ACTIVATIONS", "ALPHA_GRID"]
 ELM_FORMAT_VERSION = 2
 
 
-def clone_params(est: "OrthogonalIncrementalELM") -> "OrthogonalIncrementalELM":
+def clone_params(est: OrthogonalIncrementalELM) -> OrthogonalIncrementalELM:
     """A new unfitted estimator with the same parameters."""
     return type(est)(**est.get_params())
 
@@ -179,7 +179,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return self.alpha == "auto" or self.n_nodes == "auto"
 
     def fit(self, X: Any, Y: Any, groups: Any = None, sample_weight: Any = None,
-            column_weights: Any = None) -> "OrthogonalIncrementalELM":
+            column_weights: Any = None) -> OrthogonalIncrementalELM:
         """Add hidden nodes one by one (eq. 16-18) until ``max_hidden`` or residual <= ``e0``;
         then the ridge output weights, penalty and node count chosen by validation when "auto".
 
@@ -435,7 +435,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             B[: key[0], j] = cache[key][:, j]
         return B
 
-    def set_choices(self, n_nodes: Any, alpha: Any) -> "OrthogonalIncrementalELM":
+    def set_choices(self, n_nodes: Any, alpha: Any) -> OrthogonalIncrementalELM:
         """Use the given node count and penalty per output (e.g. another fit's ``n_nodes_`` and
         ``alpha_``; counts above the kept nodes are cut to them) and recompute the weights."""
         check_is_fitted(self, "output_weights_")
@@ -553,7 +553,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             return mse * self.y_scale_ ** 2
         return mse.mean(axis=1)
 
-    def truncate(self, n_nodes: int) -> "OrthogonalIncrementalELM":
+    def truncate(self, n_nodes: int) -> OrthogonalIncrementalELM:
         """A fitted copy that keeps only the first ``n_nodes`` nodes, every output using them
         with its penalty ``alpha_``."""
         check_is_fitted(self, "output_weights_")
@@ -566,11 +566,12 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         arrays["triangular"] = arrays["triangular"][:k, :k]
         arrays["residual_norms"] = arrays["residual_norms"][:k + 1]
         arrays["n_nodes"] = np.full_like(arrays["n_nodes"], k)
+        arrays["output_weights"] = self._combined_weights(k)
         return type(self).from_arrays(arrays, meta)
 
     # ------------------------------------------------------------------ storage
     _ARRAYS = ("x_mean", "x_scale", "y_mean", "y_scale", "hidden_weights", "hidden_biases",
-               "triangular", "orthogonal_weights", "residual_norms", "n_nodes", "alpha")
+               "triangular", "orthogonal_weights", "residual_norms", "n_nodes", "alpha", "output_weights")
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The learned state as plain numpy arrays (for ``.npz`` storage without pickle)."""
@@ -596,7 +597,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         }
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "OrthogonalIncrementalELM":
+    def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> OrthogonalIncrementalELM:
         """Rebuild a fitted estimator from ``to_arrays()`` / ``metadata()`` (runs no code)."""
         check_meta(meta, cls.__name__, ELM_FORMAT_VERSION)
         require(arrays, list(cls._ARRAYS), cls.__name__)
@@ -613,7 +614,8 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
                   and est.orthogonal_weights_.shape == (k, m) and est.x_mean_.shape == (nf,)
                   and est.residual_norms_.shape == (k + 1,) and int(np.prod(meta["y_shape"])) == m
                   and est.n_nodes_.shape == (m,) and est.alpha_.shape == (m,)
-                  and np.all((est.n_nodes_ >= 0) & (est.n_nodes_ <= k)) and np.all(est.alpha_ >= 0))
+                  and np.all((est.n_nodes_ >= 0) & (est.n_nodes_ <= k)) and np.all(est.alpha_ >= 0)
+                  and est.output_weights_.shape == (int(est.n_nodes_.max()) if m else 0, m))
             if not ok:
                 raise ModelFileError(f"The stored {cls.__name__} has inconsistent array shapes.")
             est._y_shape = tuple(int(s) for s in meta["y_shape"])
@@ -624,7 +626,8 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
             est._n_train = float(meta["n_train"])
             est.n_linear_ = int(meta.get("n_linear", 0))
             est.validation_ = meta.get("validation")
-            est.output_weights_ = est._combined_weights()
+            # the stored output weights are used as they are: recomputing them (an SVD per node count)
+            # under another BLAS thread count can differ in the last bit
         except (KeyError, TypeError, ValueError, UsageError) as e:
             raise ModelFileError(f"The stored {cls.__name__} is damaged ({e}).") from None
         return est

@@ -174,7 +174,7 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
     def _cache_trees(self) -> None:
         self._flat_cache = ([t[0] for t in self._trees], self._flat_trees()) if self._trees else None
 
-    def refit_rules(self, X, y) -> "BoostedInformationExtremeClassifier":
+    def refit_rules(self, X, y) -> BoostedInformationExtremeClassifier:
         """Re-build the decision rules (eq. 13-15) for new features, the trees kept.
 
         The boosted trees (the binary feature induction) stay as fitted; the support
@@ -249,7 +249,7 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
         if not (np.isfinite(self.zeta) and self.zeta > 0):
             raise UsageError(f"zeta must be a positive number, got {self.zeta!r}.")
 
-    def fit(self, X: Any, y: Any) -> "BoostedInformationExtremeClassifier":
+    def fit(self, X: Any, y: Any) -> BoostedInformationExtremeClassifier:
         """Boosting rounds of section 3 (bootstrap, entropy tree, encode, eq. 13-15, re-weight)."""
         self._check_params()
         X, y = check_input(self, X, y, reset=True, dtype=(np.float64, np.float32))
@@ -384,7 +384,7 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
         }
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "BoostedInformationExtremeClassifier":
+    def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> BoostedInformationExtremeClassifier:
         """Rebuild a fitted classifier from ``to_arrays()`` / ``metadata()`` (runs no code)."""
         check_meta(meta, cls.__name__)
         names = ["classes", "tree_sizes", "tree_feature", "tree_threshold", "tree_left", "tree_right",

@@ -23,10 +23,19 @@ calibration, not from pixel rows: the **horizon** is the row of the principal po
 - **Below the horizon** the scene is taken as the ground plane at height h, where
   ``1 / Z = y / h``: the flow is linear in (Ω, T / h). A robust fit gives all six, and
   ``(b - rotational part) / y²`` is ``Tz / h``: forward speed over camera height. Its
-  median in three bands of the ground (central columns; and the horizontal expansion
-  ``a / (x y)`` in the outer columns) is a second, simpler estimate, computed with the
-  exact plane relation (a ground point at (x, y) is at (x, y) / (1 + y Tz/h) in the
-  other frame) so that fast motion is not under-read by the first-order formula.
+  median in three bands of the ground (from the vertical flow in the central columns, and
+  from the horizontal expansion in the outer columns) is a second, simpler estimate,
+  computed exactly rather than to first order: the rotation fitted above the horizon is
+  removed from each sample's previous position by its homography, and a ground point
+  moving from row y' to y (normalised, below the horizon) gives ``Tz/h = 1/y' - 1/y``, so
+  that neither fast motion nor fast turns bias it.
+
+Known limits (measured, tests/test_motion.py): near the horizon (band 0) the estimate
+divides by a small y and is noisy; in a street canyon the walls above the horizon are
+near, their expansion reads as pitch in the rotation fit, and the vertical estimates of
+Tz/h come out 1.2-1.5 times too high (the horizontal expansion ones stay within 10 %).
+The read-out learns the scale of each feature, so a bias that is the same everywhere
+costs nothing; KITTI's sequences differ in it by about 15 %.
 
 Robust fits are iteratively re-weighted least squares with Huber weights (scale from the
 median absolute residual), on flow samples every ``sample_step`` pixels. Grid statistics
@@ -41,6 +50,7 @@ from __future__ import annotations
 import numpy as np
 
 from sparsenav.errors import DataError
+from sparsenav.geometry import rodrigues
 from sparsenav.motion.config import MotionConfig
 
 __all__ = ["FlowFeatures", "GEOMETRIC_NAMES"]
@@ -100,10 +110,9 @@ def _median(v: np.ndarray) -> float:
     return float(part[h]) if n % 2 else 0.5 * float(part[h - 1] + part[h])
 
 
-def _median_ratio(num: np.ndarray, den: np.ndarray) -> float:
-    """Median of num / den over the entries with a usable denominator (0 when none)."""
-    ok = np.abs(den) > 1e-9
-    return _median(num[ok] / den[ok]) if ok.any() else 0.0
+def _median_finite(v: np.ndarray, ok: np.ndarray) -> float:
+    """Median of ``v`` over the entries where ``ok`` (0 when none)."""
+    return _median(v[ok]) if ok.any() else 0.0
 
 
 class FlowFeatures:
@@ -207,6 +216,13 @@ class FlowFeatures:
             parts.append(self._geometric(a, b))
         return np.concatenate(parts).astype(np.float32)
 
+    def _derotated_previous(self, x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray, Rt: np.ndarray):
+        """The previous position of samples at (x, y) with flow (a, b), rotated by ``Rt`` (R^T of the
+        camera's rotation) into the current frame's orientation (normalised coordinates)."""
+        px, py = (x - a, y - b) if self.cfg.backward else (x, y)
+        den = Rt[2, 0] * px + Rt[2, 1] * py + Rt[2, 2]
+        return (Rt[0, 0] * px + Rt[0, 1] * py + Rt[0, 2]) / den, (Rt[1, 0] * px + Rt[1, 1] * py + Rt[1, 2]) / den
+
     def _geometric(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         out = np.zeros(len(GEOMETRIC_NAMES))
         w_up = np.zeros(3)
@@ -221,19 +237,23 @@ class FlowFeatures:
             th_g, s_g, inl = _irls(self._A_gr, np.concatenate([ag, bg]))
             out[3:9] = th_g
             out[10] = -_median(ag * self._inv_xg1)
-            # translational part of the ground flow: the flow minus the rotation seen above the horizon
+            # translational part of the ground flow: each sample's two positions with the rotation seen above
+            # the horizon removed exactly (the previous position rotated into the current orientation, a
+            # homography), then the exact ground-plane relation (not first order): a ground point moving
+            # from y' to y (normalised rows below the horizon) gives Tz/h = 1/y' - 1/y, and from x' to x
+            # Tz/h = (1 - x'/x) / y'
             wx, wy, wz = w_up if self._n_up >= 3 else th_g[:3]
-            # exact ground-plane relation (not first order): a ground point at (x, y) of one frame is at
-            # (x, y) / (1 + y Tz/h) in the other, so Tz/h = b / (y (y -/+ b)) for backward / forward flow
-            sgn = -1.0 if self.cfg.backward else 1.0
+            Rt = rodrigues(np.array([[wx, wy, wz]]))[0].T
             for k, (c, xc, yc) in enumerate(self._band_c):
                 if len(c):
-                    tb = bg[c] - ((1.0 + yc * yc) * wx - xc * yc * wy - xc * wz)
-                    out[11 + k] = _median_ratio(tb, yc * (yc + sgn * tb))
+                    px, py = self._derotated_previous(xc, yc, ag[c], bg[c], Rt)
+                    cy_ = yc if self.cfg.backward else yc + bg[c]
+                    out[11 + k] = _median_finite(1.0 / py - 1.0 / cy_, py > 1e-4)
             for k, (o, xo, yo) in enumerate(self._band_o):
                 if len(o):
-                    ta = ag[o] - (xo * yo * wx - (1.0 + xo * xo) * wy + yo * wz)
-                    out[14 + k] = _median_ratio(ta, yo * (xo + sgn * ta))
+                    px, py = self._derotated_previous(xo, yo, ag[o], bg[o], Rt)
+                    cx_ = xo if self.cfg.backward else xo + ag[o]
+                    out[14 + k] = _median_finite((1.0 - px / cx_) / py, (py > 1e-4) & (np.abs(cx_) > 1e-4))
             out[18] = s_g
             out[19] = inl
         return out

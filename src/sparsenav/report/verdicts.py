@@ -57,9 +57,27 @@ def _errs(a: dict[str, Any], b: dict[str, Any]) -> str:
             f"vs {fmt(b.get('r_err_deg_per_100m'))} deg/100 m")
 
 
-def _how(c: str) -> str:
-    return {"beats": "both errors lower", "loses": "neither error lower", "lower_t": "lower t_err but higher r_err",
-            "lower_r": "lower r_err but higher t_err", "unknown": "no result"}[c]
+def _how(c: str, a: dict[str, Any] | None = None, b: dict[str, Any] | None = None) -> str:
+    """How row a compares with row b: each error lower, equal (at the tables' 2 decimals) or higher."""
+    if c in ("beats", "unknown") or a is None or b is None:
+        return {"beats": "both errors lower", "unknown": "no result"}.get(c, c)
+
+    def word(k: str) -> str:
+        x, y = _shown(_num(a, k)), _shown(_num(b, k))
+        return "lower" if x < y else "equal" if x == y else "higher"
+
+    t, r = word("t_err_pct"), word("r_err_deg_per_100m")
+    if t == r:
+        return "neither error lower" if t == "higher" else f"both errors {t}"
+    if {t, r} == {"lower", "higher"}:
+        return "lower t_err but higher r_err" if t == "lower" else "lower r_err but higher t_err"
+    return f"{t} t_err, {r} r_err"
+
+
+def no_worse(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    """Both errors of a lower than or equal to b's (at the tables' 2 decimals)."""
+    vals = [(_num(a, k), _num(b, k)) for k in ("t_err_pct", "r_err_deg_per_100m")]
+    return all(not math.isnan(x) and not math.isnan(y) and _shown(x) <= _shown(y) for x, y in vals)
 
 
 def versus(a_name: str, b_name: str, a: dict[str, Any] | None, b: dict[str, Any] | None) -> str | None:
@@ -74,7 +92,7 @@ def versus(a_name: str, b_name: str, a: dict[str, Any] | None, b: dict[str, Any]
         return f"{A} **beats** {B} ({_errs(a, b)})"
     if c == "loses":
         return f"{A} does **not** beat {B} ({_errs(a, b)})"
-    return (f"{A} does **not** beat {B}: {_how(c)} ({_errs(a, b)})")
+    return (f"{A} does **not** beat {B}: {_how(c, a, b)} ({_errs(a, b)})")
 
 
 def _references(m: str, available: set[str] | list[str]) -> list[str]:
@@ -125,7 +143,14 @@ def loso_verdicts(loso: Loso) -> list[str]:
                 out.append(f"{A} **beats** {B} on every fold (both errors lower on "
                            f"{_fold_list(list(per))}).")
                 continue
-            rest = "; ".join(f"{f}: {_how(c)}" for f, c in per.items() if c != "beats")
+            rest = "; ".join(f"{f}: {_how(c, loso.fold_rows(f).get(m), loso.fold_rows(f).get(ref))}"
+                             for f, c in per.items() if c != "beats")
+            if ref == PARTNER_INPUT.get(m):  # a corrector against its own input: is it ever worse?
+                nw = [f for f in loso.folds if no_worse(loso.fold_rows(f).get(m), loso.fold_rows(f).get(ref))]
+                if len(nw) == len(loso.folds):
+                    out.append(f"{A} is **no worse** than {B} on any fold, and beats it on "
+                               f"{_fold_list(wins) if wins else 'none'} ({rest}).")
+                    continue
             if wins:
                 out.append(f"{A} does **not** beat {B} on every fold: both errors lower on {_fold_list(wins)} only "
                            f"({rest}).")

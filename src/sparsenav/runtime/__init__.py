@@ -6,7 +6,13 @@
 """
 
 from sparsenav.runtime.stream import (
-    FrameResult, JsonLinesWriter, Navigator, Trajectory, navigate, run_batch, stop_on_signals,
+    FrameResult,
+    JsonLinesWriter,
+    Navigator,
+    Trajectory,
+    navigate,
+    run_batch,
+    stop_on_signals,
 )
 
 __all__ = ["FrameResult", "JsonLinesWriter", "Navigator", "Trajectory", "navigate", "run_batch",

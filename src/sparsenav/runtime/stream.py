@@ -48,9 +48,10 @@ import sys
 import threading
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import IO, Any, Callable, Iterator
+from typing import IO, Any
 
 import numpy as np
 
@@ -292,7 +293,7 @@ class Navigator:
             except Exception:  # pragma: no cover - restoring is best effort
                 pass
 
-    def __enter__(self) -> "Navigator":
+    def __enter__(self) -> Navigator:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -530,7 +531,7 @@ class JsonLinesWriter:
         if self._own:
             self._fh.close()
 
-    def __enter__(self) -> "JsonLinesWriter":
+    def __enter__(self) -> JsonLinesWriter:
         return self
 
     def __exit__(self, *exc: Any) -> None:

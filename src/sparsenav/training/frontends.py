@@ -29,7 +29,7 @@ from sparsenav.errors import DataError, UsageError
 __all__ = ["MotionTrack", "motion_track", "stacked_flows", "block_weights", "clear_track_memo", "require_motion",
            "classifier_columns", "YAW_FEATURES"]
 
-_MEMO: "OrderedDict[str, MotionTrack]" = OrderedDict()
+_MEMO: OrderedDict[str, MotionTrack] = OrderedDict()
 _MEMO_SIZE = 64
 _LOCK = threading.Lock()
 

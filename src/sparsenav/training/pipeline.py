@@ -192,8 +192,8 @@ class NavigationModel:
 
     # -- fit ---------------------------------------------------------------------------------------
     def fit(self, sequences: list, geometric: list[np.ndarray] | None = None, progress: bool = True, *,
-            init: "NavigationModel | None" = None, anneal: bool | None = None, checkpoint: str | Path | None = None,
-            resume: str | Path | None = None) -> "NavigationModel":
+            init: NavigationModel | None = None, anneal: bool | None = None, checkpoint: str | Path | None = None,
+            resume: str | Path | None = None) -> NavigationModel:
         """Train on ``sequences`` (``PreparedSequence`` list, prepared with ``motion=cfg.motion`` when
         the model reads motion; raw ``Sequence`` objects are prepared here).
 
@@ -207,7 +207,7 @@ class NavigationModel:
             return self._fit(sequences, geometric, progress, init=init, anneal=anneal, checkpoint=checkpoint,
                              resume=resume)
 
-    def _fit(self, sequences, geometric, progress, *, init, anneal, checkpoint, resume) -> "NavigationModel":
+    def _fit(self, sequences, geometric, progress, *, init, anneal, checkpoint, resume) -> NavigationModel:
         from sparsenav.models.labels import balanced_selection
         from sparsenav.training import codes as codes_stage
         from sparsenav.training.frontends import motion_track, stacked_flows
@@ -696,7 +696,7 @@ class NavigationModel:
         save_container(path, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
 
     @classmethod
-    def load(cls, path: str | Path) -> "NavigationModel":
+    def load(cls, path: str | Path) -> NavigationModel:
         """Load a model file (``allow_pickle=False``); other versions / damaged files raise ``ModelFileError``."""
         from pydantic import ValidationError
 

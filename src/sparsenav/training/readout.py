@@ -134,7 +134,6 @@ def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: n
 
 def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10) -> None:
     """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``."""
-    import itertools
 
     from sparsenav.errors import DataError
     from sparsenav.evaluation.metrics import default_lengths, kitti_errors

@@ -139,7 +139,7 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
         lo, hi = int(src0.min()), int(src0.max()) + 1
         blocks = contiguous_blocks(hi - lo, cfg.elm.cv)
         block_of = lambda s: blocks[np.clip(np.asarray(s) - lo, 0, hi - lo - 1)]  # noqa: E731
-    T, L, O, G = [], [], [], []
+    T, L, Orig, G = [], [], [], []
     kept: list[Copy] = []
     for c in copies:
         seq = c.seq
@@ -162,7 +162,7 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
         kept.append(c)
         T.append(tg[keep])
         L.append(lb_all[v][keep])
-        O.append(np.full(int(keep.sum()), c.origin))
+        Orig.append(np.full(int(keep.sum()), c.origin))
         if multi:
             G.append(np.full(int(keep.sum()), c.origin))
         else:
@@ -170,4 +170,4 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
     if not kept:
         raise DataError("No training samples.")
     return TrainingSet(copies=kept, targets=np.concatenate(T), labels=np.concatenate(L).astype(int),
-                       origin=np.concatenate(O), groups=np.concatenate(G).astype(int), notes=sorted(set(notes)))
+                       origin=np.concatenate(Orig), groups=np.concatenate(G).astype(int), notes=sorted(set(notes)))

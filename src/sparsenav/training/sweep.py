@@ -44,8 +44,9 @@ import sys
 import tempfile
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from sparsenav.config import RootConfig
 from sparsenav.errors import SparsenavError, UsageError
@@ -251,7 +252,7 @@ async def _probe(address: str, timeout: float) -> None:
 
     try:
         ident = await asyncio.wait_for(ask(), timeout)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise OSError(f"no answer within {timeout:g} s") from None
     if not (isinstance(ident, dict) and ident.get("type") == "Scheduler"):
         raise OSError("the peer is not a Dask scheduler")
