@@ -27,8 +27,7 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches", "sources_stamp"]
 _PACKAGE = Path(__file__).resolve().parent
 
 #: the modules with numba kernels (``@njit``), relative to the package; a test checks the list
-KERNEL_MODULES = ("data/area_resize.py", "features/gscng.py", "features/network.py", "features/omp.py",
-                  "models/infoextreme.py")
+KERNEL_MODULES = ("data/area_resize.py", "features/gscng.py", "features/network.py", "features/omp.py")
 
 _STAMP = "__pycache__/numba-sources.stamp"
 

@@ -76,12 +76,8 @@ def _one_thread() -> None:
         threadpool_limits(1)
     except Exception:  # pragma: no cover - threadpoolctl missing
         pass
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover
-        pass
+    # numba: NUMBA_NUM_THREADS=1 in the worker's environment (_run_worker); importing it here would
+    # load numba and LLVM (~70 MB) into the process of a model that never uses it
     import cv2
 
     cv2.setNumThreads(1)

@@ -53,7 +53,6 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from sparsenav.data.area_resize import AreaResize
 from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.data.config import PreprocessConfig
 from sparsenav.errors import DataError, UsageError
@@ -88,13 +87,19 @@ def to_gray_uint8(frame: np.ndarray) -> np.ndarray:
 
 
 class Preprocessor:
-    """Per-frame transform: gray -> undistort (once-built maps) -> INTER_AREA resize."""
+    """Per-frame transform: gray -> undistort (once-built maps) -> INTER_AREA resize.
 
-    def __init__(self, cfg: PreprocessConfig, camera: CameraModel) -> None:
+    ``resize_kernel``: the compiled ``AreaResize`` (default), or OpenCV's own ``INTER_AREA``
+    (the same bytes, about 0.7 ms slower a frame, but no numba: the streaming loop of a model
+    that reads motion alone uses it, so that its process never loads numba and LLVM, ~70 MB).
+    """
+
+    def __init__(self, cfg: PreprocessConfig, camera: CameraModel, resize_kernel: bool = True) -> None:
         self.cfg = cfg
         self.camera = camera
+        self.resize_kernel = bool(resize_kernel)
         self.maps: tuple[np.ndarray, np.ndarray] | None = None
-        self._resize: AreaResize | None = None  # built at the first frame (the size is checked there)
+        self._resize = None  # built at the first frame (the size is checked there)
         dist = np.asarray(camera.dist, float).ravel()
         if cfg.undistort and camera.model != "pinhole" and dist.size and np.any(dist != 0):
             K = np.asarray(camera.K, float)
@@ -126,7 +131,13 @@ class Preprocessor:
             g = cv2.remap(g, self.maps[0], self.maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         if (w, h) != (self.cfg.width, self.cfg.height):
             if self._resize is None:
-                self._resize = AreaResize((w, h), (self.cfg.width, self.cfg.height))
+                if self.resize_kernel:
+                    from sparsenav.data.area_resize import AreaResize
+
+                    self._resize = AreaResize((w, h), (self.cfg.width, self.cfg.height))
+                else:
+                    size = (self.cfg.width, self.cfg.height)
+                    self._resize = lambda img: cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             g = self._resize(np.ascontiguousarray(g))
         return np.ascontiguousarray(g)
 

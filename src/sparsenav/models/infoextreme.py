@@ -46,7 +46,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.tree import DecisionTreeClassifier
 from sklearn.utils.multiclass import check_classification_targets
@@ -66,20 +65,29 @@ def information_criterion(alpha: Any, beta: Any, zeta: float = 1e-2) -> np.ndarr
     return (1.0 - s) / norm * np.log2((2.0 - s + zeta) / (s + zeta))
 
 
-@njit(cache=True, nogil=True, boundscheck=False)
-def _decision_paths(X32, feat, thr, left, right, offs, bits):  # pragma: no cover
+def _decision_paths(X32: np.ndarray, feat: np.ndarray, thr: np.ndarray, left: np.ndarray, right: np.ndarray,
+                    offs: np.ndarray, bits: np.ndarray) -> None:
     """bits[i, offs[t] + node] = True for every node on sample i's root-to-leaf path in tree t
-    (trees concatenated; child indices local to their tree, -1 at leaves)."""
-    for i in range(X32.shape[0]):
-        for t in range(offs.shape[0] - 1):
-            o = offs[t]
-            node = 0
-            while True:
-                bits[i, o + node] = True
-                child = left[o + node]
-                if child < 0:
-                    break
-                node = child if X32[i, feat[o + node]] <= thr[o + node] else right[o + node]
+    (trees concatenated; child indices local to their tree, -1 at leaves). All samples and trees
+    step down together, one tree level per pass (numpy; no compiler, so loading a model for
+    inference pulls in neither numba nor LLVM)."""
+    n, n_trees = X32.shape[0], offs.shape[0] - 1
+    if n == 0 or n_trees == 0:
+        return
+    base = np.broadcast_to(offs[:-1], (n, n_trees)).ravel()  # global index of each pair's tree root
+    rows = np.repeat(np.arange(n), n_trees)
+    node = base.copy()
+    active = np.ones(n * n_trees, bool)
+    while active.any():
+        bits[rows[active], node[active]] = True
+        r, nd = rows[active], node[active]
+        child = left[nd]
+        inner = child >= 0
+        go_left = X32[r, np.where(inner, feat[nd], 0)] <= thr[nd]
+        nxt = base[active] + np.where(go_left, child, right[nd])
+        idx = np.flatnonzero(active)
+        node[idx[inner]] = nxt[inner]
+        active[idx[~inner]] = False
 
 
 def pack_bits(bits: np.ndarray) -> np.ndarray:

@@ -105,10 +105,15 @@ def build_report(results_dir: str | Path | Sequence[str | Path], out_dir: str | 
 
     doc = Doc()
     doc.h(1, "sparsenav report")
-    doc.p("Reproduction of \"The Model and Training Algorithm of Compact Drone Autonomous Visual Navigation "
+    doc.p("sparsenav implements \"The Model and Training Algorithm of Compact Drone Autonomous Visual Navigation "
           "System\": convolutional sparse coding (GSCNG + OMP), orthogonal incremental ELM, boosted "
           "information-extreme turn classifier, simulated-annealing fine-tuning of J, against a monocular "
-          "ORB-100 odometry, standalone and as a corrector of ORB.")
+          "ORB-100 odometry, standalone and as a corrector of ORB. Its default model reads motion instead of "
+          "appearance: dense optical flow features (motion-compensated DIS, in normalised camera coordinates) "
+          "with a regularised OI-ELM read-out validated by sequence, and as a corrector it can partner a flow "
+          "odometry on the same flow (docs/decisions.md). The leave-one-sequence-out table comes first: it "
+          "says what the default model does on sequences it never saw. The paper's own configuration "
+          "(--preset paper) runs the paper's protocols and figures after it.")
     doc.p(f"Generated {_dt.datetime.now().isoformat(timespec='seconds')}. Runs read (each folder and its direct "
           "subfolders, nothing else):")
     doc.ul(_run_items(runs))

@@ -220,7 +220,8 @@ class Navigator:
             from sparsenav.data.config import PreprocessConfig
 
             w, h = model.motion_size(camera)
-            self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera)
+            self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera,
+                                                    resize_kernel=self._codes)
             model.stream_setup(camera)
         self._baseline_cfg = baseline_cfg or _model_baseline_cfg(model)
         self._pool: ThreadPoolExecutor | None = None
@@ -248,8 +249,9 @@ class Navigator:
         self._numba_threads()
 
     def _numba_threads(self) -> None:
-        # numba's thread count is per calling thread: set it for whichever thread calls process()
-        if self.cfg.threads <= 0 or self._numba_tid == threading.get_ident():
+        # numba's thread count is per calling thread: set it for whichever thread calls process();
+        # a model that reads motion alone never loads numba (~70 MB), so it is not imported here
+        if self.cfg.threads <= 0 or self._numba_tid == threading.get_ident() or "numba" not in sys.modules:
             return
         try:
             import numba
