@@ -89,9 +89,10 @@ def test_pipeline_summary_names_both_figures_and_the_state():
          "corrector_frames_uncontended": 3, "machine_state": {"standalone": "uncontended frames"}, "peak_mb": 250.0,
          "modes": {"standalone": "default model", "corrector": "ORB partner", "paper": "the paper's"},
          "targets": {"standalone_frames_per_s": 60.0, "corrector_frames_per_s": 40.0, "peak_mb": 300.0},
-         "paper_frames_per_s": 55.0, "paper_ms_per_frame": 18.2,
+         "paper_frames_per_s": 55.0, "paper_ms_per_frame": 18.2, "paper_frames_uncontended": 5, "peak_mb_paper": 290.0,
          "meets_targets": {"standalone_frames_per_s": True, "corrector_frames_per_s": False, "peak_mb": True}}
     text = format_results(r)
     assert "62.5 frames/s (target >= 60: met)" in text and "33.3 frames/s (target >= 40: NOT met)" in text
     assert "55.0 frames/s (for information)" in text
-    assert "standalone 50.0, corrector –" in text and "7 of 10" in text and "uncontended frames" in text
+    assert "standalone 50.0, corrector –" in text and "standalone 7, corrector 3, paper 5 of 10" in text
+    assert "uncontended frames" in text and "the paper's configuration 290.0 MB" in text
