@@ -120,3 +120,22 @@ def test_run_corrector_refuses_assumed_intrinsics(models, video, tmp_path, monke
                "--jsonl", "off", "--no-progress")
     assert res.exit_code == 0, res.output
     assert not _assumed_warnings(res.stderr)
+
+
+def test_train_on_images_without_calib_warns(tmp_path):
+    """The motion features and both partners are in the camera's units: training on an image folder
+    without a calibration says which intrinsics it assumes."""
+    from sparsenav.data.synthetic import SyntheticFlight
+    from sparsenav.io.posefiles import write_kitti_poses
+
+    seq = SyntheticFlight(length=30, seed=6)
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for i in range(len(seq)):
+        cv2.imwrite(str(d / f"{i:06d}.png"), seq.frame(i))
+    write_kitti_poses(tmp_path / "poses.txt", seq.poses)
+    res = _run("train", "--images", d, "--poses", tmp_path / "poses.txt", "--out", tmp_path / "m.npz", "--no-progress",
+               *_sets())
+    assert res.exit_code == 0, res.output
+    w = _assumed_warnings(res.stderr)
+    assert len(w) == 1 and "--calib" in w[0], res.stderr

@@ -50,6 +50,7 @@ from sparsenav.cli.common import (
     echo_table,
     eprint,
     friendly_errors,
+    intrinsics_notice,
     make_config,
     parse_sources,
 )
@@ -171,6 +172,12 @@ def train_cmd(
            + (f", partner {cfg.training.partner}" if cfg.training.mode == "corrector" else ""))
     t0 = time.perf_counter()
     eprint(f"loading {len(specs)} source(s): {', '.join(s.label for s in specs)}")
+    from sparsenav.data.sources import open_sequences
+
+    for seq in open_sequences(specs):  # the motion features and both partners are in the camera's units
+        assumed = intrinsics_notice(seq)
+        if assumed:
+            eprint(assumed)
     prepared, geometric = load_training_data(cfg, specs, progress=progress)
     ckpt = out.with_suffix(".anneal.npz")
     model = NavigationModel(cfg)
