@@ -34,6 +34,8 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "320 px, fast, compensated": {"preset": "fast"},
     "160 px, medium, finest scale 0, compensated": {"width": 160, "finest_scale": 0},
     "480 px, medium, compensated": {"width": 480},
+    "320 px, medium with 12 descent iterations, compensated": {"descent_iterations": 12},
+    "320 px, medium with 2 refinement iterations, compensated": {"refinement_iterations": 2},
 }
 _SPEED_FEATURES = ("band1_tz_h_vertical", "band2_tz_h_vertical", "band1_tz_h_expansion", "band2_tz_h_expansion")
 

@@ -23,6 +23,8 @@ class MotionConfig(BaseModel):
     preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="OpenCV DIS preset")
     finest_scale: int | None = Field(None, ge=0, le=6, description="DIS finest pyramid level (0: full working size); null: the preset's")
     coarsest_scale: int | None = Field(None, ge=0, le=12, description="DIS coarsest pyramid level; null: OpenCV's default (automatic)")
+    descent_iterations: int | None = Field(None, ge=1, le=200, description="DIS gradient-descent iterations per patch; null: the preset's (medium: 25)")
+    refinement_iterations: int | None = Field(None, ge=0, le=50, description="DIS variational-refinement iterations; null: the preset's (medium: 5)")
     compensate: bool = Field(True, description="motion-compensated flow: before DIS the previous frame is warped by the ground-plane and "
                              "rotation homographies of the previous frame's estimate, so DIS measures only the residual "
                              "(fast forward motion zooms the ground by up to 30 % a frame, which patch matching under-reads)")

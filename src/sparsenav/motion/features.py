@@ -81,21 +81,24 @@ def _irls(AT: np.ndarray, y: np.ndarray, iters: int = _IRLS_ITERS) -> tuple[np.n
     p, n = AT.shape
     if n < p:
         return np.zeros(p), 0.0, 0.0
-    w = np.ones(n)
+    w = np.empty(n)
     theta = np.zeros(p)
     scale = 0.0
     ridge = 1e-12 * np.eye(p)
     r = np.abs(y)
-    for _ in range(iters):
-        Aw = AT * w
+    Aw = np.empty_like(AT)
+    for it in range(iters):
+        A1 = AT if it == 0 else np.multiply(AT, w, out=Aw)  # unit weights at first: A^T itself
         try:
-            theta = np.linalg.solve(Aw @ AT.T + ridge, Aw @ y)
+            theta = np.linalg.solve(A1 @ AT.T + ridge, A1 @ y)
         except np.linalg.LinAlgError:
             return np.zeros(p), 0.0, 0.0
         r = y - theta @ AT
         np.abs(r, out=r)
         scale = 1.4826 * float(np.partition(r, n // 2)[n // 2]) + 1e-12
-        w = np.minimum(1.0, (_HUBER * scale) / np.maximum(r, 1e-12))
+        np.maximum(r, 1e-12, out=w)
+        np.divide(_HUBER * scale, w, out=w)
+        np.minimum(w, 1.0, out=w)
     inl = float(np.mean(r <= 2.5 * scale))
     return theta, scale, inl
 
@@ -244,16 +247,21 @@ class FlowFeatures:
             # Tz/h = (1 - x'/x) / y'
             wx, wy, wz = w_up if self._n_up >= 3 else th_g[:3]
             Rt = rodrigues(np.array([[wx, wy, wz]]))[0].T
-            for k, (c, xc, yc) in enumerate(self._band_c):
+            xg, yg = self._xg, self._yg
+            px, py = self._derotated_previous(xg, yg, ag, bg, Rt)  # all ground samples at once
+            cy_ = yg if self.cfg.backward else yg + bg
+            cx_ = xg if self.cfg.backward else xg + ag
+            with np.errstate(divide="ignore", invalid="ignore"):
+                vert = 1.0 / py - 1.0 / cy_
+                expn = (1.0 - px / cx_) / py
+            ok_v = py > 1e-4
+            ok_e = ok_v & (np.abs(cx_) > 1e-4)
+            for k, (c, _, _) in enumerate(self._band_c):
                 if len(c):
-                    px, py = self._derotated_previous(xc, yc, ag[c], bg[c], Rt)
-                    cy_ = yc if self.cfg.backward else yc + bg[c]
-                    out[11 + k] = _median_finite(1.0 / py - 1.0 / cy_, py > 1e-4)
-            for k, (o, xo, yo) in enumerate(self._band_o):
+                    out[11 + k] = _median_finite(vert[c], ok_v[c])
+            for k, (o, _, _) in enumerate(self._band_o):
                 if len(o):
-                    px, py = self._derotated_previous(xo, yo, ag[o], bg[o], Rt)
-                    cx_ = xo if self.cfg.backward else xo + ag[o]
-                    out[14 + k] = _median_finite((1.0 - px / cx_) / py, (py > 1e-4) & (np.abs(cx_) > 1e-4))
+                    out[14 + k] = _median_finite(expn[o], ok_e[o])
             out[18] = s_g
             out[19] = inl
         return out

@@ -46,6 +46,10 @@ class DenseFlow:
             self._dis.setFinestScale(int(self.cfg.finest_scale))
         if self.cfg.coarsest_scale is not None and hasattr(self._dis, "setCoarsestScale"):
             self._dis.setCoarsestScale(int(self.cfg.coarsest_scale))
+        if self.cfg.descent_iterations is not None:
+            self._dis.setGradientDescentIterations(int(self.cfg.descent_iterations))
+        if self.cfg.refinement_iterations is not None:
+            self._dis.setVariationalRefinementIterations(int(self.cfg.refinement_iterations))
 
     def __call__(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         a, b = np.asarray(prev), np.asarray(cur)

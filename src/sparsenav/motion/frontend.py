@@ -108,12 +108,15 @@ class MotionFrontEnd:
         w, h = self.size
         top = self._n_top  # rows above the horizon use the rotation, the rest the ground plane
         warped = np.empty_like(prev)
+        # each region warped on its own rows only: the destination of the lower one starts at row
+        # ``top``, so its homography is composed with that shift
         if top:
-            warped[:top] = cv2.warpPerspective(prev, Hr, (w, h), flags=cv2.INTER_LINEAR,
-                                               borderMode=cv2.BORDER_REPLICATE)[:top]
+            warped[:top] = cv2.warpPerspective(prev, Hr, (w, top), flags=cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REPLICATE)
         if top < h:
-            warped[top:] = cv2.warpPerspective(prev, Hg, (w, h), flags=cv2.INTER_LINEAR,
-                                               borderMode=cv2.BORDER_REPLICATE)[top:]
+            shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(top)], [0.0, 0.0, 1.0]])
+            warped[top:] = cv2.warpPerspective(prev, shift @ Hg, (w, h - top), flags=cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REPLICATE)
         r = self._flow(warped, cur).reshape(-1, 2)  # negated backward residual: cur(q) ~ warped(q - r(q))
         flow = np.empty((h * w, 2), np.float32)
         split = top * w
