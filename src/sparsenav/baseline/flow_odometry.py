@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from sparsenav.baseline.config import FlowOdometryConfig
-from sparsenav.baseline.orb import ESTIMATORS, OrbResult, OrbStep
+from sparsenav.baseline.orb import ESTIMATORS, OrbResult, OrbStep, camera_motion, essential_pose
 from sparsenav.errors import DataError
 
 __all__ = ["FlowOdometry", "FlowOdometryRecorder"]
@@ -58,29 +58,14 @@ class FlowOdometry:
         if inside.sum() < self.cfg.min_inliers or np.median(np.hypot(f[inside, 0], f[inside, 1])) < self.cfg.min_flow:
             return None
         p1, p2 = prev[inside], self._cur[inside]
-        try:
-            E, mask = cv2.findEssentialMat(p1, p2, self.K, method=self._method, prob=float(self.cfg.prob),
-                                           threshold=float(self.cfg.threshold))
-        except cv2.error:
-            return None
-        if E is None or E.shape[0] < 3 or mask is None:
-            return None
-        best = None
-        for k in range(E.shape[0] // 3):
-            try:
-                n_in, R, t, _ = cv2.recoverPose(E[3 * k : 3 * k + 3], p1, p2, self.K, mask=mask.copy())
-            except cv2.error:
-                continue
-            if best is None or n_in > best[0]:
-                best = (int(n_in), R, t)
+        best = essential_pose(p1, p2, self.K, self._method, self.cfg.prob, self.cfg.threshold)
         if best is None or best[0] < self.cfg.min_inliers:
             return None
         n_in, R, t = best
-        Rc, tc = R.T, -R.T @ t.ravel()  # X2 = R X1 + t -> pose of camera 2 in camera 1
-        nrm = np.linalg.norm(tc)
-        if not (nrm > 0 and np.all(np.isfinite(Rc))):
+        motion = camera_motion(R, t)
+        if motion is None or not np.all(np.isfinite(motion[0])):
             return None
-        return Rc, tc / nrm, n_in
+        return motion[0], motion[1], n_in
 
     def step(self, flow: np.ndarray) -> OrbStep:
         """The camera's motion since the previous frame from this frame's flow ``(h, w, 2)``."""

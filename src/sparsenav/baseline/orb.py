@@ -48,7 +48,41 @@ from sparsenav.geometry import integrate_motions, integrate_relative, planar_fro
 #: ``BaselineConfig.estimator`` -> OpenCV's ``findEssentialMat`` method flag name
 ESTIMATORS = {"ransac": "RANSAC", "usac": "USAC_DEFAULT", "magsac": "USAC_MAGSAC"}
 
-__all__ = ["ESTIMATORS", "OrbStep", "OrbOdometry", "OrbResult", "run_orb", "scale_from_gt", "constant_scale"]
+__all__ = ["ESTIMATORS", "OrbStep", "OrbOdometry", "OrbResult", "run_orb", "scale_from_gt", "constant_scale",
+           "essential_pose", "camera_motion"]
+
+
+def essential_pose(p1: np.ndarray, p2: np.ndarray, K: np.ndarray, method: int, prob: float, threshold: float
+                   ) -> tuple[int, np.ndarray, np.ndarray] | None:
+    """``(n_inliers, R, t)`` of ``cv2.recoverPose`` for the correspondences p1 -> p2 (pixels), the
+    essential matrix by ``cv2.findEssentialMat`` with ``method``; when it returns several candidate
+    matrices, the one with the most chirality inliers. None when no pose could be recovered."""
+    try:
+        E, mask = cv2.findEssentialMat(p1, p2, K, method=method, prob=float(prob), threshold=float(threshold))
+    except cv2.error:  # degenerate minimal sets can make the 5-point solver assert
+        return None
+    if E is None or E.shape[0] < 3 or mask is None:
+        return None
+    best = None
+    for k in range(E.shape[0] // 3):
+        try:
+            n_in, R, t, _ = cv2.recoverPose(E[3 * k : 3 * k + 3], p1, p2, K, mask=mask.copy())
+        except cv2.error:
+            continue
+        if best is None or n_in > best[0]:
+            best = (int(n_in), R, t)
+    return best
+
+
+def camera_motion(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """OpenCV's ``X2 = R X1 + t`` as the pose of camera 2 in camera 1, ``[R^T | -R^T t]``, with the
+    translation a unit direction; None when it has none."""
+    Rc = R.T
+    tc = -R.T @ np.asarray(t).ravel()
+    nrm = np.linalg.norm(tc)
+    if not nrm > 0:
+        return None
+    return Rc, tc / nrm
 
 
 @dataclass
@@ -61,6 +95,13 @@ class OrbStep:
     n_inliers: int
     ms: float  #: processing time of this step in milliseconds
     n_matches: int = 0
+
+    def unit_motion(self) -> np.ndarray:
+        """Planar unit motion (dx, dz, yaw): translation direction along camera x/z, yaw =
+        atan2(R[0,2], R[2,2]) (the reduction of ``OrbResult.unit_motions``)."""
+        R = np.asarray(self.R, float)
+        t = np.asarray(self.t_unit, float)
+        return np.array([t[0], t[2], np.arctan2(R[0, 2], R[2, 2])])
 
 
 class OrbOdometry:
@@ -118,23 +159,7 @@ class OrbOdometry:
         i1 = np.fromiter((m.queryIdx for m in matches), int, n_m)
         i2 = np.fromiter((m.trainIdx for m in matches), int, n_m)
         p1, p2 = kp1[i1], kp2[i2]
-        try:
-            E, mask = cv2.findEssentialMat(
-                p1, p2, self.K, method=self._method, prob=float(self.cfg.ransac_prob),
-                threshold=float(self.cfg.ransac_threshold),
-            )
-        except cv2.error:  # degenerate minimal sets can make the 5-point solver assert
-            return None, 0, n_m
-        if E is None or E.shape[0] < 3 or mask is None:
-            return None, 0, n_m
-        best = None
-        for k in range(E.shape[0] // 3):
-            try:
-                n_in, R, t, _ = cv2.recoverPose(E[3 * k : 3 * k + 3], p1, p2, self.K, mask=mask.copy())
-            except cv2.error:
-                continue
-            if best is None or n_in > best[0]:
-                best = (int(n_in), R, t)
+        best = essential_pose(p1, p2, self.K, self._method, self.cfg.ransac_prob, self.cfg.ransac_threshold)
         if best is None:
             return None, 0, n_m
         n_in, R, t = best
@@ -144,13 +169,10 @@ class OrbOdometry:
             ang = np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
             if ang > self.cfg.max_rotation_deg:
                 return None, n_in, n_m
-        # X2 = R X1 + t  ->  pose of camera 2 in camera 1: [R^T | -R^T t]
-        Rc = R.T
-        tc = -R.T @ t.ravel()
-        nrm = np.linalg.norm(tc)
-        if not nrm > 0:
+        motion = camera_motion(R, t)
+        if motion is None:
             return None, n_in, n_m
-        return (Rc, tc / nrm), n_in, n_m
+        return motion, n_in, n_m
 
     def step(self, gray: np.ndarray) -> OrbStep:
         """Process the next frame; the motion is that of the camera since the previous frame."""

@@ -22,7 +22,25 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["SpeedProbe", "uncontended_mask", "split_timings", "MIN_UNCONTENDED"]
+__all__ = ["SpeedProbe", "uncontended_mask", "split_timings", "MIN_UNCONTENDED", "one_thread"]
+
+
+def one_thread() -> None:
+    """Limit BLAS / OpenMP and OpenCV to one thread, as the benchmarks time everything. numba is not
+    touched: importing it would load numba and LLVM (~70 MB) into a process that never uses it, so a
+    benchmark worker gets ``NUMBA_NUM_THREADS=1`` in its environment instead."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except Exception:  # pragma: no cover - threadpoolctl missing
+        pass
+    import cv2
+
+    cv2.setNumThreads(1)
 
 #: fewer uncontended frames than this: the run was contended throughout and the headline
 #: figures fall back to all frames (``machine_state`` says so)

@@ -40,29 +40,17 @@ CANDIDATES: dict[str, dict[str, Any]] = {
 _SPEED_FEATURES = ("band1_tz_h_vertical", "band2_tz_h_vertical", "band1_tz_h_expansion", "band2_tz_h_expansion")
 
 
-def _one_thread() -> None:
-    import cv2
-
-    cv2.setNumThreads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except Exception:  # pragma: no cover
-        pass
-
-
 def bench_motion(sequences: list[Any], candidates: dict[str, dict[str, Any]] | None = None,
                  progress: bool = True) -> dict[str, Any]:
     """Run the benchmark on ``sequences`` (``Sequence`` objects with ground truth); JSON-ready results."""
-    from sparsenav.bench.machine import SpeedProbe, split_timings
+    from sparsenav.bench.machine import SpeedProbe, one_thread, split_timings
     from sparsenav.data.config import PreprocessConfig
     from sparsenav.data.preprocess import prepare
     from sparsenav.motion.config import MotionConfig
     from sparsenav.motion.flow import DenseFlow
     from sparsenav.motion.frontend import MotionFrontEnd
 
-    _one_thread()
+    one_thread()
     candidates = candidates or CANDIDATES
     probe = SpeedProbe()
     out: dict[str, Any] = {"sequences": [s.name for s in sequences], "configurations": {}}

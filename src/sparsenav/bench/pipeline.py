@@ -69,21 +69,6 @@ MODES = {
 }
 
 
-def _one_thread() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except Exception:  # pragma: no cover - threadpoolctl missing
-        pass
-    # numba: NUMBA_NUM_THREADS=1 in the worker's environment (_run_worker); importing it here would
-    # load numba and LLVM (~70 MB) into the process of a model that never uses it
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def _peak_mb() -> float:
     """Peak resident memory of this process (VmHWM; ru_maxrss would carry the parent's peak across fork+exec)."""
     try:
@@ -115,7 +100,9 @@ def _stats(ms: list[float], probes: Any) -> dict[str, Any]:
 
 def _worker(args: dict[str, Any]) -> dict[str, Any]:
     """Stream the source through one model in this (fresh) process; returns timings."""
-    _one_thread()
+    from sparsenav.bench.machine import one_thread
+
+    one_thread()
     from sparsenav.baseline.orb import ESTIMATORS, OrbOdometry
     from sparsenav.runtime.config import RuntimeConfig
     from sparsenav.runtime.stream import Navigator

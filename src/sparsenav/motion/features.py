@@ -53,7 +53,7 @@ from sparsenav.errors import DataError
 from sparsenav.geometry import rodrigues
 from sparsenav.motion.config import MotionConfig
 
-__all__ = ["FlowFeatures", "GEOMETRIC_NAMES"]
+__all__ = ["FlowFeatures", "GEOMETRIC_NAMES", "feature_names"]
 
 GEOMETRIC_NAMES = (
     "upper_wx", "upper_wy", "upper_wz",  # rotation fit above the horizon
@@ -101,6 +101,21 @@ def _irls(AT: np.ndarray, y: np.ndarray, iters: int = _IRLS_ITERS) -> tuple[np.n
         np.minimum(w, 1.0, out=w)
     inl = float(np.mean(r <= 2.5 * scale))
     return theta, scale, inl
+
+
+def feature_names(cfg: MotionConfig) -> tuple[str, ...]:
+    """The names of a flow's features under ``cfg``, in their order (they depend on nothing else)."""
+    gx, gy = (int(v) for v in cfg.grid)
+    names: list[str] = []
+    if "grid" in cfg.groups:
+        for stat in ("mean", "median"):
+            for comp in ("a", "b"):
+                names += [f"grid_{stat}_{comp}_{r}_{c}" for r in range(gy) for c in range(gx)]
+    if "geometric" in cfg.groups:
+        names += list(GEOMETRIC_NAMES)
+    if not names:
+        raise DataError("motion.groups is empty: choose grid and/or geometric.")
+    return tuple(names)
 
 
 def _median(v: np.ndarray) -> float:
@@ -186,16 +201,7 @@ class FlowFeatures:
                 cols = np.linspace(ce[c], ce[c + 1] - 1, nc).round().astype(int)
                 cells.append((rows[:, None] * self.width + cols[None, :]).ravel())
         self._cells = np.stack(cells).astype(np.intp)  # (gx*gy, nr*nc)
-        names: list[str] = []
-        if "grid" in self.cfg.groups:
-            for stat in ("mean", "median"):
-                for comp in ("a", "b"):
-                    names += [f"grid_{stat}_{comp}_{r}_{c}" for r in range(gy) for c in range(gx)]
-        if "geometric" in self.cfg.groups:
-            names += list(GEOMETRIC_NAMES)
-        if not names:
-            raise DataError("motion.groups is empty: choose grid and/or geometric.")
-        self.names = tuple(names)
+        self.names = feature_names(self.cfg)
 
     @property
     def n_features(self) -> int:

@@ -157,15 +157,9 @@ class Trajectory:
 
 
 def orb_unit_motion(step: Any) -> np.ndarray:
-    """Planar unit motion (dx, dz, yaw) of one ``OrbStep``.
-
-    The same reduction as ``OrbResult.unit_motions()`` (hold=True): translation
-    direction along camera x/z, yaw = atan2(R[0,2], R[2,2]); on a failed frame the
-    step already carries the last good motion (constant velocity).
-    """
-    R = np.asarray(step.R, float)
-    t = np.asarray(step.t_unit, float)
-    return np.array([t[0], t[2], math.atan2(R[0, 2], R[2, 2])])
+    """Planar unit motion (dx, dz, yaw) of one ``OrbStep`` (``OrbStep.unit_motion``); on a failed
+    frame the step already carries the last good motion (constant velocity)."""
+    return step.unit_motion()
 
 
 def _model_preprocess_cfg(model: Any) -> Any:

@@ -248,14 +248,11 @@ def run_protocol(
                      "per_length": met.get("per_length"), "path_length_m": met.get("path_length_m")})
         trajs[method] = poses
 
-    flow_unit = None
     for m, model in trained.items():
         g = orb.unit_motions() if model.partner == "orb" else None
         t = time.perf_counter()
         motions, turns, _ = model.predict_sequence(prep, geometric=g)
         ms = (time.perf_counter() - t) * 1000.0 / n
-        if model.partner == "flow":
-            flow_unit = model.geometric_unit_motions(prep)
         s = model.summary_
         add(m, integrate_motions(motions), turns,
             {"k1": model.k1, "n_train_frames": s.get("n_samples"), "k2": s.get("k2"), "J": s.get("criterion", {}).get("j"),
@@ -269,12 +266,10 @@ def run_protocol(
     add("orb100_const", integrate_motions(g_prior), None,
         {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
                   "(exactly the ORB corrector's geometric input)", "n_train_frames": 0})
-    if "corrector_flow" in trained or flow_unit is not None:
-        if flow_unit is None:
-            flow_unit = motion_track(prep, cfg, with_partner=True).partner.unit_motions()
-        fp = ref.geometric_prior(flow_unit)
+    if "corrector_flow" in trained:  # the flow corrector's own input, from its own (memoised) motion track
+        tr = motion_track(prep, trained["corrector_flow"].config, with_partner=True)
+        fp = ref.geometric_prior(tr.partner.unit_motions())
         fp[0] = np.nan
-        tr = motion_track(prep, cfg, with_partner=True)
         add("flow_const", integrate_motions(fp), None,
             {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
                       "(exactly the flow corrector's geometric input)", "n_failed": int(tr.partner.n_failed),

@@ -28,7 +28,6 @@ for the batch path, the streaming loop (``last_warmup_motion``) and the protocol
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -94,13 +93,6 @@ def _memberships5(clf: Any, X: np.ndarray) -> np.ndarray:
     out = np.zeros((len(X), N_CLASSES))
     out[:, classes] = p
     return out
-
-
-def _unit_of_step(step: Any) -> np.ndarray:
-    """Planar unit motion (dx, dz, yaw) of an ``OrbStep`` (the reduction of ``OrbResult.unit_motions``)."""
-    R = np.asarray(step.R, float)
-    t = np.asarray(step.t_unit, float)
-    return np.array([t[0], t[2], math.atan2(R[0, 2], R[2, 2])])
 
 
 def _prepared(seq: Any, cfg: RootConfig, progress: bool) -> Any:
@@ -179,16 +171,16 @@ class NavigationModel:
     def _classifier_matrix(self, M: np.ndarray | None, C: np.ndarray | None) -> np.ndarray:
         return self._readout_matrix(M, C, None)
 
-    def _column_weights(self, sizes: dict[str, int], code_share: float) -> np.ndarray:
-        """Per-column factors of the read-out input [motion, codes, g] (``frontends.block_weights``)."""
+    def _column_weights(self, sizes: dict[str, int], code_share: float) -> tuple[np.ndarray, dict[str, float]]:
+        """Per-column factors of the read-out input [motion, codes, g] (``frontends.block_weights``), and
+        each block's share of the input variance."""
         from sparsenav.training.frontends import block_weights
 
         names = [n for n in ("motion", "codes", "g") if sizes.get(n)]
         feat = {"motion": 1.0 - code_share if "codes" in names else 1.0, "codes": code_share if "motion" in names else 1.0}
         g_share = self.config.training.geometric_share if "g" in names else 0.0
         shares = [feat[n] * (1.0 - g_share) if n != "g" else g_share for n in names]
-        self.block_shares_ = {n: float(s) for n, s in zip(names, shares)}
-        return block_weights([sizes[n] for n in names], shares)
+        return block_weights([sizes[n] for n in names], shares), {n: float(s) for n, s in zip(names, shares)}
 
     # -- fit ---------------------------------------------------------------------------------------
     def fit(self, sequences: list, geometric: list[np.ndarray] | None = None, progress: bool = True, *,
@@ -306,7 +298,7 @@ class NavigationModel:
         sizes = {"motion": 0 if M_r is None else M_r.shape[1], "codes": 0 if C is None else C.shape[1],
                  "g": 0 if G is None else 3}
         code_share = self._choose_code_share(M_r, C, G, ts, sizes, notes) if (M_r is not None and C is not None) else 1.0
-        cw = self._column_weights(sizes, code_share)
+        cw, self.block_shares_ = self._column_weights(sizes, code_share)
         Y = ts.targets
         target = Y if G is None else Y - G
 
@@ -391,17 +383,12 @@ class NavigationModel:
         self._reset_buffers()
         return self
 
-    def _motion_names(self) -> list[str]:
-        from sparsenav.motion.features import FlowFeatures
-
-        ff = FlowFeatures(np.array([[100.0, 0, 50], [0, 100.0, 25], [0, 0, 1]]), (100, 50), self.config.motion)
-        return list(ff.names)
-
     def _classifier_cols(self) -> np.ndarray:
+        from sparsenav.motion.features import feature_names
         from sparsenav.training.frontends import classifier_columns
 
         m = self.config.motion
-        return classifier_columns(self._motion_names(), m.classifier_inputs, m.classifier_flows)
+        return classifier_columns(list(feature_names(m)), m.classifier_inputs, m.classifier_flows)
 
     def _annealing_epsilon(self, ts: Any, target: np.ndarray, cw: np.ndarray, X0: np.ndarray):
         """ε of eq. 6 during the annealing: the validation MSE (standardised targets) of a small
@@ -438,7 +425,7 @@ class NavigationModel:
         target = ts.targets if G is None else ts.targets - G
         scores = {}
         for s in self.config.training.code_shares:
-            cw = self._column_weights(sizes, float(s))
+            cw, _ = self._column_weights(sizes, float(s))
             e = new_elm(self.config.elm).fit(X, target, groups=ts.groups, column_weights=cw)
             scores[float(s)] = validation_error(e)
         best = min(scores, key=lambda k: np.inf if scores[k] is None else scores[k])
@@ -623,7 +610,7 @@ class NavigationModel:
             if st is not None:
                 self._hist.push(st.features)
                 if self._flow_odo is not None:
-                    flow_unit = _unit_of_step(self._flow_odo.step(st.flow))
+                    flow_unit = self._flow_odo.step(st.flow).unit_motion()
         self._count += 1
         if self.uses_codes:
             f = np.asarray(frame)

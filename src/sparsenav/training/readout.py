@@ -113,16 +113,14 @@ def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: n
     if not folds:
         info["shrink_note"] = "too few samples to validate the correction: it is not applied"
         return ReadOut(elm=elm, shrink=np.zeros(target.shape[1]), info=info)
-    oof = np.zeros_like(target)
+    oof = np.zeros_like(target)  # a row no fold validates keeps a zero correction and adds nothing below
     rows = []
     for tr, va in folds:
         sub = new_elm(cfg, alpha=0.0, n_nodes=None).fit(X[tr], target[tr], column_weights=column_weights)
         sub.set_choices(elm.n_nodes_, elm.alpha_)
         oof[va] = np.asarray(sub.predict(X[va]), float).reshape(len(va), -1)
         rows.append(va)
-    # folds may overlap only in the leave-one-group-out case with a single group; here each row once
-    s = shrinkage(oof[np.concatenate(rows)], target[np.concatenate(rows)],
-                  [np.arange(sum(len(r) for r in rows[:i]), sum(len(r) for r in rows[: i + 1])) for i in range(len(rows))])
+    s = shrinkage(oof, target, rows)
     mse_g = [float(np.mean(target[va] ** 2)) for va in rows]
     mse_c = [float(np.mean((target[va] - s * oof[va]) ** 2)) for va in rows]
     info.update(shrink=[float(v) for v in s], shrink_mse_rule=[float(v) for v in s], fold_mse_geometric=mse_g,
