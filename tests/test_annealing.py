@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
+from sparsenav.config.training import AnnealingConfig
 from sparsenav.training.annealing import (
     eq19_neighbour,
     load_checkpoint,
     simulated_annealing,
 )
-from sparsenav.training.config import AnnealingConfig
 
 
 def test_eq19_neighbour_elementwise_range():

@@ -8,7 +8,7 @@ from scipy.special import expit
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.models import OrthogonalIncrementalELM
+from sparsenav.models.elm import OrthogonalIncrementalELM
 
 #: the paper's construction without the ridge read-out: eq. 17 output weights on all kept nodes
 EQ17 = {"alpha": 0.0, "n_nodes": None}
@@ -219,7 +219,7 @@ def test_clean_rows_skip_sklearn_validation():
     from unittest import mock
 
     import sparsenav.models._common as common
-    from sparsenav.models import BoostedInformationExtremeClassifier
+    from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier
 
     X, Y = _smooth(80, 3)
     elm = OrthogonalIncrementalELM(max_hidden=8).fit(X, Y)

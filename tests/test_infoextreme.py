@@ -10,8 +10,7 @@ from sklearn.datasets import make_blobs
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.models import BoostedInformationExtremeClassifier, information_criterion
-from sparsenav.models.infoextreme import hamming, pack_bits
+from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier, hamming, information_criterion, pack_bits
 
 
 def test_criterion_eq15_maximum_at_zero_errors():

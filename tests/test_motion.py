@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
+from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import yaw_rotation
-from sparsenav.motion.config import MotionConfig
 from sparsenav.motion.features import GEOMETRIC_NAMES, FlowFeatures
 from sparsenav.motion.frontend import MotionFrontEnd, track_sequence
 
@@ -131,7 +131,7 @@ def test_synthetic_flight_yaw_and_speed_track_the_ground_truth():
     the true yaw (correlation > 0.98, slope within 10 %); the lowest ground band's horizontal expansion times
     the camera height gives the forward speed within 12 % (median ratio), and the vertical estimates follow
     it (correlation > 0.95) with the street canyon's bias (features.py, "Known limits") below 1.6."""
-    from sparsenav.data.config import PreprocessConfig
+    from sparsenav.config.data import PreprocessConfig
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
 
@@ -169,7 +169,7 @@ def test_flow_odometry_on_real_frames(kitti_root):
     far below ORB-100's (13-18 % on these frames), and few failed frames."""
     from sparsenav.baseline.flow_odometry import FlowOdometryRecorder
     from sparsenav.baseline.orb import scale_from_gt
-    from sparsenav.data.config import PreprocessConfig
+    from sparsenav.config.data import PreprocessConfig
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.data.preprocess import prepare
     from sparsenav.evaluation.metrics import evaluate_trajectory

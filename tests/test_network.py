@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from sklearn.linear_model import orthogonal_mp_gram
 
+from sparsenav.config.features import ExtractorConfig, GSCNGConfig
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.features.config import ExtractorConfig, GSCNGConfig
 from sparsenav.features.network import ConvSparseExtractor
 
 warnings.filterwarnings("ignore", message="GSCNG stopped", category=RuntimeWarning)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from sparsenav import geometry as g
-from sparsenav.baseline.config import BaselineConfig
 from sparsenav.baseline.orb import OrbOdometry, OrbResult, constant_scale, run_orb, scale_from_gt
+from sparsenav.config.baseline import BaselineConfig
 from sparsenav.data.base import CameraModel
 from sparsenav.errors import DataError, UsageError
 from sparsenav.evaluation.metrics import evaluate_trajectory

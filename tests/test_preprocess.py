@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
+from sparsenav.config.data import PreprocessConfig
 from sparsenav.data.base import CameraModel, Sequence
-from sparsenav.data.config import PreprocessConfig
 from sparsenav.data.preprocess import PreparedSequence, Preprocessor, cache_path, clear_memo, prepare
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.errors import DataError, UsageError

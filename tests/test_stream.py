@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from sparsenav.config import load_config
+from sparsenav.config.runtime import RuntimeConfig
 from sparsenav.data.base import StreamSource
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.sources import SourceSpec, open_source
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.geometry import integrate_motions, motions_from_poses, rotation_angle
-from sparsenav.runtime.config import RuntimeConfig
 from sparsenav.runtime.stream import FrameResult, Navigator, navigate, run_batch
 from sparsenav.training.pipeline import NavigationModel
 

@@ -185,8 +185,8 @@ def _log(progress: bool, msg: str) -> None:
 def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[float] | None,
                   progress: bool) -> dict[str, Any]:
     """Stream the evaluation frames through the corrector (or the model) with the real-time loop."""
+    from sparsenav.config.runtime import RuntimeConfig
     from sparsenav.data.sources import SourceSpec, open_source
-    from sparsenav.runtime.config import RuntimeConfig
     from sparsenav.runtime.outputs import write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate
     from sparsenav.training.experiments import spec_to_dict

@@ -23,8 +23,8 @@ import time
 import cv2
 import numpy as np
 
-from sparsenav.baseline.config import FlowOdometryConfig
 from sparsenav.baseline.orb import ESTIMATORS, OrbResult, OrbStep, camera_motion, essential_pose
+from sparsenav.config.baseline import FlowOdometryConfig
 from sparsenav.errors import DataError
 
 __all__ = ["FlowOdometry", "FlowOdometryRecorder"]

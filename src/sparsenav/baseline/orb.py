@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from sparsenav.baseline.config import BaselineConfig
+from sparsenav.config.baseline import BaselineConfig
 from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import integrate_motions, integrate_relative, planar_from_se3, se3, step_lengths

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from sparsenav.bench.machine import SpeedProbe, split_timings, uncontended_mask
+from sparsenav.config.features import ExtractorConfig, GSCNGConfig
 from sparsenav.errors import DataError
-from sparsenav.features.config import ExtractorConfig, GSCNGConfig
 from sparsenav.features.gscng import GSCNG
 from sparsenav.features.network import ConvSparseExtractor
 from sparsenav.features.omp import omp_encode

@@ -44,9 +44,9 @@ def bench_motion(sequences: list[Any], candidates: dict[str, dict[str, Any]] | N
                  progress: bool = True) -> dict[str, Any]:
     """Run the benchmark on ``sequences`` (``Sequence`` objects with ground truth); JSON-ready results."""
     from sparsenav.bench.machine import SpeedProbe, one_thread, split_timings
-    from sparsenav.data.config import PreprocessConfig
+    from sparsenav.config.data import PreprocessConfig
+    from sparsenav.config.motion import MotionConfig
     from sparsenav.data.preprocess import prepare
-    from sparsenav.motion.config import MotionConfig
     from sparsenav.motion.flow import DenseFlow
     from sparsenav.motion.frontend import MotionFrontEnd
 

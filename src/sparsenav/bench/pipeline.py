@@ -104,7 +104,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
 
     one_thread()
     from sparsenav.baseline.orb import ESTIMATORS, OrbOdometry
-    from sparsenav.runtime.config import RuntimeConfig
+    from sparsenav.config.runtime import RuntimeConfig
     from sparsenav.runtime.stream import Navigator
     from sparsenav.training.pipeline import NavigationModel
 

@@ -47,20 +47,17 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
+from sparsenav.config.data import PreprocessConfig
+from sparsenav.config.motion import MotionConfig
 from sparsenav.data.base import CameraModel, Sequence
-from sparsenav.data.config import PreprocessConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import mirror_poses, motions_from_poses
 from sparsenav.io.atomic import atomic_save_npz
-
-if TYPE_CHECKING:
-    from sparsenav.motion.config import MotionConfig
 
 __all__ = ["Preprocessor", "PreparedSequence", "prepare", "to_gray_uint8", "cache_dir", "cache_path", "clear_memo", "CACHE_VERSION"]
 
@@ -336,9 +333,7 @@ def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion:
     base = _prepare(seq, cfg, progress)
     if motion is None:
         return base
-    from sparsenav.motion.flow import working_size
-
-    w, h = working_size(motion, seq.camera.width, seq.camera.height)
+    w, h = motion.working_size(seq.camera.width, seq.camera.height)
     mcfg = PreprocessConfig(width=w, height=h, undistort=cfg.undistort, cache=cfg.cache, cache_dir=cfg.cache_dir)
     return replace(base, motion=_prepare(seq, mcfg, progress))
 

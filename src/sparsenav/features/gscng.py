@@ -233,7 +233,7 @@ class GSCNG:
 
     @classmethod
     def from_config(cls, cfg, random_state: int | None = 0) -> GSCNG:
-        """Build from a :class:`sparsenav.features.config.GSCNGConfig`."""
+        """Build from a :class:`sparsenav.config.features.GSCNGConfig`."""
         return cls(nu=cfg.nu, eps_b=cfg.eps_b, eps_n=cfg.eps_n, eta0=cfg.eta0, eta_final=cfg.eta_final,
                    t_max=cfg.t_max, a_max=cfg.a_max, max_epochs=cfg.max_epochs, max_nodes=cfg.max_nodes,
                    random_state=random_state)

@@ -73,8 +73,8 @@ from numba import njit
 from tqdm.auto import tqdm
 
 from sparsenav.checks import all_finite
+from sparsenav.config.features import ExtractorConfig
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.features.config import ExtractorConfig
 from sparsenav.features.gscng import GSCNG
 from sparsenav.features.omp import (
     _EPS32,

@@ -49,9 +49,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError
 from sparsenav.geometry import rodrigues
-from sparsenav.motion.config import MotionConfig
 
 __all__ = ["FlowFeatures", "GEOMETRIC_NAMES", "feature_names"]
 

@@ -9,7 +9,7 @@ the image and is under-read (measured, docs/decisions.md "Motion front-end"). Ot
 is OpenCV's forward flow, ``cur(x + u, y + v) ~ prev(x, y)``. One DIS instance per ``DenseFlow`` (it keeps
 scratch memory between calls; not shared across threads).
 
-``working_size(cfg, width, height)`` is the frame size the flow runs at.
+The frame size the flow runs at is ``MotionConfig.working_size(width, height)``.
 """
 
 from __future__ import annotations
@@ -17,23 +17,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError
-from sparsenav.motion.config import MotionConfig
 
-__all__ = ["DenseFlow", "working_size", "PRESETS"]
+__all__ = ["DenseFlow", "PRESETS"]
 
 PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
 }
-
-
-def working_size(cfg: MotionConfig, width: int, height: int) -> tuple[int, int]:
-    """``(w, h)`` of the flow: ``cfg.width`` and ``cfg.height`` or the source's aspect ratio."""
-    w = int(cfg.width)
-    h = int(cfg.height) if cfg.height is not None else max(16, int(round(w * height / float(width))))
-    return w, h
 
 
 class DenseFlow:

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import rodrigues
-from sparsenav.motion.config import MotionConfig
 from sparsenav.motion.features import GEOMETRIC_NAMES, FlowFeatures
 from sparsenav.motion.flow import DenseFlow
 

@@ -16,12 +16,4 @@ from sparsenav.runtime.stream import (
 )
 
 __all__ = ["FrameResult", "JsonLinesWriter", "Navigator", "Trajectory", "navigate", "run_batch",
-           "stop_on_signals", "write_run_outputs"]
-
-
-def __getattr__(name: str):  # outputs imports plotting/pose files lazily
-    if name == "write_run_outputs":
-        from sparsenav.runtime.outputs import write_run_outputs
-
-        return write_run_outputs
-    raise AttributeError(name)
+           "stop_on_signals"]

@@ -55,9 +55,9 @@ from typing import IO, Any
 
 import numpy as np
 
+from sparsenav.config.runtime import RuntimeConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import integrate_motions, se3_from_planar
-from sparsenav.runtime.config import RuntimeConfig
 
 __all__ = [
     "TURN_NAMES", "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch",
@@ -166,7 +166,7 @@ def _model_preprocess_cfg(model: Any) -> Any:
     cfg = getattr(model, "config", None)
     pre = getattr(cfg, "preprocess", None)
     if pre is None:
-        from sparsenav.data.config import PreprocessConfig
+        from sparsenav.config.data import PreprocessConfig
 
         pre = PreprocessConfig()
     return pre
@@ -176,7 +176,7 @@ def _model_baseline_cfg(model: Any) -> Any:
     cfg = getattr(model, "config", None)
     base = getattr(cfg, "baseline", None)
     if base is None:
-        from sparsenav.baseline.config import BaselineConfig
+        from sparsenav.config.baseline import BaselineConfig
 
         base = BaselineConfig()
     return base
@@ -211,7 +211,7 @@ class Navigator:
         self.preprocessor = Preprocessor(pre_cfg, camera)
         self.motion_preprocessor = None
         if getattr(model, "needs_motion_frames", False):
-            from sparsenav.data.config import PreprocessConfig
+            from sparsenav.config.data import PreprocessConfig
 
             w, h = model.motion_size(camera)
             self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera,

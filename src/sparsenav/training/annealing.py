@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from sparsenav.config.training import AnnealingConfig
 from sparsenav.errors import UsageError
-from sparsenav.training.config import AnnealingConfig
 from sparsenav.training.modelfile import load_container, pack_state, save_container, unpack_state
 
 __all__ = [

@@ -554,9 +554,7 @@ class NavigationModel:
 
     def motion_size(self, camera: Any) -> tuple[int, int]:
         """The ``(width, height)`` of the working-size frames ``step`` needs for a raw camera."""
-        from sparsenav.motion.flow import working_size
-
-        return working_size(self.config.motion, int(camera.width), int(camera.height))
+        return self.config.motion.working_size(int(camera.width), int(camera.height))
 
     def stream_setup(self, camera: Any) -> None:
         """Prepare ``step`` for frames of ``camera`` (the raw calibration): the motion front-end

@@ -40,3 +40,10 @@ class MotionConfig(BaseModel):
     classifier_inputs: Literal["yaw", "all"] = Field(
         "yaw", description="which motion features of those flows feed the turn classifier: the three yaw estimates "
         "(the turn in progress is what predicts the coming one, and transfers) or every feature")
+
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
+        """``(w, h)`` of the flow for a ``width`` x ``height`` source: ``width`` and ``height`` of this
+        configuration, the height from the source's aspect ratio when it is null."""
+        w = int(self.width)
+        h = int(self.height) if self.height is not None else max(16, int(round(w * height / float(width))))
+        return w, h

@@ -14,15 +14,15 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from sparsenav.baseline.config import BaselineConfig
-from sparsenav.data.config import AugmentConfig, PreprocessConfig
+from sparsenav.config.baseline import BaselineConfig
+from sparsenav.config.data import AugmentConfig, PreprocessConfig
+from sparsenav.config.evaluation import EvalConfig
+from sparsenav.config.features import ExtractorConfig, GSCNGConfig
+from sparsenav.config.models import ClassifierConfig, ELMConfig, LabelConfig
+from sparsenav.config.motion import MotionConfig
+from sparsenav.config.runtime import RuntimeConfig
+from sparsenav.config.training import AnnealingConfig, CriterionConfig, SweepConfig, TrainingConfig
 from sparsenav.errors import UsageError
-from sparsenav.evaluation.config import EvalConfig
-from sparsenav.features.config import ExtractorConfig, GSCNGConfig
-from sparsenav.models.config import ClassifierConfig, ELMConfig, LabelConfig
-from sparsenav.motion.config import MotionConfig
-from sparsenav.runtime.config import RuntimeConfig
-from sparsenav.training.config import AnnealingConfig, CriterionConfig, SweepConfig, TrainingConfig
 
 __all__ = [
     "RootConfig", "load_config", "PRESETS", "MotionConfig", "apply_overrides", "user_sets_key", "PreprocessConfig", "AugmentConfig",
