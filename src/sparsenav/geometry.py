@@ -13,6 +13,17 @@ the rotation vector (0, yaw, 0) and composes ``T_i = T_{i-1} [R | t]``, i.e.
 21-22 written for column vectors (the paper's ``t · R_pos`` is the row-vector form).
 Motion arrays are frame-aligned: ``motions[i]`` moves frame i-1 to frame i, and
 ``motions[0]`` (no previous frame) is ignored.
+
+**Attitude and the level frame** (a drone pitches and rolls; DESIGN.md section 8). An
+autopilot reports the body's attitude as roll, pitch, yaw (radians, aerospace Z-Y-X order)
+of the body FRD axes (x forward, y right, z down) in its local frame (x north/forward,
+y east/right, z down). The camera is fixed to the body, looking forward along body x and
+pitched down by ``camera_tilt`` (radians; 0: looking straight ahead). The **level frame** of
+a camera has the camera's position and heading, camera-style axes (x right, y down, z
+forward) and y along gravity; ``level_from_camera(attitudes, tilt)`` is the rotation from
+the camera frame to it (the identity for a level camera, e.g. KITTI's). The paper's planar
+motion (dx, dz, yaw) of a tilted camera is that of its level frames (``level_motions``);
+the vertical step (positive down, as y) is returned beside it.
 """
 
 from __future__ import annotations
@@ -185,3 +196,98 @@ def mirror_poses(poses: np.ndarray) -> np.ndarray:
     Mirroring the image flips x, so dx and yaw change sign and dz is kept.
     """
     return MIRROR @ np.asarray(poses, float) @ MIRROR
+
+
+#: camera axes (x right, y down, z forward) from body FRD axes (x forward, y right, z down):
+#: ``p_camera = CAMERA_FROM_FRD @ p_body`` for a camera looking along body x
+CAMERA_FROM_FRD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(np.shape(a) + (3, 3))
+    R[..., 0, 0] = 1.0
+    R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = c, -s, s, c
+    return R
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(np.shape(a) + (3, 3))
+    R[..., 1, 1] = 1.0
+    R[..., 0, 0], R[..., 0, 2], R[..., 2, 0], R[..., 2, 2] = c, s, -s, c
+    return R
+
+
+def _rot_z(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(np.shape(a) + (3, 3))
+    R[..., 2, 2] = 1.0
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+    return R
+
+
+def euler_zyx(attitudes: np.ndarray) -> np.ndarray:
+    """Body-to-local rotations ``(...,3,3)`` of attitudes ``(...,3)`` = (roll, pitch, yaw) in radians:
+    ``Rz(yaw) Ry(pitch) Rx(roll)``, the aerospace convention of MAVLink's ATTITUDE message."""
+    a = np.asarray(attitudes, float)
+    return _rot_z(a[..., 2]) @ _rot_y(a[..., 1]) @ _rot_x(a[..., 0])
+
+
+def euler_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) ``(...,3)`` of body-to-local rotations ``(...,3,3)`` (inverse of ``euler_zyx``
+    for pitch within +-90 degrees)."""
+    R = np.asarray(R, float)
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def camera_from_body(camera_tilt: float = 0.0) -> np.ndarray:
+    """Rotation ``(3,3)`` taking body FRD vectors to camera-axis vectors for a camera looking along
+    body x, pitched down by ``camera_tilt`` radians."""
+    return CAMERA_FROM_FRD @ _rot_y(-float(camera_tilt)).T
+
+
+def level_from_camera(attitudes: np.ndarray, camera_tilt: float = 0.0) -> np.ndarray:
+    """Rotations ``(...,3,3)`` from each camera frame to its level frame (module docstring).
+
+    Only roll and pitch matter (the level frame keeps the camera's heading); the yaw of
+    ``attitudes`` is ignored. A level body with an untilted camera gives the identity.
+    """
+    a = np.asarray(attitudes, float)
+    level_body = _rot_y(a[..., 1]) @ _rot_x(a[..., 0])  # body -> level FRD
+    return CAMERA_FROM_FRD @ level_body @ camera_from_body(camera_tilt).T
+
+
+def gravity_in_camera(level: np.ndarray) -> np.ndarray:
+    """The unit gravity direction (down) in camera axes ``(...,3)`` for level rotations ``(...,3,3)``
+    (``level_from_camera``): the normal of flat ground, pointing from the camera to the ground."""
+    L = np.asarray(level, float)
+    return np.swapaxes(L, -1, -2)[..., :, 1]
+
+
+def level_motions(poses: np.ndarray, level: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Frame-aligned planar motions ``(N,3)`` of the level frames and their vertical steps ``(N,)``
+    (metres along gravity, positive down); row 0 NaN.
+
+    ``level``: ``(N,3,3)`` rotations from each camera frame to its level frame
+    (``level_from_camera``), or None for level cameras, where this is ``motions_from_poses``
+    and the y translation of each step.
+    """
+    P = np.asarray(poses, float)
+    if level is not None:
+        L = np.asarray(level, float)
+        if L.shape != (len(P), 3, 3):
+            raise ValueError(f"level rotations of shape {L.shape} for {len(P)} poses")
+        P = P.copy()
+        P[:, :3, :3] = P[:, :3, :3] @ np.swapaxes(L, -1, -2)
+    out = np.full((len(P), 3), np.nan)
+    dy = np.full(len(P), np.nan)
+    if len(P) > 1:
+        rel = relative_poses(P)
+        out[1:] = planar_from_se3(rel)
+        dy[1:] = rel[:, 1, 3]
+    return out, dy
+

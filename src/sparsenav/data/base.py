@@ -76,6 +76,16 @@ class Sequence(ABC):
     poses: np.ndarray | None
     #: stable identity for the preprocessing cache (e.g. absolute path + file stats)
     cache_key: str
+    #: per-frame height of the camera above the ground ``(N,)`` in metres, or None when the source
+    #: does not know it (DESIGN.md section 8: the scale of monocular motion over the ground)
+    heights: np.ndarray | None = None
+    #: where ``heights`` come from (e.g. "KITTI camera mount, 1.65 m"), for messages and reports
+    height_source: str = ""
+    #: per-frame body attitude ``(N,3)`` = (roll, pitch, yaw) in radians as an autopilot reports it
+    #: (``sparsenav.geometry``, "Attitude and the level frame"), or None (a level camera is assumed)
+    attitudes: np.ndarray | None = None
+    #: the camera's downward tilt from the body's forward axis, radians
+    camera_tilt: float = 0.0
 
     def __init__(self) -> None:
         self._offset = 0
@@ -139,6 +149,10 @@ class Sequence(ABC):
         view._offset = self._offset + a
         view._length = b - a
         view.timestamps = np.asarray(self.timestamps)[a:b]
+        for per_frame in ("heights", "attitudes"):
+            v = getattr(self, per_frame, None)
+            if v is not None:
+                setattr(view, per_frame, np.asarray(v)[a:b])
         if self.poses is None:
             view.poses = None
         else:

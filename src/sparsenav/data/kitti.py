@@ -13,7 +13,10 @@ Decisions:
   identity in the world frame of frame 0); they are not re-based;
 - colour cameras (``image_2``/``image_3``) are converted to gray on reading;
 - ``sequence`` may be given as ``7``, ``"7"`` or ``"07"`` (numbers are zero-padded to
-  two digits); other folder names are used as they are.
+  two digits); other folder names are used as they are;
+- ``heights`` are the recording car's camera height, 1.65 m above the road for every frame
+  (``KITTI_CAMERA_HEIGHT``: the sensor setup of Geiger, Lenz, Stiller and Urtasun, "Vision meets
+  Robotics: The KITTI Dataset", IJRR 2013, Fig. 3), the scale of the ground-plane motion.
 """
 
 from __future__ import annotations
@@ -21,14 +24,19 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from sparsenav.data.calib import read_kitti_calib
 from sparsenav.data.folder import ImageListSequence, image_size, list_images, read_times_txt
 from sparsenav.errors import DataError, UsageError
 from sparsenav.io.posefiles import read_kitti_poses
 
-__all__ = ["KittiSequence", "normalise_sequence_id", "available_sequences"]
+__all__ = ["KittiSequence", "normalise_sequence_id", "available_sequences", "KITTI_CAMERA_HEIGHT"]
 
 _CAMERAS = {"image_0": "P0", "image_1": "P1", "image_2": "P2", "image_3": "P3"}
+
+#: height of the KITTI cameras above the road, metres (the sensor setup of the KITTI paper, IJRR 2013)
+KITTI_CAMERA_HEIGHT = 1.65
 
 
 def normalise_sequence_id(sequence: str | int) -> str:
@@ -86,6 +94,8 @@ class KittiSequence(ImageListSequence):
         self.camera_source = str(calib)
         times = seq_dir / "times.txt"
         self.timestamps = read_times_txt(times, n)
+        self.heights = np.full(n, KITTI_CAMERA_HEIGHT)
+        self.height_source = f"KITTI camera mount, {KITTI_CAMERA_HEIGHT:g} m above the road"
 
         pose_file = root / "poses" / f"{seq}.txt"
         if pose_file.is_file():
