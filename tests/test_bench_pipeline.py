@@ -9,7 +9,7 @@ from sparsenav.bench.pipeline import _run_worker
 from sparsenav.config import load_config
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.synthetic import SyntheticFlight
-from sparsenav.training.pipeline import NavigationModel
+from sparsenav.training.model import NavigationModel
 
 TINY = [
     "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",

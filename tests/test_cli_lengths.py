@@ -134,7 +134,7 @@ def model_file(tmp_path_factory):
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     cfg = load_config(None, TINY)
     m = NavigationModel(cfg).fit([prepare(SyntheticFlight(length=50, seed=3), cfg.preprocess, progress=False, motion=cfg.motion)],

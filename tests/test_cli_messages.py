@@ -116,7 +116,7 @@ def test_version():
 
 
 def test_run_help_example_paths_are_the_main_jobs():
-    from sparsenav.demo import _kitti_plan
+    from sparsenav.experiments.main_job import _kitti_plan
 
     res = _run("run", "--help")
     assert "kitti07-half" not in res.stdout

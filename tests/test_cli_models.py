@@ -33,7 +33,7 @@ def _fit(mode: str, path):
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     cfg = load_config(None, TINY + [f"training.mode={mode}", "training.partner=orb"])
     seq = SyntheticFlight(length=40, seed=3)

@@ -40,8 +40,8 @@ def no_work(monkeypatch):
         raise AssertionError("work started before the output location was checked")
 
     import sparsenav.baseline.orb as orb
-    import sparsenav.training.experiments as exps
-    import sparsenav.training.pipeline as pipe
+    import sparsenav.experiments.protocols as exps
+    import sparsenav.training.model as pipe
 
     monkeypatch.setattr(orb, "run_orb", boom)
     monkeypatch.setattr(exps, "load_training_data", boom)
@@ -113,7 +113,7 @@ def test_train_sidecar_is_a_folder(no_work, tmp_path):
 
 
 def test_sweep_demo_dump_config_and_bench_check_their_outputs(no_work, a_file, tmp_path, monkeypatch):
-    import sparsenav.demo as demo
+    import sparsenav.experiments.main_job as demo
 
     monkeypatch.setattr(demo, "run_main_job", no_work)
     assert "not a folder" in _one_sentence(_run("sweep", "--synthetic", "--length", "20", "--out", a_file, "--no-progress"))

@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from sparsenav.cli import app
 from sparsenav.config import RootConfig
-from sparsenav.demo import MAIN_JOB_ANNEALING, find_kitti, main_job_config
 from sparsenav.errors import UsageError
+from sparsenav.experiments.main_job import MAIN_JOB_ANNEALING, find_kitti, main_job_config
 
 
 def test_main_job_quick_runs_end_to_end(tmp_path: Path) -> None:

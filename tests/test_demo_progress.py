@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 @pytest.fixture
 def fake_stages(monkeypatch):
     """The main job with its expensive stages replaced: only its own logging is exercised."""
-    import sparsenav.demo as demo
-    import sparsenav.training.experiments as experiments
-    import sparsenav.training.sweep as sweep
+    import sparsenav.experiments.main_job as demo
+    import sparsenav.experiments.protocols as experiments
+    import sparsenav.experiments.sweep as sweep
 
     calls = []
 
@@ -37,7 +37,7 @@ def fake_stages(monkeypatch):
 
 
 def test_main_job_prints_step_i_of_n_and_one_final_line(fake_stages, tmp_path: Path, capsys) -> None:
-    from sparsenav.demo import run_main_job
+    from sparsenav.experiments.main_job import run_main_job
 
     run_main_job(tmp_path / "out", synthetic=True, quick=True, progress=True)
     err = capsys.readouterr().err

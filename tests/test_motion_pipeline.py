@@ -10,7 +10,7 @@ from sparsenav.config import load_config
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.errors import ModelFileError
-from sparsenav.training.pipeline import NavigationModel
+from sparsenav.training.model import NavigationModel
 
 SMALL = ["preprocess.width=48", "preprocess.height=48", "motion.width=96", "elm.max_hidden=60",
          "classifier.n_estimators=3", "extractor.k1=3", "labels.lookahead=5"]
@@ -80,8 +80,7 @@ def test_motion_model_summary_and_round_trip(tmp_path):
     for x, y in zip(m.predict_sequence(a), got):
         np.testing.assert_array_equal(x, y)
     # a model file of the previous format is refused with one sentence
-    from sparsenav.training.modelfile import load_container, save_container
-    from sparsenav.training.pipeline import MODEL_FORMAT, MODEL_VERSION
+    from sparsenav.training.modelfile import MODEL_FORMAT, MODEL_VERSION, load_container, save_container
 
     arrays, meta = load_container(path, MODEL_FORMAT, MODEL_VERSION)
     old = tmp_path / "v2.npz"

@@ -26,17 +26,32 @@ def tiny_cfg(*extra):
 
 
 @pytest.fixture(scope="module")
-def flight():
-    from sparsenav.data.preprocess import prepare
+def raw_flight():
     from sparsenav.data.synthetic import SyntheticFlight
 
-    cfg = tiny_cfg()
-    return prepare(SyntheticFlight(length=70, seed=3, width=96, height=72), cfg.preprocess, progress=False)
+    return SyntheticFlight(length=70, seed=3, width=96, height=72)
+
+
+@pytest.fixture(scope="module")
+def flight(raw_flight):
+    from sparsenav.data.preprocess import prepare
+
+    return prepare(raw_flight, tiny_cfg().preprocess, progress=False)
+
+
+def stream(model, raw, n, geometric=None):
+    """The first ``n`` frames of ``raw`` through a fresh Navigator (the runtime's stream owner)."""
+    from sparsenav.config.runtime import RuntimeConfig
+    from sparsenav.runtime.stream import Navigator
+
+    with Navigator(model, raw.camera, RuntimeConfig(orb_thread=False)) as nav:
+        return [nav.process(raw.frame(i), float(raw.timestamps[i]), i,
+                            geometric=None if geometric is None else geometric[i]) for i in range(n)]
 
 
 @pytest.fixture(scope="module")
 def trained(flight):
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     return NavigationModel(tiny_cfg("augment.mirror=true")).fit([flight], progress=False)
 
@@ -56,8 +71,8 @@ def test_summary_and_history(trained, flight):
     assert s["annealing"]["iterations"] == 4
 
 
-def test_round_trip_identical_predictions(trained, flight, tmp_path):
-    from sparsenav.training.pipeline import NavigationModel
+def test_round_trip_identical_predictions(trained, flight, raw_flight, tmp_path):
+    from sparsenav.training.model import NavigationModel
 
     path = tmp_path / "m.npz"
     trained.save(path)
@@ -78,10 +93,10 @@ def test_round_trip_identical_predictions(trained, flight, tmp_path):
     np.testing.assert_array_equal(p1.motions, p2.motions)
     np.testing.assert_allclose(p1.motions, motions[2:12], rtol=1e-9, atol=1e-12)  # other batch, same numbers
     np.testing.assert_array_equal(p1.turn, turns[2:12])
-    # streaming: None until K1 frames, then the same numbers as the batch path
-    loaded.reset()
-    outs = [loaded.step(f) for f in flight.images[:12]]
-    assert outs[0] is None and outs[1] is None
+    # streaming: warming up until K1 frames, then the same numbers as the batch path
+    outs = stream(loaded, raw_flight, 12)
+    assert [o.ready for o in outs[:3]] == [False, False, True]
+    np.testing.assert_array_equal(outs[1].motion, motions[1])  # the warm-up motion
     got = np.array([o.motion for o in outs[2:]])
     np.testing.assert_allclose(got, motions[2:12], rtol=1e-6, atol=1e-9)
     assert [o.turn for o in outs[2:]] == list(turns[2:12])
@@ -89,8 +104,8 @@ def test_round_trip_identical_predictions(trained, flight, tmp_path):
 
 
 def test_damaged_and_foreign_files_refused(trained, tmp_path):
-    from sparsenav.training.modelfile import load_container, save_container
-    from sparsenav.training.pipeline import MODEL_FORMAT, MODEL_VERSION, NavigationModel
+    from sparsenav.training.model import NavigationModel
+    from sparsenav.training.modelfile import MODEL_FORMAT, MODEL_VERSION, load_container, save_container
 
     good = tmp_path / "good.npz"
     trained.save(good)
@@ -116,8 +131,8 @@ def test_damaged_and_foreign_files_refused(trained, tmp_path):
     assert zipfile.is_zipfile(good)
 
 
-def test_corrector_mode(flight, tmp_path):
-    from sparsenav.training.pipeline import NavigationModel
+def test_corrector_mode(flight, raw_flight, tmp_path):
+    from sparsenav.training.model import NavigationModel
 
     rng = np.random.default_rng(0)
     t = flight.targets()
@@ -134,32 +149,17 @@ def test_corrector_mode(flight, tmp_path):
     m.save(tmp_path / "c.npz")
     b = NavigationModel.load(tmp_path / "c.npz").predict_sequence(flight, geometric=unit)
     np.testing.assert_array_equal(a[0], b[0])
-    # step with the same per-frame geometric motions gives the batch numbers
-    m.reset()
-    outs = [m.step(f, geometric_motion=unit[i]) for i, f in enumerate(flight.images[:14])]
+    # the stream with the same per-frame geometric motions gives the batch numbers
+    outs = stream(m, raw_flight, 14, geometric=unit)
     np.testing.assert_allclose(np.array([o.motion for o in outs[2:]]), a[0][2:14], rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(outs[10].geometric, outs[9].geometric)
-    # a callable geometric motion (an odometry running in another thread) is asked for once,
-    # after the features, and gives the same numbers
-    m.reset()
-    calls = []
-    def later(i):
-        def get():
-            calls.append(i)
-            return unit[i]
-        return get
-    outs2 = [m.step(f, geometric_motion=later(i)) for i, f in enumerate(flight.images[:14])]
-    assert calls == list(range(14))
-    for o, o2 in zip(outs, outs2):
-        assert (o is None) == (o2 is None)
-        if o is not None:
-            np.testing.assert_array_equal(o.motion, o2.motion)
+    np.testing.assert_allclose(outs[10].geometric, outs[9].geometric)  # an ORB failure holds the previous g
+    np.testing.assert_array_equal(outs[1].motion, outs[1].geometric)  # warming up: g itself
     with pytest.raises(UsageError, match="Corrector mode with the ORB partner needs"):
         NavigationModel(tiny_cfg("training.mode=corrector")).fit([flight], progress=False)
 
 
 def test_init_keeps_dictionaries(trained, flight):
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     m = NavigationModel(tiny_cfg()).fit([flight], progress=False, init=trained)
     assert m.summary_["init"] and not m.summary_["annealing"]["enabled"]
@@ -169,8 +169,8 @@ def test_init_keeps_dictionaries(trained, flight):
         NavigationModel(tiny_cfg("extractor.k1=4")).fit([flight], progress=False, init=trained)
 
 
-def test_bad_inputs(trained):
-    from sparsenav.training.pipeline import NavigationModel
+def test_bad_inputs(trained, raw_flight):
+    from sparsenav.training.model import NavigationModel
 
     with pytest.raises(UsageError):
         NavigationModel(tiny_cfg()).fit([], progress=False)
@@ -178,12 +178,14 @@ def test_bad_inputs(trained):
         NavigationModel(tiny_cfg()).predict(np.zeros((1, 3, 48, 48), np.float32))
     with pytest.raises(DataError, match="shape"):
         trained.predict(np.zeros((1, 5, 48, 48), np.float32))
-    with pytest.raises(DataError):
-        trained.step(np.zeros((2, 48, 48), np.uint8))
+    from sparsenav.runtime.stream import Navigator
+
+    with pytest.raises(DataError), Navigator(trained, raw_flight.camera) as nav:
+        nav.process(np.zeros((2, 48, 48), np.uint8), 0.0)
 
 
 def test_run_protocol_writes_results_folder(tmp_path):
-    from sparsenav.training.experiments import DataSpec, results_markdown, run_protocol
+    from sparsenav.experiments.protocols import DataSpec, results_markdown, run_protocol
 
     cfg = tiny_cfg("training.annealing.epochs_max=2")
     train = [DataSpec("synthetic", length=50, seed=4, frames=(0, 40))]

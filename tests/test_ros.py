@@ -157,8 +157,8 @@ def _doc_node_code() -> str:
 def test_docs_ros_node_publishes_valid_world_poses(kitti_root, tmp_path, monkeypatch):
     from sparsenav.config import load_config
     from sparsenav.data.sources import SourceSpec, open_source
-    from sparsenav.training.experiments import load_training_data
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.experiments.protocols import load_training_data
+    from sparsenav.training.model import NavigationModel
 
     cfg = load_config(None, ["preprocess.width=40", "preprocess.height=40", "extractor.k1=3",
                              "extractor.gscng.n_patches=300", "extractor.gscng.max_epochs=2",

@@ -20,7 +20,7 @@ from sparsenav.config import load_config
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.io.posefiles import read_kitti_poses, read_tum_poses, write_kitti_poses
-from sparsenav.training.pipeline import NavigationModel
+from sparsenav.training.model import NavigationModel
 
 TINY = [
     "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",

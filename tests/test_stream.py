@@ -19,7 +19,7 @@ from sparsenav.data.sources import SourceSpec, open_source
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.geometry import integrate_motions, motions_from_poses, rotation_angle
 from sparsenav.runtime.stream import FrameResult, Navigator, navigate, run_batch
-from sparsenav.training.pipeline import NavigationModel
+from sparsenav.training.model import NavigationModel
 
 TINY = [
     "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",

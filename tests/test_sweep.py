@@ -7,7 +7,7 @@ import csv
 import pytest
 
 from sparsenav.config import load_config
-from sparsenav.training.experiments import DataSpec
+from sparsenav.experiments.protocols import DataSpec
 
 TINY = [
     "preprocess.width=40", "preprocess.height=40",
@@ -21,7 +21,7 @@ SPEC = DataSpec("synthetic", length=36, seed=2)
 def test_sweep_on_dask_local_cluster(tmp_path):
     from dask.distributed import Client, LocalCluster
 
-    from sparsenav.training.sweep import run_sweep
+    from sparsenav.experiments.sweep import run_sweep
 
     cfg = load_config(None, TINY, preset="paper")
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, \
@@ -42,7 +42,7 @@ def test_sweep_on_dask_local_cluster(tmp_path):
 
 
 def test_failing_cell_is_reported_local_processes(tmp_path):
-    from sparsenav.training.sweep import run_sweep
+    from sparsenav.experiments.sweep import run_sweep
 
     cfg = load_config(None, TINY, preset="paper")
     # K1 = 40 needs more frames than the 36 of the flight: that cell fails, the other one is kept
@@ -56,9 +56,9 @@ def test_failing_cell_is_reported_local_processes(tmp_path):
 
 def test_train_cell_returns_the_model_and_writes_nothing(tmp_path, monkeypatch):
     """A cell runs where its worker is: it writes nothing there and returns the model file's bytes."""
-    from sparsenav.training.experiments import spec_to_dict
-    from sparsenav.training.pipeline import NavigationModel
-    from sparsenav.training.sweep import train_cell
+    from sparsenav.experiments.protocols import spec_to_dict
+    from sparsenav.experiments.sweep import train_cell
+    from sparsenav.training.model import NavigationModel
 
     work = tmp_path / "worker"
     work.mkdir()

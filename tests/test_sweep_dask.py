@@ -79,7 +79,7 @@ def _assert_one_line(err: str) -> None:
 def test_worker_in_another_folder_relative_paths(tmp_path, kitti_root, scheduler):
     """Relative --kitti and --out: the worker (cwd elsewhere) reads the data at the client's absolute
     path and writes nothing; the client writes every cell's model under its own --out."""
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     client_dir, worker_dir = tmp_path / "client", tmp_path / "worker"
     (client_dir / "data").mkdir(parents=True)
@@ -120,7 +120,7 @@ def test_workers_gone_mid_sweep_fail_the_pending_cells(tmp_path, scheduler):
     from dask.distributed import Client
 
     from sparsenav.config import load_config
-    from sparsenav.training.sweep import run_sweep
+    from sparsenav.experiments.sweep import run_sweep
 
     notices: list[str] = []
     with Client(scheduler, set_as_default=False) as client:
@@ -184,7 +184,7 @@ def test_timeouts_are_checked(tmp_path, opt, val):
 
 
 def test_paths_are_made_absolute(tmp_path, monkeypatch):
-    from sparsenav.training.sweep import absolute_specs
+    from sparsenav.experiments.sweep import absolute_specs
 
     monkeypatch.chdir(tmp_path)
     specs = absolute_specs([{"kind": "kitti", "path": "data/kitti", "sequence": "07"},

@@ -106,7 +106,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     from sparsenav.baseline.orb import ESTIMATORS, OrbOdometry
     from sparsenav.config.runtime import RuntimeConfig
     from sparsenav.runtime.stream import Navigator
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     peak_imports = _peak_mb()
     model = NavigationModel.load(args["model"])
@@ -199,7 +199,7 @@ def _train(spec: dict[str, Any], mode: str, path: Path, train_frames: int, progr
     from sparsenav.baseline.orb import run_orb
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     sets = ["extractor.k1=5", "training.annealing.enabled=false", f"baseline.estimator={orb_estimator}"] + MODES[mode][1]
     if quick:
@@ -231,7 +231,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
     """
     from sparsenav.errors import UsageError
     from sparsenav.report import machine_info
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     bad = [m for m in modes if m not in MODES]
     if bad or "standalone" not in modes:
@@ -273,7 +273,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         for mode in modes:
             m = NavigationModel.load(paths[mode])
             c: dict[str, Any] = {"features": m.feature_set, "partner": m.partner, "k1": m.k1}
-            if m.needs_motion_frames:
+            if m.inputs.motion_frames:
                 c["motion"] = {"working_size": list(m.motion_size(_open(source).camera)), "preset": m.config.motion.preset,
                                "compensate": m.config.motion.compensate}
             if m.uses_codes:
@@ -322,7 +322,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
 
 def default_source() -> dict[str, Any]:
     """KITTI 07 in ../shared/data when present (project root or CWD), else a synthetic flight."""
-    from sparsenav.demo import find_kitti
+    from sparsenav.experiments.main_job import find_kitti
 
     root = find_kitti(None)
     if root is not None:

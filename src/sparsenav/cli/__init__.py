@@ -12,8 +12,9 @@ _COMMAND_MODULES = [
     "sparsenav.cli.data_cmds",      # info, dump-config
     "sparsenav.cli.eval_cmds",      # baseline, eval
     "sparsenav.cli.bench_extractor",  # bench extractor
-    "sparsenav.cli.train_cmds",     # train, sweep
-    "sparsenav.cli.run_cmds",       # run, report, demo
+    "sparsenav.cli.train_cmds",     # train
+    "sparsenav.cli.run_cmds",       # run, report
+    "sparsenav.cli.experiment_cmds",  # loso, protocol, sweep, demo
     "sparsenav.cli.bench_pipeline",  # bench pipeline
     "sparsenav.cli.bench_motion",   # bench motion
 ]

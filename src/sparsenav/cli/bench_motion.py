@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from sparsenav.cli.common import KittiOpt, bench_app, check_outputs, eprint, friendly_errors
+from sparsenav.cli.common import bench_app, check_outputs, eprint, friendly_errors
+from sparsenav.cli.sources import KittiOpt
 from sparsenav.errors import UsageError
 
 
@@ -27,7 +28,7 @@ def bench_motion_cmd(
     from sparsenav.bench.motion import CANDIDATES, bench_motion, format_motion
     from sparsenav.data.base import parse_frame_range, split_bracket_range
     from sparsenav.data.kitti import KittiSequence
-    from sparsenav.demo import find_kitti
+    from sparsenav.experiments.main_job import find_kitti
     from sparsenav.io.atomic import atomic_write_json
 
     check_outputs(files=[("--json", json_path)])

@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from sparsenav.cli.common import KittiOpt, bench_app, check_outputs, eprint, friendly_errors
+from sparsenav.cli.common import bench_app, check_outputs, eprint, friendly_errors
+from sparsenav.cli.sources import KittiOpt
 from sparsenav.errors import UsageError
 
 

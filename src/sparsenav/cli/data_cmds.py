@@ -20,32 +20,15 @@ import yaml
 from pydantic import BaseModel
 
 from sparsenav.cli.common import (
-    AslOpt,
-    CalibOpt,
-    CameraInfoTopicOpt,
-    CameraOpt,
     ConfigOpt,
-    FramesOpt,
-    GtTopicOpt,
-    ImagesOpt,
-    KittiOpt,
-    LengthOpt,
-    PosesOpt,
-    RosbagOpt,
-    SeedOpt,
-    SequenceOpt,
     SetOpt,
-    SyntheticOpt,
-    TopicOpt,
-    TumOpt,
-    VideoOpt,
     app,
     check_outputs,
     echo_table,
     friendly_errors,
     make_config,
-    parse_sources,
 )
+from sparsenav.cli.sources import SourceOptions, source_options
 from sparsenav.data.base import CameraModel, Sequence, StreamSource
 from sparsenav.data.sources import open_source
 from sparsenav.geometry import path_length
@@ -98,30 +81,11 @@ def describe_source(src: Sequence | StreamSource) -> list[tuple[str, str]]:
     "Example: sparsenav info --kitti ../shared/data/kitti --sequence 07",
 )
 @friendly_errors
+@source_options()
 def info(
-    kitti: KittiOpt = None,
-    sequence: SequenceOpt = None,
-    asl: AslOpt = None,
-    tum: TumOpt = None,
-    images: ImagesOpt = None,
-    poses: PosesOpt = None,
-    calib: CalibOpt = None,
-    video: VideoOpt = None,
-    camera: CameraOpt = None,
-    synthetic: SyntheticOpt = False,
-    length: LengthOpt = 300,
-    seed: SeedOpt = 0,
-    frames: FramesOpt = None,
-    rosbag: RosbagOpt = None,
-    topic: TopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    gt_topic: GtTopicOpt = None,
+    sources: SourceOptions,
 ) -> None:
-    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
-                          calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
-                          seed=seed, frames=frames,
-                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
-                          allow_many=True, allow_stream=True)
+    specs = sources.specs(allow_many=True, allow_stream=True)
     for spec in specs:
         src = open_source(spec)
         try:

@@ -32,24 +32,8 @@ import typer
 
 from sparsenav.cli.common import (
     LENGTHS_HELP,
-    AslOpt,
-    CalibOpt,
-    CameraInfoTopicOpt,
     ConfigOpt,
-    FramesOpt,
-    GtTopicOpt,
-    ImagesOpt,
-    KittiOpt,
-    LengthOpt,
-    PosesOpt,
-    RosbagOpt,
-    SeedOpt,
-    SequenceOpt,
     SetOpt,
-    SyntheticOpt,
-    TopicOpt,
-    TumOpt,
-    VideoOpt,
     app,
     check_input_file,
     check_outputs,
@@ -61,8 +45,8 @@ from sparsenav.cli.common import (
     lengths_origin,
     make_config,
     metric_rows,
-    parse_sources,
 )
+from sparsenav.cli.sources import SourceOptions, source_options
 from sparsenav.data.base import parse_frame_range
 from sparsenav.errors import DataError, UsageError
 
@@ -94,24 +78,10 @@ def _rebase(poses: np.ndarray) -> np.ndarray:
 
 @app.command("baseline", help=_BASELINE_HELP)
 @friendly_errors
+@source_options(exclude=("camera",))
 def baseline_cmd(
     out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, gt_poses_kitti.txt, gt_poses_tum.txt, metrics.json, trajectory.png, config.yaml.")],
-    kitti: KittiOpt = None,
-    sequence: SequenceOpt = None,
-    asl: AslOpt = None,
-    tum: TumOpt = None,
-    images: ImagesOpt = None,
-    poses: PosesOpt = None,
-    calib: CalibOpt = None,
-    video: VideoOpt = None,
-    synthetic: SyntheticOpt = False,
-    length: LengthOpt = 300,
-    seed: SeedOpt = 0,
-    frames: FramesOpt = None,
-    rosbag: RosbagOpt = None,
-    topic: TopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    gt_topic: GtTopicOpt = None,
+    sources: SourceOptions,
     nfeatures: Annotated[Optional[int], typer.Option("--nfeatures", help="ORB keypoint cap (default 100, the paper's).")] = None,
     scale: Annotated[Optional[str], typer.Option("--scale", help="Monocular scale: gt (ground-truth step length) or constant (--speed).")] = None,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Metres per frame for --scale constant.")] = None,
@@ -143,9 +113,7 @@ def baseline_cmd(
     if integrate not in ("planar", "se3"):
         raise UsageError(f"--integrate must be planar or se3, not {integrate!r}.")
     seg = cfg.evaluation.lengths
-    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
-                          calib=calib, video=video, synthetic=synthetic, length=length, seed=seed, frames=frames,
-                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic)
+    specs = sources.specs()
     seq = open_sequences(specs)[0]
     bcfg = cfg.baseline
     assumed = intrinsics_notice(seq)

@@ -1,4 +1,4 @@
-"""Commands ``run`` (navigate with a trained model), ``report`` and ``demo`` (the main job).
+"""Commands ``run`` (navigate with a trained model) and ``report``.
 
 Decisions for ``run``:
 
@@ -24,25 +24,8 @@ import typer
 
 from sparsenav.cli.common import (
     LENGTHS_HELP,
-    AslOpt,
-    CalibOpt,
-    CameraInfoTopicOpt,
-    CameraOpt,
     ConfigOpt,
-    FramesOpt,
-    GtTopicOpt,
-    ImagesOpt,
-    KittiOpt,
-    LengthOpt,
-    PosesOpt,
-    RosbagOpt,
-    SeedOpt,
-    SequenceOpt,
     SetOpt,
-    SyntheticOpt,
-    TopicOpt,
-    TumOpt,
-    VideoOpt,
     app,
     check_model_file,
     check_outputs,
@@ -52,8 +35,8 @@ from sparsenav.cli.common import (
     intrinsics_notice,
     lengths_origin,
     make_config,
-    parse_sources,
 )
+from sparsenav.cli.sources import SourceOptions, source_options
 from sparsenav.errors import UsageError
 
 _RUN_HELP = (
@@ -70,26 +53,11 @@ _RUN_HELP = (
 
 @app.command("run", help=_RUN_HELP)
 @friendly_errors
+@source_options()
 def run_cmd(
     model: Annotated[Path, typer.Option("--model", help="Model file written by 'sparsenav train'.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, gt_poses_*.txt, turns.csv, metrics.json, run.json, trajectory.png, config.yaml.")],
-    kitti: KittiOpt = None,
-    sequence: SequenceOpt = None,
-    asl: AslOpt = None,
-    tum: TumOpt = None,
-    images: ImagesOpt = None,
-    poses: PosesOpt = None,
-    calib: CalibOpt = None,
-    video: VideoOpt = None,
-    camera: CameraOpt = None,
-    synthetic: SyntheticOpt = False,
-    length: LengthOpt = 300,
-    seed: SeedOpt = 0,
-    frames: FramesOpt = None,
-    rosbag: RosbagOpt = None,
-    topic: TopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    gt_topic: GtTopicOpt = None,
+    sources: SourceOptions,
     mode: Annotated[Optional[str], typer.Option("--mode", help="Expected model mode: standalone or corrector (checked against the model file).")] = None,
     lengths: Annotated[Optional[str], typer.Option("--lengths", help=LENGTHS_HELP)] = None,
     jsonl: Annotated[str, typer.Option("--jsonl", help="Where the per-frame JSON lines go: '-' stdout (default), a file, or 'off'.")] = "-",
@@ -105,7 +73,7 @@ def run_cmd(
     from sparsenav.io.atomic import atomic_write_text
     from sparsenav.runtime.outputs import RUN_OUTPUT_FILES, write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     check_outputs(folders=[("--out", out)],
                   files=[("--out", out / f) for f in (*RUN_OUTPUT_FILES, "config.yaml")]
@@ -117,11 +85,7 @@ def run_cmd(
     from sparsenav.evaluation.metrics import parse_lengths
 
     seg = parse_lengths(lengths) if lengths is not None else cfg.evaluation.lengths
-    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses,
-                          calib=calib, video=video, camera=camera, synthetic=synthetic, length=length,
-                          seed=seed, frames=frames,
-                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
-                          allow_stream=True)
+    specs = sources.specs(allow_stream=True)
     spec = specs[0]
     nm = NavigationModel.load(model)
     if mode is not None and nm.mode != mode:
@@ -236,26 +200,3 @@ def report_cmd(
         eprint(f"{'warning: ' if run.empty else ''}run {run.path}: {run.contents()}")
     md, html = build_report(given, out)
     eprint(f"report written: {md} and {html} (from {len(given)} run{'s' if len(given) != 1 else ''})")
-
-
-@app.command("demo", help=(
-    "The main job: train (real KITTI frames if found, else synthetic flights), run, evaluate and "
-    "write the report.\n\nExample: sparsenav demo --out runs/demo --kitti ../shared/data/kitti"))
-@friendly_errors
-def demo_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Results folder; the report goes to OUT/report/.")] = Path("runs/demo"),
-    kitti: Annotated[Optional[Path], typer.Option("--kitti", help="KITTI odometry root (default: ../shared/data/kitti if present).")] = None,
-    synthetic: Annotated[bool, typer.Option("--synthetic", help="Use the built-in synthetic flights even when KITTI is present.")] = False,
-    quick: Annotated[bool, typer.Option("--quick", help="Reduced configuration that runs in about a minute (for tests).")] = False,
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Processes for the sweep (default: cores).")] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bars on stderr.")] = True,
-    config: ConfigOpt = None,
-    set_: SetOpt = None,
-) -> None:
-    check_outputs(folders=[("--out", out)])  # before any training
-    from sparsenav.demo import run_main_job
-
-    md, html = run_main_job(out, kitti_root=kitti, quick=quick, synthetic=synthetic, workers=workers,
-                            progress=progress, config_file=config, overrides=list(set_ or []))
-    eprint(f"main job done; report: {html}")
-

@@ -1,4 +1,4 @@
-"""Commands ``train`` (one model) and ``sweep`` (the ν × K1 study of Table 1).
+"""Command ``train``: one navigation model.
 
 Decisions:
 
@@ -24,25 +24,9 @@ from typing import Annotated, Optional
 import typer
 
 from sparsenav.cli.common import (
-    AslOpt,
-    CalibOpt,
-    CameraInfoTopicOpt,
     ConfigOpt,
-    FramesOpt,
-    GtTopicOpt,
-    ImagesOpt,
-    KittiOpt,
-    LengthOpt,
-    PosesOpt,
     PresetOpt,
-    RosbagOpt,
-    SeedOpt,
-    SequenceOpt,
     SetOpt,
-    SyntheticOpt,
-    TopicOpt,
-    TumOpt,
-    VideoOpt,
     app,
     check_input_file,
     check_model_file,
@@ -52,8 +36,8 @@ from sparsenav.cli.common import (
     friendly_errors,
     intrinsics_notice,
     make_config,
-    parse_sources,
 )
+from sparsenav.cli.sources import SourceOptions, source_options
 from sparsenav.errors import UsageError
 
 _TRAIN_HELP = (
@@ -62,22 +46,7 @@ _TRAIN_HELP = (
     "the turn classifier and the regularised OI-ELM read-out, validated by sequence.\n\n"
     "Example: sparsenav train --kitti ../shared/data/kitti --sequence 00 --sequence 03 --out runs/m.npz"
 )
-_SWEEP_HELP = (
-    "The nu x K1 study of Table 1: one training per grid cell (local processes, or a Dask cluster with "
-    "--scheduler), table of K2, E/E_max, eps_min/eps, C_min/C and J as Markdown and CSV.\n\n"
-    "Example: sparsenav sweep --kitti ../shared/data/kitti --sequence '07[0:80]' --nus 0.6,0.7,0.8 "
-    "--k1s 3,5,7 --out runs/sweep"
-)
 
-
-def _floats(text: str, what: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise UsageError(f"{what} must be a comma-separated list of numbers, got {text!r}.") from None
-    if not vals:
-        raise UsageError(f"{what} is empty.")
-    return vals
 
 
 def _train_outputs(out: Path) -> list[Path]:
@@ -91,24 +60,10 @@ def _fmt(x, nd: int = 4) -> str:
 
 @app.command("train", help=_TRAIN_HELP)
 @friendly_errors
+@source_options(exclude=("camera",))
 def train_cmd(
     out: Annotated[Path, typer.Option("--out", help="Model file to write (.npz).")],
-    kitti: KittiOpt = None,
-    sequence: SequenceOpt = None,
-    asl: AslOpt = None,
-    tum: TumOpt = None,
-    images: ImagesOpt = None,
-    poses: PosesOpt = None,
-    calib: CalibOpt = None,
-    video: VideoOpt = None,
-    synthetic: SyntheticOpt = False,
-    length: LengthOpt = 300,
-    seed: SeedOpt = 0,
-    frames: FramesOpt = None,
-    rosbag: RosbagOpt = None,
-    topic: TopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    gt_topic: GtTopicOpt = None,
+    sources: SourceOptions,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     preset: PresetOpt = None,
@@ -123,9 +78,9 @@ def train_cmd(
 ) -> None:
     import time
 
+    from sparsenav.experiments.protocols import load_training_data
     from sparsenav.io.atomic import atomic_write_json, atomic_write_text
-    from sparsenav.training.experiments import load_training_data
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     if out.suffix != ".npz":
         raise UsageError(f"--out must name a .npz model file, got {out}.")
@@ -152,10 +107,7 @@ def train_cmd(
         cfg.augment.mirror = bool(mirror)
     if anneal and init is None:
         raise UsageError("--anneal re-anneals the dictionaries of an --init model; without --init training anneals anyway.")
-    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
-                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames,
-                          rosbag=rosbag, topic=topic, camera_info_topic=camera_info_topic, gt_topic=gt_topic,
-                          allow_many=True)
+    specs = sources.specs(allow_many=True)
     init_model = NavigationModel.load(init) if init is not None else None
     if init_model is not None and features is None:
         cfg.training.features = init_model.feature_set  # the --init model's front-ends, as its mode
@@ -217,81 +169,3 @@ def train_cmd(
         rows.append(("note", n))
     typer.echo("trained:")
     echo_table(rows)
-
-
-@app.command("sweep", help=_SWEEP_HELP)
-@friendly_errors
-def sweep_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Output folder (table.md, table.csv, cells/<nu>_<k1>/model.npz).")],
-    kitti: KittiOpt = None,
-    sequence: SequenceOpt = None,
-    asl: AslOpt = None,
-    tum: TumOpt = None,
-    images: ImagesOpt = None,
-    poses: PosesOpt = None,
-    calib: CalibOpt = None,
-    video: VideoOpt = None,
-    synthetic: SyntheticOpt = False,
-    length: LengthOpt = 300,
-    seed: SeedOpt = 0,
-    frames: FramesOpt = None,
-    config: ConfigOpt = None,
-    set_: SetOpt = None,
-    preset: Annotated[Optional[str], typer.Option("--preset", help="Configuration preset before --config / --set (default 'paper': the study is of the paper's network).")] = "paper",
-    mirror: Annotated[bool, typer.Option("--mirror", help="Add horizontally mirrored copies of the training frames.")] = False,
-    mode: Annotated[Optional[str], typer.Option("--mode", help="standalone or corrector (default: training.mode).")] = None,
-    nus: Annotated[Optional[str], typer.Option("--nus", help="GSCNG thresholds nu, e.g. 0.6,0.7,0.8 (default: training.sweep.nus).")] = None,
-    k1s: Annotated[Optional[str], typer.Option("--k1s", help="Frames per stack K1, e.g. 3,5,7 (default: training.sweep.k1s).")] = None,
-    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (e.g. tcp://host:8786); default local processes. Workers must see the data at the same absolute path; the client writes all outputs.")] = None,
-    connect_timeout: Annotated[float, typer.Option("--connect-timeout", help="Seconds to wait for the --scheduler to answer.")] = 10.0,
-    worker_timeout: Annotated[float, typer.Option("--worker-timeout", help="Seconds to wait for a Dask worker to join (0: no limit).")] = 300.0,
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: training.sweep.workers or the cores).")] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
-) -> None:
-    check_outputs(folders=[("--out", out)])  # before any training
-    from sparsenav.io.atomic import atomic_write_text
-    from sparsenav.training.sweep import connect_scheduler, format_table_markdown, run_sweep
-
-    cfg = make_config(config, set_, preset)
-    if "codes" not in cfg.training.features:
-        raise UsageError("The nu x K1 study varies the sparse-coding network: it needs training.features codes or "
-                         "motion+codes (the default preset of sweep is 'paper').")
-    if mode is not None:
-        if mode not in ("standalone", "corrector"):
-            raise UsageError(f"--mode must be standalone or corrector, not {mode!r}.")
-        cfg.training.mode = mode
-    if mirror:
-        cfg.augment.mirror = True
-    if workers is not None and workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}.")
-    nu_list = _floats(nus, "--nus") if nus is not None else None
-    k1_list = None
-    if k1s is not None:
-        k1_list = [int(k) for k in _floats(k1s, "--k1s")]
-        if any(k < 1 for k in k1_list):
-            raise UsageError("--k1s must be positive integers.")
-    if nu_list is not None and any(not 0 < v <= 1 for v in nu_list):
-        raise UsageError("--nus must lie in (0, 1].")
-    if connect_timeout <= 0:
-        raise UsageError(f"--connect-timeout must be positive, got {connect_timeout:g}.")
-    if worker_timeout < 0:
-        raise UsageError(f"--worker-timeout must be 0 (no limit) or positive, got {worker_timeout:g}.")
-    specs = parse_sources(kitti=kitti, sequence=sequence, asl=asl, tum=tum, images=images, poses=poses, calib=calib,
-                          video=video, synthetic=synthetic, length=length, seed=seed, frames=frames, allow_many=True)
-    # the scheduler and its workers before anything is written
-    client = connect_scheduler(scheduler, connect_timeout, worker_timeout, notice=eprint) if scheduler is not None else None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.yaml", cfg.to_yaml())
-        rows = run_sweep(cfg, specs, nu_list, k1_list, out, scheduler=client, workers=workers, progress=progress,
-                         worker_timeout=worker_timeout, notice=eprint)
-    finally:
-        if client is not None:
-            client.close()
-    typer.echo(format_table_markdown(rows), nl=False)
-    failed = [r for r in rows if r.get("error")]
-    typer.echo(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {len(rows) - len(failed)} model(s) under {out / 'cells'}")
-    if failed:
-        for r in failed:
-            eprint(f"cell nu={r['nu']:g} K1={r['k1']} failed: {r['error']}")
-        raise typer.Exit(1)

@@ -1,11 +1,11 @@
 """Reading runs: only the folders the report is given, and their direct subfolders.
 
 A *run* is one results folder: the main job's (``sparsenav demo --out RUN``), the
-experiments' (``python -m sparsenav.training.experiments --out RUN``), a sweep's, a
+experiments' (``python -m sparsenav.experiments.protocols --out RUN``), a sweep's, a
 ``sparsenav run`` output, or one protocol folder. ``load_run(RUN)`` reads, in ``RUN``
 itself and in each direct subfolder (never deeper, never a parent):
 
-- protocol folders: ``summary.json`` with ``rows`` (``training.experiments.run_protocol``),
+- protocol folders: ``summary.json`` with ``rows`` (``experiments.protocols.run_protocol``),
   beside ``gt_poses_kitti.txt``, ``<method>/poses_kitti.txt``, ``trajectories.png``;
 - the leave-one-sequence-out folder: ``summary.json`` with ``folds`` (``RUN/loso/``), whose
   ``<fold>/summary.json`` are protocol folders of their own;

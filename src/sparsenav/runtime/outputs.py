@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from sparsenav.io.atomic import atomic_write_json, atomic_write_text
-from sparsenav.runtime.stream import TURN_NAMES, Trajectory
+from sparsenav.models.labels import TURN_CLASSES
+from sparsenav.runtime.stream import Trajectory
 
 __all__ = ["write_run_outputs", "evaluate_run", "turn_accuracy", "RUN_OUTPUT_FILES"]
 
@@ -81,10 +82,10 @@ def evaluate_run(traj: Trajectory, gt_poses: np.ndarray, *, lengths: list[float]
 
 
 def _turns_csv(traj: Trajectory) -> str:
-    head = "frame,time,class,name," + ",".join(f"mu_{n}" for n in TURN_NAMES) + "\n"
+    head = "frame,time,class,name," + ",".join(f"mu_{n}" for n in TURN_CLASSES) + "\n"
     rows = []
     for f, t, c, mu in zip(traj.frames, traj.timestamps, traj.turns, traj.memberships):
-        name = TURN_NAMES[c] if c >= 0 else ""
+        name = TURN_CLASSES[c] if c >= 0 else ""
         mus = ",".join("" if not np.isfinite(v) else f"{v:.6g}" for v in mu)
         rows.append(f"{int(f)},{t:.6f},{int(c)},{name},{mus}\n")
     return head + "".join(rows)

@@ -1,11 +1,14 @@
 """Streaming navigation loop: a trained model on frames as they arrive (paper Fig. 1).
 
-``Navigator(model, camera)`` keeps the rolling buffer of K1 preprocessed frames (inside
-``NavigationModel.step``), and in corrector mode runs the monocular ORB odometry on
-the full-resolution frame beside it, synchronised frame by frame: ORB's unit-direction
-motion is the model's geometric input, the model returns the corrected motion with
-its metric scale (no ground truth at run time). Poses are integrated by eq. 21-22
-(``T_i = T_{i-1} [R(yaw) | t]``, ``sparsenav.geometry``).
+``Navigator(model, camera)`` is the one owner of a stream. It holds everything a stream
+has — the rolling buffer of the K1 preprocessed frames (models reading sparse codes), the
+motion front-end with its history of per-flow features, the corrector's partner odometry
+(ORB-100 on the full-resolution frame, or the flow odometry on the front-end's flow),
+synchronised frame by frame, the held geometric input, the pose and the warm-up — and calls
+the trained ``NavigationModel``, which is stateless at run time: per frame the navigator
+builds the model's ``ModelInputs`` (``training.inputs``; what ``model.inputs`` asks for) and
+calls ``model.decide``. No ground truth is used at run time. Poses are integrated by eq.
+21-22 (``T_i = T_{i-1} [R(yaw) | t]``, ``sparsenav.geometry``).
 
 ``navigate(source, model_or_navigator)`` is the embeddable API: an iterator of
 ``FrameResult`` (one per processed frame) over a finite ``Sequence`` or a live
@@ -16,9 +19,9 @@ Decisions (not fixed by the paper / DESIGN.md):
 
 - Warm-up: until K1 frames are buffered the model has no sample; frames 1..K1-2 move by
   the model's warm-up motion (``NavigationModel.warmup_motion``, the mean training
-  motion) and are emitted with ``ready = false`` and a null turn; frame 0 has no motion.
-  ``run_batch`` and ``predict_sequence`` follow the same rule, so every path gives the
-  same trajectory.
+  motion; in corrector mode the partner's scaled motion g of the frame) and are emitted
+  with ``ready = false`` and a null turn; frame 0 has no motion. ``run_batch`` and
+  ``predict_sequence`` follow the same rule, so every path gives the same trajectory.
 - Per frame the navigator makes what the model reads: the preprocessed frame (models
   reading sparse codes) and/or the frame at the motion front-end's working size (motion
   features, the flow partner); one undistortion each.
@@ -30,7 +33,7 @@ Decisions (not fixed by the paper / DESIGN.md):
   (``n_dropped``). Live cameras are paced by the camera itself (no waiting needed).
 - In corrector mode the ORB step runs in one worker thread while the frame is
   preprocessed and its features are computed (OpenCV and the compiled kernels release the
-  GIL); only the decision rules wait for ORB, since the features do not depend on it.
+  GIL); only the decision waits for ORB, since the features do not depend on it.
 - Threads: the per-frame work (one K1 stack) is too small for BLAS / numba / OpenCV
   thread pools, whose overhead multiplied the latency ~4x on 2 cores; the navigator
   limits them to ``RuntimeConfig.threads`` (default 1) and restores them on ``close()``.
@@ -48,23 +51,31 @@ import sys
 import threading
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
+from sparsenav.config.baseline import BaselineConfig
+from sparsenav.config.data import PreprocessConfig
 from sparsenav.config.runtime import RuntimeConfig
+from sparsenav.data.base import CameraModel
+from sparsenav.data.preprocess import Preprocessor, to_gray_uint8
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import integrate_motions, se3_from_planar
+from sparsenav.models.labels import N_CLASSES, TURN_CLASSES
+from sparsenav.training.inputs import InputSpec, ModelInputs
+from sparsenav.training.model import NavigationModel
+
+if TYPE_CHECKING:
+    from sparsenav.motion.frontend import FeatureHistory, MotionFrontEnd
 
 __all__ = [
-    "TURN_NAMES", "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch",
-    "JsonLinesWriter", "stop_on_signals", "orb_unit_motion",
+    "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch", "JsonLinesWriter", "stop_on_signals",
 ]
-
-TURN_NAMES = ("forward", "left45", "left90", "right45", "right90")
 
 
 def _f(x: Any) -> float | None:
@@ -79,8 +90,9 @@ class FrameResult:
     ``motion`` = (dx, dz, yaw) from the previous processed frame (NaN while warming
     up), ``pose`` the integrated 4x4 camera-to-world pose, ``turn`` the class index
     (None while warming up) with its ``memberships`` (eq. 5), ``latency_ms`` the wall
-    time from receiving the frame to this result; ``geometric`` is ORB's unit motion
-    (corrector mode only); ``skipped``/``dropped`` are the running counts.
+    time from receiving the frame to this result; ``geometric`` is the corrector's scaled
+    geometric input g of the frame (corrector mode only); ``skipped``/``dropped`` are the
+    running counts.
     """
 
     frame: int
@@ -109,7 +121,7 @@ class FrameResult:
 
     @property
     def turn_name(self) -> str | None:
-        return None if self.turn is None else TURN_NAMES[int(self.turn)]
+        return None if self.turn is None else TURN_CLASSES[int(self.turn)]
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -156,68 +168,51 @@ class Trajectory:
         return len(self.frames)
 
 
-def orb_unit_motion(step: Any) -> np.ndarray:
-    """Planar unit motion (dx, dz, yaw) of one ``OrbStep`` (``OrbStep.unit_motion``); on a failed
-    frame the step already carries the last good motion (constant velocity)."""
-    return step.unit_motion()
-
-
-def _model_preprocess_cfg(model: Any) -> Any:
-    cfg = getattr(model, "config", None)
-    pre = getattr(cfg, "preprocess", None)
-    if pre is None:
-        from sparsenav.config.data import PreprocessConfig
-
-        pre = PreprocessConfig()
-    return pre
-
-
-def _model_baseline_cfg(model: Any) -> Any:
-    cfg = getattr(model, "config", None)
-    base = getattr(cfg, "baseline", None)
-    if base is None:
-        from sparsenav.config.baseline import BaselineConfig
-
-        base = BaselineConfig()
-    return base
-
-
-def _to_gray(frame: np.ndarray) -> np.ndarray:
-    from sparsenav.data.preprocess import to_gray_uint8
-
-    return to_gray_uint8(frame)
-
-
 class Navigator:
-    """Per-frame navigation with a trained ``NavigationModel`` (see module docstring).
+    """The one owner of a stream: everything a stream has, around a stateless trained model.
+
+    It holds the frame buffer of the K1-frame stack (models reading codes), the motion
+    front-end (the working-size frames, the dense flow and its per-flow features, the
+    history of the newest flows), the partner odometry of a corrector (ORB-100 on the full
+    frame, in a worker thread, or the flow odometry on the front-end's flow), the held
+    geometric input g, the integrated pose, the warm-up and the counts. Per frame it computes
+    what ``model.inputs`` asks for and calls ``model.decide`` (see the module docstring).
 
     ``process(gray, t)`` returns the ``FrameResult`` of one frame; ``skip(frame, t)``
     records an unreadable frame; ``trajectory()`` gives everything processed so far.
     """
 
-    def __init__(self, model: Any, camera: Any, cfg: RuntimeConfig | None = None, *,
-                 baseline_cfg: Any = None, preprocess_cfg: Any = None) -> None:
-        from sparsenav.data.preprocess import Preprocessor
-
+    def __init__(self, model: NavigationModel, camera: CameraModel | None, cfg: RuntimeConfig | None = None, *,
+                 baseline_cfg: BaselineConfig | None = None, preprocess_cfg: PreprocessConfig | None = None) -> None:
         if camera is None:
             raise DataError("The source has no camera calibration; give one with --calib.")
+        model.check_fitted()
         self.model = model
         self.camera = camera
         self.cfg = cfg or RuntimeConfig()
-        self.mode = str(getattr(model, "mode", "standalone"))
-        self.partner = getattr(model, "partner", "orb" if self.mode == "corrector" else None)
-        pre_cfg = preprocess_cfg or _model_preprocess_cfg(model)
-        self._codes = bool(getattr(model, "uses_codes", True))
-        self.preprocessor = Preprocessor(pre_cfg, camera)
+        self.spec: InputSpec = model.inputs
+        self.mode = model.mode
+        self.partner = self.spec.partner
+        pre_cfg = preprocess_cfg or model.config.preprocess
+        self.preprocessor = Preprocessor(pre_cfg, camera) if self.spec.codes else None
         self.motion_preprocessor = None
-        if getattr(model, "needs_motion_frames", False):
-            from sparsenav.config.data import PreprocessConfig
+        self.frontend: MotionFrontEnd | None = None
+        self.history: FeatureHistory | None = None
+        self.flow_partner = None
+        if self.spec.motion_frames:
+            from sparsenav.motion.frontend import FeatureHistory, MotionFrontEnd
 
             w, h = model.motion_size(camera)
             self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera,
-                                                    resize_kernel=self._codes)
-            model.stream_setup(camera)
-        self._baseline_cfg = baseline_cfg or _model_baseline_cfg(model)
+                                                    resize_kernel=self.spec.codes)
+            K = np.asarray(camera.scaled(w, h).K, float)
+            self.frontend = MotionFrontEnd(model.config.motion, K, (w, h))
+            self.history = FeatureHistory(self.spec.flows_kept)
+            if self.partner == "flow":
+                from sparsenav.baseline.flow_odometry import FlowOdometry
+
+                self.flow_partner = FlowOdometry(K, (w, h), model.config.baseline.flow)
+        self._baseline_cfg = baseline_cfg or model.config.baseline
         self._pool: ThreadPoolExecutor | None = None
         if self.partner == "orb" and self.cfg.orb_thread:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sparsenav-orb")
@@ -260,8 +255,13 @@ class Navigator:
 
     # -- state ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the buffer, the pose and the counts (start of a new flight)."""
-        self.model.reset()
+        """Forget the buffers, the partners' state, the pose and the counts (start of a new flight)."""
+        self._stack: deque[np.ndarray] = deque(maxlen=max(1, self.spec.k1))
+        self._count = 0  # frames given to the model since the reset
+        self._last_g: np.ndarray | None = None
+        for part in (self.frontend, self.history, self.flow_partner):
+            if part is not None:
+                part.reset()
         self.orb = None
         if self.partner == "orb":
             from sparsenav.baseline.orb import OrbOdometry
@@ -303,6 +303,46 @@ class Navigator:
     def drop(self) -> None:
         self.n_dropped += 1
 
+    def _inputs(self, gray: np.ndarray, geometric: np.ndarray | None) -> tuple[ModelInputs | None, np.ndarray | None]:
+        """This frame's model inputs (None before the first full stack) and the corrector's g."""
+        spec = self.spec
+        orb_job = None
+        if self.orb is not None and geometric is None and self._pool is not None:
+            orb_job = self._pool.submit(self.orb.step, gray)  # beside the preprocessing and the features
+        flow_unit = None
+        if self.frontend is not None:
+            st = self.frontend.step(self.motion_preprocessor(gray))
+            if st is not None:
+                self.history.push(st.features)
+                if self.flow_partner is not None:
+                    flow_unit = self.flow_partner.step(st.flow).unit_motion()
+        if spec.codes:
+            f = self.preprocessor(gray)
+            self._stack.append(f.astype(np.float32) / 255.0 if f.dtype == np.uint8 else f.astype(np.float32))
+        self._count += 1
+        ready = self._count >= spec.k1
+        x = ModelInputs()
+        if ready and spec.codes:
+            x.codes = self.model.codes(np.stack(self._stack)[None])
+        g = None
+        if self.mode == "corrector":
+            unit = flow_unit
+            if self.partner == "orb":
+                if geometric is None:
+                    step = orb_job.result() if orb_job is not None else self.orb.step(gray)
+                    geometric = step.unit_motion()
+                unit = geometric
+            unit = np.full(3, np.nan) if unit is None else np.asarray(unit, float).reshape(3)
+            g = self.model.geometric_input(unit[None], self._last_g)
+            self._last_g = g[0]
+            x.g = g
+        if not ready:
+            return None, g
+        if spec.motion:
+            x.motion = self.history.stacked(spec.readout_flows)[None]
+            x.motion_classifier = self.history.stacked(spec.classifier_flows)[list(spec.classifier_columns)][None]
+        return x, g
+
     def process(self, frame_gray: np.ndarray, t: float, frame: int | None = None,
                 *, geometric: np.ndarray | None = None, t_received: float | None = None) -> FrameResult:
         """Run one frame through the pipeline and integrate its motion (eq. 21-22).
@@ -310,48 +350,24 @@ class Navigator:
         Corrector mode with the ORB partner: ``geometric`` is this frame's unit-scale
         geometric motion (dx, dz, yaw) from another odometry (e.g. the vehicle's own);
         without it the built-in ORB odometry measures it on ``frame_gray``. The flow
-        partner runs inside the model, on the model's own flow.
+        partner runs on the motion front-end's own flow.
         """
         t0 = time.perf_counter() if t_received is None else t_received
         self._numba_threads()
-        gray = _to_gray(frame_gray)
+        gray = to_gray_uint8(frame_gray)
         index = len(self._frames) if frame is None else int(frame)
-        kw = {}
-        if self.motion_preprocessor is not None:
-            kw["motion_frame"] = self.motion_preprocessor(gray)
-
-        def frame_in():
-            return self.preprocessor(gray) if self._codes else None
-
-        if self.partner == "orb" and geometric is not None:
-            geometric = np.asarray(geometric, float).reshape(3)
-            out = self.model.step(frame_in(), geometric_motion=geometric, **kw)
-        elif self.orb is not None:
-            if self._pool is not None:  # ORB runs beside preprocessing and the features
-                fut = self._pool.submit(self.orb.step, gray)
-                out = self.model.step(frame_in(), geometric_motion=lambda: orb_unit_motion(fut.result()), **kw)
-                geometric = orb_unit_motion(fut.result())
-            else:
-                step = self.orb.step(gray)
-                geometric = orb_unit_motion(step)
-                out = self.model.step(frame_in(), geometric_motion=geometric, **kw)
-        else:
-            geometric = None
-            out = self.model.step(frame_in(), **kw)
-        if out is None:
-            # warm-up (no full stack yet): the model's warm-up motion, as predict_sequence reports it
-            warm = getattr(self.model, "last_warmup_motion", None)
-            if warm is None:
-                warm = self.model.warmup_motion
-            motion = np.full(3, np.nan) if not self._frames else np.asarray(warm, float).reshape(3)
+        x, g = self._inputs(gray, geometric)
+        if x is None:
+            # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)
+            warm = self.model.warmup_motion if g is None else g[0]
+            motion = np.full(3, np.nan) if not self._frames else np.asarray(warm, float).reshape(3).copy()
             turn = None
             memb = None
         else:
-            motion = np.asarray(out.motion, float).reshape(3).copy()
-            turn = int(out.turn)
-            memb = np.asarray(out.memberships, float).ravel()
-            if getattr(out, "geometric", None) is not None:
-                geometric = np.asarray(out.geometric, float).reshape(3).copy()
+            p = self.model.decide(x)
+            motion = np.asarray(p.motions[0], float).reshape(3).copy()
+            turn = int(p.turn[0])
+            memb = np.asarray(p.memberships[0], float).ravel()
         if self._poses and np.all(np.isfinite(motion)):
             self.pose = self.pose @ se3_from_planar(motion)
         latency = (time.perf_counter() - t0) * 1000.0
@@ -360,11 +376,11 @@ class Navigator:
         self._motions.append(motion)
         self._poses.append(self.pose.copy())
         self._turns.append(-1 if turn is None else turn)
-        self._memb.append(np.full(5, np.nan) if memb is None else memb)
+        self._memb.append(np.full(N_CLASSES, np.nan) if memb is None else memb)
         self._lat.append(latency)
         return FrameResult(frame=index, t=float(t), motion=motion, pose=self.pose.copy(), turn=turn,
-                           memberships=memb, latency_ms=latency, ready=out is not None,
-                           geometric=geometric, skipped=self.n_skipped, dropped=self.n_dropped)
+                           memberships=memb, latency_ms=latency, ready=x is not None,
+                           geometric=None if g is None else g[0].copy(), skipped=self.n_skipped, dropped=self.n_dropped)
 
     def trajectory(self) -> Trajectory:
         """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""
@@ -376,7 +392,7 @@ class Navigator:
             motions=np.asarray(self._motions, float).reshape(n, 3),
             poses=np.asarray(self._poses, float).reshape(n, 4, 4),
             turns=np.asarray(self._turns, int),
-            memberships=np.asarray(self._memb, float).reshape(n, 5),
+            memberships=np.asarray(self._memb, float).reshape(n, N_CLASSES),
             ms_per_frame=float(lat.mean()) if n else float("nan"),
             n_skipped=self.n_skipped, n_dropped=self.n_dropped, mode=self.mode, latencies_ms=lat,
         )
@@ -476,7 +492,8 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
             nav.close()
 
 
-def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool = True) -> Trajectory:
+def run_batch(seq: Any, model: NavigationModel, *, baseline_cfg: BaselineConfig | None = None,
+              progress: bool = True) -> Trajectory:
     """The whole sequence at once: ``prepare`` + ORB (corrector) + ``predict_sequence``.
 
     Same computation as ``navigate`` on the same frames, vectorised over frames.
@@ -484,15 +501,14 @@ def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool 
     from sparsenav.data.preprocess import prepare
 
     t0 = time.perf_counter()
-    mode = str(getattr(model, "mode", "standalone"))
-    cfg = getattr(model, "config", None)
-    prepared = prepare(seq, _model_preprocess_cfg(model), progress=progress,
-                       motion=cfg.motion if getattr(model, "needs_motion_frames", False) else None)
+    spec = model.inputs
+    prepared = prepare(seq, model.config.preprocess, progress=progress,
+                       motion=model.config.motion if spec.motion_frames else None)
     geometric = None
-    if getattr(model, "partner", "orb" if mode == "corrector" else None) == "orb":
+    if spec.partner == "orb":
         from sparsenav.baseline.orb import run_orb
 
-        orb = run_orb(seq, baseline_cfg or _model_baseline_cfg(model), progress=progress)
+        orb = run_orb(seq, baseline_cfg or model.config.baseline, progress=progress)
         geometric = orb.unit_motions()
     motions, turns, memb = model.predict_sequence(prepared, geometric=geometric, progress=progress)
     motions = np.asarray(motions, float).copy()
@@ -504,7 +520,7 @@ def run_batch(seq: Any, model: Any, *, baseline_cfg: Any = None, progress: bool 
     ms = (time.perf_counter() - t0) * 1000.0 / max(n, 1)
     ts = np.asarray(getattr(seq, "timestamps", np.arange(n) * 0.1), float)[:n]
     return Trajectory(frames=np.arange(n), timestamps=ts, motions=motions, poses=poses, turns=turns,
-                      memberships=memb, ms_per_frame=ms, mode=mode)
+                      memberships=memb, ms_per_frame=ms, mode=model.mode)
 
 
 # --- output helpers ---------------------------------------------------------------------------

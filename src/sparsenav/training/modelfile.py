@@ -1,4 +1,10 @@
-"""One-file container: numpy arrays + JSON metadata in a single ``.npz``.
+"""The model file: one ``.npz`` of numpy arrays + JSON metadata, and the navigation model in it.
+
+``save_model`` / ``load_model`` write and read a ``NavigationModel`` (format
+``MODEL_FORMAT``, version ``MODEL_VERSION``): its configuration, the read-out's ELM, the
+corrector's shrinkage, the classifier, the extractor's dictionaries (models reading codes),
+the mean training motion and the annealing history. ``save_container`` /
+``load_container`` are the container underneath (the annealing checkpoints use it too).
 
 The metadata is stored as the UTF-8 bytes of a JSON document in the array
 ``__meta__`` (uint8). Loading uses ``allow_pickle=False``: a file from a stranger
@@ -19,9 +25,12 @@ import numpy as np
 from sparsenav.errors import ModelFileError
 from sparsenav.io.atomic import atomic_save_npz
 
-__all__ = ["save_container", "load_container", "pack_state", "unpack_state"]
+__all__ = ["save_container", "load_container", "pack_state", "unpack_state", "save_model", "load_model",
+           "MODEL_FORMAT", "MODEL_VERSION"]
 
 _META = "__meta__"
+MODEL_FORMAT = "sparsenav.navigation-model"
+MODEL_VERSION = 3  # 3: feature sets (motion front-end), ridge read-out, corrector shrinkage, flow partner
 
 
 def save_container(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any], fmt: str, version: int) -> None:
@@ -99,3 +108,81 @@ def unpack_state(arrays: dict[str, np.ndarray], structure: Any, prefix: str) -> 
     if kind == "dict":
         return {k: unpack_state(arrays, st, f"{prefix}/{k}") for k, st in structure["items"].items()}
     raise ModelFileError(f"unknown state structure {kind!r}.")
+
+
+# --- the navigation model -------------------------------------------------------------------
+def save_model(model: Any, path: str | Path) -> None:
+    """Write a trained ``NavigationModel`` to ``path`` (atomic)."""
+    model.check_fitted()
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {
+        "config": model.config.model_dump(mode="json"),
+        "mode": model.mode,
+        "k1": model.k1,
+        "features": model.feature_set,
+        "partner": model.partner,
+        "mean_speed": model.mean_speed_,
+        "block_shares": model.block_shares_,
+        "summary": model.summary_,
+    }
+    if model.uses_codes:
+        arrays.update({f"extractor/{k}": v for k, v in model.extractor_arrays_.items()})
+        meta["extractor"] = model.extractor_meta_
+    elm = model.readout_.elm
+    arrays.update({f"elm/{k}": v for k, v in elm.to_arrays().items()})
+    meta["elm"] = elm.metadata()
+    meta["readout_info"] = model.readout_.info
+    if model.readout_.shrink is not None:
+        arrays["readout/shrink"] = np.asarray(model.readout_.shrink, float)
+    arrays.update({f"classifier/{k}": v for k, v in model.classifier_.to_arrays().items()})
+    meta["classifier"] = model.classifier_.metadata()
+    arrays["mean_motion"] = np.asarray(model.mean_motion_)
+    if model.annealing_history_ is not None:
+        arrays.update({f"history/{k}": np.asarray(v) for k, v in model.annealing_history_.items()})
+    save_container(path, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
+
+
+def load_model(path: str | Path, cls: type | None = None) -> Any:
+    """Read a model file written by ``save_model`` (``allow_pickle=False``: it runs no code); a file of
+    another format or version, damaged or incomplete, raises ``ModelFileError`` with one sentence."""
+    from pydantic import ValidationError
+
+    from sparsenav.config import RootConfig
+    from sparsenav.models.elm import OrthogonalIncrementalELM
+    from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier
+    from sparsenav.training.readout import ReadOut
+
+    if cls is None:
+        from sparsenav.training.model import NavigationModel as cls
+    arrays, meta = load_container(path, MODEL_FORMAT, MODEL_VERSION, what="model")
+    try:
+        cfg = RootConfig.model_validate(meta["config"])
+    except (ValidationError, KeyError):
+        raise ModelFileError(f"The model file {path} holds an invalid configuration.") from None
+
+    def sub(prefix: str) -> dict[str, np.ndarray]:
+        return {k[len(prefix) + 1 :]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
+
+    m = cls(cfg)
+    try:
+        if m.uses_codes:
+            from sparsenav.features.network import ConvSparseExtractor
+
+            m.extractor_arrays_, m.extractor_meta_ = sub("extractor"), meta["extractor"]
+            m.extractor_ = ConvSparseExtractor.from_arrays(cfg.extractor, m.extractor_arrays_, m.extractor_meta_)
+        elm = OrthogonalIncrementalELM.from_arrays(sub("elm"), meta["elm"])
+        shrink = arrays.get("readout/shrink")
+        if m.mode == "corrector" and shrink is None:
+            raise KeyError("readout/shrink")
+        m.readout_ = ReadOut(elm=elm, shrink=None if shrink is None else np.asarray(shrink, float),
+                             info=meta.get("readout_info", {}))
+        m.classifier_ = BoostedInformationExtremeClassifier.from_arrays(sub("classifier"), meta["classifier"])
+        m.mean_speed_ = float(meta["mean_speed"])
+        m.mean_motion_ = np.asarray(arrays["mean_motion"], float)
+        m.block_shares_ = dict(meta.get("block_shares", {}))
+        m.summary_ = meta.get("summary", {})
+    except KeyError as e:
+        raise ModelFileError(f"The model file {path} is incomplete (missing {e}).") from None
+    m.annealing_history_ = sub("history") or None
+    return m
+

@@ -86,8 +86,8 @@ def train_cell(cfg_data: dict, specs: list[dict], nu: float, k1: int, progress: 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"nu": float(nu), "k1": int(k1), "error": None}
     try:
-        from sparsenav.training.experiments import DataSpec, load_training_data
-        from sparsenav.training.pipeline import NavigationModel
+        from sparsenav.experiments.protocols import DataSpec, load_training_data
+        from sparsenav.training.model import NavigationModel
 
         cfg = RootConfig.model_validate(cfg_data)
         cfg.extractor.gscng.nu = float(nu)
@@ -280,7 +280,7 @@ def run_sweep(
     ``scheduler``: ``None`` (local processes), an address (connected with
     :func:`connect_scheduler` before ``out_dir`` is created), or a ``Client`` / cluster.
     """
-    from sparsenav.training.experiments import spec_to_dict
+    from sparsenav.experiments.protocols import spec_to_dict
 
     if "codes" not in cfg.training.features:
         raise UsageError("The nu x K1 study varies the sparse-coding network: it needs training.features codes or "

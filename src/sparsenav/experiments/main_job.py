@@ -7,10 +7,10 @@
    without them it uses the built-in synthetic flights;
 2. runs the headline protocol ``loso`` with the default configuration (motion features):
    each of 00[0:200], 03[0:400], 07[0:160] held out in turn and trained on the other two
-   (``training.experiments.run_loso``; standalone model, both correctors, ORB-100, the
+   (``experiments.protocols.run_loso``; standalone model, both correctors, ORB-100, the
    partners' inputs and the constant-motion floor on the same frames);
 3. runs the paper's protocols with the paper's configuration (``--preset paper``: sparse
-   codes, annealing) with ``training.experiments.run_protocol`` (each: standalone model and
+   codes, annealing) with ``experiments.protocols.run_protocol`` (each: standalone model and
    the ORB-100 corrector, ORB-100 and the constant-motion floor on the same frames):
 
    - ``paper``: train 07[0:80], evaluate 07[0:160] (the paper's protocol, Fig. 5; a
@@ -109,7 +109,7 @@ def main_job_config(base: RootConfig | None, quick: bool, *, config_file: str | 
 
 
 def _kitti_plan(root: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    from sparsenav.training.experiments import DataSpec
+    from sparsenav.experiments.protocols import DataSpec
 
     def k(seq: str, a: int | None = None, b: int | None = None) -> DataSpec:
         return DataSpec("kitti", path=str(root), sequence=seq, frames=(a, b))
@@ -137,20 +137,20 @@ LOSO_LENGTHS_QUICK = [5.0, 10.0]
 
 
 def _kitti_loso(root: Path) -> dict[str, Any]:
-    from sparsenav.training.experiments import LOSO_FOLDS, DataSpec
+    from sparsenav.experiments.protocols import LOSO_FOLDS, DataSpec
 
     return {s: DataSpec("kitti", path=str(root), sequence=s, frames=ab) for s, ab in LOSO_FOLDS.items()}
 
 
 def _synthetic_loso(quick: bool) -> dict[str, Any]:
-    from sparsenav.training.experiments import DataSpec
+    from sparsenav.experiments.protocols import DataSpec
 
     n = 70 if quick else 300
     return {f"flight{k}": DataSpec("synthetic", length=n, seed=k) for k in (1, 2, 3)}
 
 
 def _synthetic_plan(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    from sparsenav.training.experiments import DataSpec
+    from sparsenav.experiments.protocols import DataSpec
 
     n = 70 if quick else 300
 
@@ -187,10 +187,10 @@ def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[floa
     """Stream the evaluation frames through the corrector (or the model) with the real-time loop."""
     from sparsenav.config.runtime import RuntimeConfig
     from sparsenav.data.sources import SourceSpec, open_source
+    from sparsenav.experiments.protocols import spec_to_dict
     from sparsenav.runtime.outputs import write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate
-    from sparsenav.training.experiments import spec_to_dict
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     mpath = next((proto_dir / f for f in ("corrector_flow_model.npz", "corrector_model.npz", "model.npz")
                   if (proto_dir / f).is_file()), proto_dir / "model.npz")
@@ -219,9 +219,9 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
     lengths); ``config_file`` / ``overrides`` are the command line's ``--config`` / ``--set``,
     applied on top of the reductions (see :func:`main_job_config`). The per-protocol annealing
     lengths stay unless the user names ``training.annealing.epochs_max``."""
+    from sparsenav.experiments.protocols import run_protocol
+    from sparsenav.experiments.sweep import run_sweep
     from sparsenav.report import build_report
-    from sparsenav.training.experiments import run_protocol
-    from sparsenav.training.sweep import run_sweep
 
     t_job = time.perf_counter()
     # the configuration first: a bad --config / --set is one sentence before anything is written
@@ -275,7 +275,7 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         step += 1
         _log(progress, f"step {step} of {n_steps} ({time.perf_counter() - t_job:.0f} s): {msg}")
 
-    from sparsenav.training.experiments import run_loso
+    from sparsenav.experiments.protocols import run_loso
 
     t = time.perf_counter()
     stage(f"leave one sequence out (the headline): folds {', '.join(loso_folds)}, features {cfg.training.features}")

@@ -32,9 +32,8 @@ Decisions:
   the ``orb100`` row, which borrows the GT step length).
 - When a codes model and an ORB corrector are both trained, the corrector starts from the
   standalone model's annealed dictionaries (``fit(init=...)``), so the annealing runs once.
-- This module is part of the training package but only imports OpenCV (through the data
-  loaders, the ORB baseline and the motion front-end) and matplotlib (plots) inside the
-  functions that run them.
+- OpenCV (through the data loaders, the ORB baseline and the motion front-end) and
+  matplotlib (plots) are imported inside the functions that run them.
 
 ``PROTOCOLS`` holds the protocols as specs relative to a KITTI root
 (``protocol_specs(name, root)``), and ``results_markdown`` writes the tables.
@@ -43,7 +42,6 @@ Decisions:
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -57,7 +55,7 @@ from sparsenav.io.atomic import atomic_write_json
 
 __all__ = [
     "DataSpec", "spec_to_dict", "load_training_data", "run_protocol", "run_loso", "mean_rows", "PROTOCOLS",
-    "protocol_specs", "results_markdown", "main", "METHODS", "LOSO_FOLDS", "LOSO_LENGTHS",
+    "protocol_specs", "results_markdown", "run_protocols", "METHODS", "LOSO_FOLDS", "LOSO_LENGTHS",
 ]
 
 
@@ -174,7 +172,7 @@ def run_protocol(
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.models.labels import turn_labels
     from sparsenav.training.frontends import motion_track
-    from sparsenav.training.pipeline import NavigationModel
+    from sparsenav.training.model import NavigationModel
 
     bad = [m for m in methods if m not in METHODS]
     if bad:
@@ -261,14 +259,14 @@ def run_protocol(
     add("orb100", orb.poses(scale_from_gt(gt)), None,
         {"scale": "gt step length", "n_failed": int(orb.n_failed), "ms_per_frame": float(orb.ms_per_frame), "n_train_frames": 0})
     speed = float(ref.mean_speed_)
-    g_prior = ref.geometric_prior(orb.unit_motions())
+    g_prior = ref.geometric_input(orb.unit_motions())
     g_prior[0] = np.nan
     add("orb100_const", integrate_motions(g_prior), None,
         {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
                   "(exactly the ORB corrector's geometric input)", "n_train_frames": 0})
     if "corrector_flow" in trained:  # the flow corrector's own input, from its own (memoised) motion track
         tr = motion_track(prep, trained["corrector_flow"].config, with_partner=True)
-        fp = ref.geometric_prior(tr.partner.unit_motions())
+        fp = ref.geometric_input(tr.partner.unit_motions())
         fp[0] = np.nan
         add("flow_const", integrate_motions(fp), None,
             {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
@@ -391,47 +389,30 @@ def results_markdown(summaries: list[dict]) -> str:
     return "\n".join(parts) + "\n"
 
 
-def main(argv: list[str] | None = None) -> None:
-    """``python -m sparsenav.training.experiments --kitti ROOT --out DIR [--protocol NAME ...] [--preset paper]
-    [--set k=v ...] [--methods model,corrector,corrector_flow]``; ``--protocol loso`` runs the
-    leave-one-sequence-out folds."""
-    import argparse
+#: the methods of each protocol when none are asked for
+DEFAULT_METHODS = {"loso": ("model", "corrector", "corrector_flow"), "other": ("model", "corrector")}
 
-    from sparsenav.config import load_config
+
+def run_protocols(names: list[str], kitti_root: str | Path, cfg: RootConfig, out_dir: str | Path,
+                  methods: tuple[str, ...] | None = None, progress: bool = True) -> list[dict]:
+    """The named protocols of ``PROTOCOLS`` in order, each in ``OUT/<name>/``, and ``OUT/results.md``.
+
+    ``paper-unseen`` reuses the models of ``paper`` when that ran first into the same folder
+    (its note says so)."""
     from sparsenav.io.atomic import atomic_write_text
 
-    ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--kitti", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--protocol", action="append", default=None)
-    ap.add_argument("--config", default=None)
-    ap.add_argument("--set", action="append", default=[])
-    ap.add_argument("--preset", default=None)
-    ap.add_argument("--methods", default=None)
-    a = ap.parse_args(argv)
-    cfg = load_config(a.config, a.set, preset=a.preset)
-    names = a.protocol or ["loso"] + list(PROTOCOLS)
-    out = Path(a.out)
+    out = Path(out_dir)
     done: list[dict] = []
     for name in names:
-        if name == "loso":
-            methods = tuple(m for m in (a.methods or "model,corrector,corrector_flow").split(",") if m)
-            s = run_loso(a.kitti, cfg, out / "loso", methods=methods)
-            print(json.dumps({"protocol": "loso", "mean_rows": s["mean_rows"]}))
-            continue
-        methods = tuple(m for m in (a.methods or "model,corrector").split(",") if m)
-        train, ev, lengths, p = protocol_specs(name, a.kitti)
+        train, ev, lengths, p = protocol_specs(name, kitti_root)
         reuse = None
         if name == "paper-unseen" and (out / "paper" / "model.npz").is_file():
             reuse = {"model": out / "paper" / "model.npz"}
             if (out / "paper" / "corrector_model.npz").is_file():
                 reuse["corrector"] = out / "paper" / "corrector_model.npz"
-        s = run_protocol(name, train, ev, cfg, out / name, lengths, models=reuse, methods=methods,
-                         mirror=p["mirror"], note=p["note"])
+        s = run_protocol(name, train, ev, cfg, out / name, lengths, models=reuse, methods=methods or DEFAULT_METHODS["other"],
+                         mirror=p["mirror"], note=p["note"], progress=progress,
+                         models_from=str(out / "paper") if reuse else None)
         done.append(s)
         atomic_write_text(out / "results.md", results_markdown(done))
-        print(json.dumps({"protocol": name, "rows": [{k: r[k] for k in ("method", "t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc")} for r in s["rows"]]}))
-
-
-if __name__ == "__main__":
-    main()
+    return done

@@ -1,0 +1,187 @@
+"""The data-source options of the command line: one model, declared once, parsed once.
+
+``SourceOptions`` holds every source option a command can take (``--kitti ROOT --sequence NN``,
+``--asl``, ``--tum``, ``--images``, ``--rosbag``, ``--video``, ``--camera``, ``--synthetic`` and
+their companions); ``SourceOptions.specs()`` validates the combination and turns it into the
+``data.sources.SourceSpec`` list the library opens.
+
+A command declares a parameter ``sources: SourceOptions`` and the decorator
+:func:`source_options` puts the typer options in its place (all of them, or all but
+``exclude``), so that every command spells, documents and checks its sources the same way::
+
+    @app.command("baseline")
+    @friendly_errors
+    @source_options(exclude=("camera",))
+    def baseline_cmd(out: Path, sources: SourceOptions, ...) -> None:
+        specs = sources.specs()
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import typing
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from pydantic import BaseModel, ConfigDict
+
+from sparsenav.data.base import parse_frame_range, split_bracket_range
+from sparsenav.data.sources import SourceSpec
+from sparsenav.errors import UsageError
+
+__all__ = ["SourceOptions", "source_options", "SOURCE_OPTIONS", "KittiOpt"]
+
+
+class SourceOptions(BaseModel):
+    """The source options given on the command line (see the module docstring)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kitti: Optional[Path] = None
+    sequence: Optional[list[str]] = None
+    asl: Optional[list[str]] = None
+    tum: Optional[list[str]] = None
+    images: Optional[list[str]] = None
+    poses: Optional[Path] = None
+    calib: Optional[Path] = None
+    video: Optional[Path] = None
+    camera: Optional[int] = None
+    synthetic: bool = False
+    length: int = 300
+    seed: int = 0
+    frames: Optional[str] = None
+    rosbag: Optional[list[str]] = None
+    topic: Optional[str] = None
+    camera_info_topic: Optional[str] = None
+    gt_topic: Optional[str] = None
+
+    def specs(self, *, allow_many: bool = False, allow_stream: bool = False) -> list[SourceSpec]:
+        """The sources named, in order; a combination that makes no sense is a ``UsageError``."""
+        frames = self.frames
+        specs: list[SourceSpec] = []
+        if self.sequence and self.kitti is None:
+            raise UsageError("--sequence needs --kitti ROOT.")
+        if self.kitti is not None:
+            if not self.sequence:
+                raise UsageError("--kitti needs at least one --sequence NN.")
+            for s in self.sequence:
+                v, fr = _with_range(s, frames)
+                specs.append(SourceSpec("kitti", path=str(self.kitti), sequence=v, frames=fr))
+        poses, calib = self.poses, self.calib
+        for kind, values in (("asl", self.asl), ("tum", self.tum), ("images", self.images)):
+            for s in values or []:
+                v, fr = _with_range(s, frames)
+                specs.append(SourceSpec(kind, path=v, frames=fr,
+                                        poses=str(poses) if (kind == "images" and poses) else None,
+                                        calib=str(calib) if (kind in ("images", "tum") and calib) else None))
+        for s in self.rosbag or []:
+            v, fr = _with_range(s, frames)
+            specs.append(SourceSpec("rosbag", path=v, frames=fr, topic=self.topic, camera_info_topic=self.camera_info_topic,
+                                    gt_topic=self.gt_topic, poses=str(poses) if poses else None,
+                                    calib=str(calib) if calib else None))
+        for flag, value in (("--topic", self.topic), ("--camera-info-topic", self.camera_info_topic),
+                            ("--gt-topic", self.gt_topic)):
+            if value is not None and not self.rosbag:
+                raise UsageError(f"{flag} applies to --rosbag only.")
+        if self.video is not None:
+            specs.append(SourceSpec("video", path=str(self.video), frames=parse_frame_range(frames),
+                                    calib=str(calib) if calib else None))
+        if self.camera is not None:
+            if frames is not None:
+                raise UsageError("--frames does not apply to a live camera.")
+            specs.append(SourceSpec("camera", index=self.camera, calib=str(calib) if calib else None))
+        if self.synthetic:
+            specs.append(SourceSpec("synthetic", length=self.length, seed=self.seed, frames=parse_frame_range(frames)))
+        if poses is not None and not self.images and not self.rosbag:
+            raise UsageError("--poses applies to --images and --rosbag only.")
+        if not specs:
+            raise UsageError(
+                "No data source given: use --kitti ROOT --sequence NN, --asl DIR, --tum DIR, "
+                "--images DIR, --rosbag BAG, --video FILE, --camera INDEX or --synthetic."
+            )
+        if len(specs) > 1 and not allow_many:
+            raise UsageError("This command takes one data source; several were given.")
+        if not allow_stream and any(s.kind == "camera" for s in specs):
+            raise UsageError("This command needs a finite sequence; a live camera (--camera) is accepted by 'run' only.")
+        return specs
+
+
+def _with_range(value: str, frames: str | None) -> tuple[str, tuple[int | None, int | None]]:
+    v, r = split_bracket_range(value)
+    if r is not None and frames is not None:
+        raise UsageError(f"Source {value!r} carries its own frame range; do not combine it with --frames.")
+    return v, parse_frame_range(r if r is not None else frames)
+
+
+#: the typer declaration of each field of ``SourceOptions``: (annotation, default)
+SOURCE_OPTIONS: dict[str, tuple[Any, Any]] = {
+    "kitti": (Annotated[Optional[Path], typer.Option("--kitti", help="KITTI odometry root (holds sequences/ and poses/).")], None),
+    "sequence": (Annotated[Optional[list[str]], typer.Option(
+        "--sequence", help="KITTI sequence number, optionally with a range: 07 or '07\\[0:80]' (repeatable).")], None),
+    "asl": (Annotated[Optional[list[str]], typer.Option("--asl", help="EuRoC / TUM-VI folder (holds mav0/), optionally 'DIR\\[a:b]'.")], None),
+    "tum": (Annotated[Optional[list[str]], typer.Option("--tum", help="TUM RGB-D folder (rgb.txt, groundtruth.txt).")], None),
+    "images": (Annotated[Optional[list[str]], typer.Option("--images", help="Folder of images (sorted by name).")], None),
+    "poses": (Annotated[Optional[Path], typer.Option("--poses", help="Pose file for --images or --rosbag (KITTI or TUM format).")], None),
+    "calib": (Annotated[Optional[Path], typer.Option(
+        "--calib", help="Calibration for --images/--tum/--video/--rosbag (KITTI calib.txt or YAML).")], None),
+    "video": (Annotated[Optional[Path], typer.Option("--video", help="Video file (no ground truth).")], None),
+    "camera": (Annotated[Optional[int], typer.Option("--camera", help="Live camera index (OpenCV).")], None),
+    "synthetic": (Annotated[bool, typer.Option("--synthetic", help="Built-in synthetic flight with exact ground truth.")], False),
+    "length": (Annotated[int, typer.Option("--length", help="Frames of the synthetic flight.")], 300),
+    "seed": (Annotated[int, typer.Option("--seed", help="Seed of the synthetic flight.")], 0),
+    "frames": (Annotated[Optional[str], typer.Option("--frames", help="Frame range A:B applied to every source.")], None),
+    "rosbag": (Annotated[Optional[list[str]], typer.Option(
+        "--rosbag", help="ROS bag: a ROS 1 .bag file or a ROS 2 bag folder, optionally 'BAG\\[a:b]'.")], None),
+    "topic": (Annotated[Optional[str], typer.Option(
+        "--topic", help="Image topic of --rosbag, e.g. /cam0/image_raw (default: its only image topic).")], None),
+    "camera_info_topic": (Annotated[Optional[str], typer.Option(
+        "--camera-info-topic", help="CameraInfo topic of --rosbag (default: the image topic's sibling .../camera_info).")], None),
+    "gt_topic": (Annotated[Optional[str], typer.Option(
+        "--gt-topic", help="Ground-truth pose topic of --rosbag (PoseStamped, TransformStamped or Odometry; "
+        "taken as the camera's pose).")], None),
+}
+assert set(SOURCE_OPTIONS) == set(SourceOptions.model_fields), "every source option is declared once"
+
+
+def source_options(*, exclude: tuple[str, ...] = ()) -> Callable[[Callable], Callable]:
+    """Decorator: the command's ``sources: SourceOptions`` parameter becomes the typer source options
+    (all but ``exclude``, which keep their defaults), collected into one ``SourceOptions``."""
+    unknown = set(exclude) - set(SOURCE_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown source options {sorted(unknown)}")
+    names = [n for n in SOURCE_OPTIONS if n not in exclude]
+
+    def decorate(fn: Callable) -> Callable:
+        sig = inspect.signature(fn)
+        if "sources" not in sig.parameters:
+            raise TypeError(f"{fn.__name__} has no 'sources' parameter")
+        params = []
+        for p in sig.parameters.values():
+            if p.name == "sources":
+                params += [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, default=SOURCE_OPTIONS[n][1],
+                                             annotation=SOURCE_OPTIONS[n][0]) for n in names]
+            else:
+                params.append(p.replace(kind=inspect.Parameter.KEYWORD_ONLY))
+
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            given = {n: kwargs.pop(n) for n in names if n in kwargs}
+            return fn(*args, sources=SourceOptions(**given), **kwargs)
+
+        wrapper.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
+        # evaluated once here (the command's own annotations are strings under ``from __future__ import
+        # annotations``): every reader (typer, the help's flag rendering) then sees the same option objects
+        hints = typing.get_type_hints(fn, include_extras=True)
+        annotations = {k: hints.get(k, v) for k, v in fn.__annotations__.items() if k != "sources"}
+        annotations.update({n: SOURCE_OPTIONS[n][0] for n in names})
+        wrapper.__annotations__ = annotations
+        return wrapper
+
+    return decorate
+
+
+#: ``--kitti ROOT`` alone, for commands that pick their own sequences (the benchmarks)
+KittiOpt = SOURCE_OPTIONS["kitti"][0]

@@ -1,0 +1,286 @@
+"""NavigationModel: the trained navigation system of paper Fig. 1 — front-ends, regularised OI-ELM
+read-out and boosted information-extreme turn classifier.
+
+- ``fit`` trains it by the recipe of ``training.fit`` (one function a step).
+- At run time it is **stateless**: whoever feeds it (the streaming ``runtime.stream.Navigator``,
+  or ``predict_sequence`` over a whole prepared sequence) computes what ``inputs``
+  (:class:`training.inputs.InputSpec`) asks for and calls ``decide`` with
+  :class:`training.inputs.ModelInputs` (motion features and g in, motion and turn out). The
+  corrector's geometric input g of a partner's unit motions is ``geometric_input``.
+- ``save`` / ``load`` go through the model file code (``training.modelfile``).
+
+The **warm-up rule**, one for every path: before the first full stack (frames 1..K1-2) the
+motion is the mean training motion (``warmup_motion``), or in corrector mode the partner's
+scaled motion g of that frame (the corrector's output with no correction); frame 0 has none.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sparsenav.config import RootConfig
+from sparsenav.errors import DataError, UsageError
+from sparsenav.models.labels import N_CLASSES
+from sparsenav.training.geometric import fill_geometric, max_yaw_rad
+from sparsenav.training.inputs import InputSpec, ModelInputs, Prediction, classifier_matrix, readout_matrix
+
+__all__ = ["NavigationModel", "Prediction", "prepared_for", "blas_limit"]
+
+_BATCH = 32
+
+
+def blas_limit(n: int | None):
+    """Context limiting the BLAS / OpenMP thread pools to ``n`` threads (None: unchanged)."""
+    if n is None:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=int(n))
+
+
+def prepared_for(seq: Any, cfg: RootConfig, progress: bool) -> Any:
+    """A ``PreparedSequence`` as the model needs it (a raw ``Sequence`` is prepared here)."""
+    if hasattr(seq, "images") and hasattr(seq, "valid_indices"):
+        return seq
+    from sparsenav.data.preprocess import prepare
+
+    return prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
+
+
+def _memberships5(clf: Any, X: np.ndarray) -> np.ndarray:
+    """Normalised memberships over the 5 classes (absent training classes get 0)."""
+    p = np.asarray(clf.predict_proba(X), float)
+    classes = np.asarray(getattr(clf, "classes_", np.arange(p.shape[1]))).astype(int)
+    out = np.zeros((len(X), N_CLASSES))
+    out[:, classes] = p
+    return out
+
+
+class NavigationModel:
+    """The navigation system of Fig. 1 (see the module docstring).
+
+    Trained attributes: ``readout_`` (``training.readout.ReadOut``), ``classifier_``,
+    ``mean_speed_`` (metres per frame), ``mean_motion_`` (3,), ``block_shares_``,
+    ``summary_``, ``annealing_history_``; with codes ``extractor_`` and its stored arrays
+    ``extractor_arrays_`` / ``extractor_meta_``.
+    """
+
+    def __init__(self, cfg: RootConfig | None = None) -> None:
+        self.config = cfg if cfg is not None else RootConfig()
+        self.name = "model"
+
+    # -- what it is ------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return self.config.training.mode
+
+    @property
+    def k1(self) -> int:
+        return self.config.extractor.k1
+
+    @property
+    def feature_set(self) -> str:
+        return self.config.training.features
+
+    @property
+    def uses_motion(self) -> bool:
+        return "motion" in self.feature_set
+
+    @property
+    def uses_codes(self) -> bool:
+        return "codes" in self.feature_set
+
+    @property
+    def partner(self) -> str | None:
+        """The corrector's geometric partner (``orb`` or ``flow``), None in standalone mode."""
+        return self.config.training.partner if self.mode == "corrector" else None
+
+    @property
+    def max_geometric_yaw(self) -> float | None:
+        """A partner's frame turning by more than this (rad) is an outlier (``training.geometric_max_yaw_deg``)."""
+        return max_yaw_rad(self.config.training.geometric_max_yaw_deg)
+
+    @property
+    def inputs(self) -> InputSpec:
+        """What a stream must compute for this model (``training.inputs``)."""
+        m = self.config.motion
+        cols: tuple[int, ...] = ()
+        if self.uses_motion:
+            from sparsenav.motion.features import feature_names
+            from sparsenav.training.frontends import classifier_columns
+
+            cols = tuple(int(c) for c in classifier_columns(list(feature_names(m)), m.classifier_inputs, m.classifier_flows))
+        return InputSpec(k1=self.k1, codes=self.uses_codes, motion=self.uses_motion, readout_flows=m.readout_flows,
+                         classifier_flows=m.classifier_flows, classifier_columns=cols, partner=self.partner)
+
+    def motion_size(self, camera: Any) -> tuple[int, int]:
+        """The ``(width, height)`` of the motion front-end's frames for a raw camera."""
+        return self.config.motion.working_size(int(camera.width), int(camera.height))
+
+    @property
+    def warmup_motion(self) -> np.ndarray:
+        """The motion reported before the first full stack: the mean training motion."""
+        self.check_fitted()
+        return np.asarray(self.mean_motion_, float).copy()
+
+    def check_fitted(self) -> None:
+        if not hasattr(self, "readout_"):
+            raise UsageError("This NavigationModel is not trained yet: call fit() or load a model file.")
+
+    def check_config(self) -> None:
+        m = self.config.motion
+        if self.uses_motion and max(m.readout_flows, m.classifier_flows) > self.k1 - 1:
+            raise UsageError(f"motion.readout_flows and motion.classifier_flows must be at most K1-1 = {self.k1 - 1} "
+                             f"(the flows of a stack), got {m.readout_flows} and {m.classifier_flows}.")
+
+    def new_classifier(self):
+        """An untrained turn classifier of this configuration."""
+        from sparsenav.models.infoextreme import BoostedInformationExtremeClassifier
+
+        c = self.config.classifier
+        return BoostedInformationExtremeClassifier(n_estimators=c.n_estimators, max_depth=c.max_depth, tol=c.tol,
+                                                   zeta=c.zeta, random_state=c.random_state)
+
+    # -- training ----------------------------------------------------------------------------------
+    def fit(self, sequences: list, geometric: list[np.ndarray] | None = None, progress: bool = True, *,
+            init: NavigationModel | None = None, anneal: bool | None = None, checkpoint: str | Path | None = None,
+            resume: str | Path | None = None) -> NavigationModel:
+        """Train on ``sequences`` (``PreparedSequence`` list, prepared with ``motion=cfg.motion`` when
+        the model reads motion; raw ``Sequence`` objects are prepared here) by ``training.fit``.
+
+        ``geometric``: per sequence the frame-aligned ORB unit motions ``(N,3)`` (corrector mode with
+        the ``orb`` partner). ``init``: start from that model's dictionaries (GSCNG skipped; annealed
+        again only when ``anneal`` is True). ``anneal`` defaults to ``training.annealing.enabled``
+        (or False with ``init``). ``checkpoint``/``resume``: annealing checkpoint file to write /
+        continue from.
+        """
+        from sparsenav.training.fit import fit_model
+
+        with blas_limit(self.config.training.blas_threads):
+            return fit_model(self, sequences, geometric, progress, init=init, anneal=anneal, checkpoint=checkpoint,
+                             resume=resume)
+
+    def reference_complexity(self) -> int:
+        """C_min of a single training (codes models): this architecture at the smallest K1 of the sweep and K2."""
+        from sparsenav.training.codes import reference_complexity
+
+        if not hasattr(self, "extractor_"):
+            raise UsageError("This model has no convolutional network (training.features is 'motion').")
+        return reference_complexity(self.extractor_, self.config)
+
+    # -- the decision (stateless) ------------------------------------------------------------------------
+    def decide(self, x: ModelInputs) -> Prediction:
+        """Motion and turn of the samples of ``x`` (the read-out of eq. 16-18 and the memberships of eq. 5)."""
+        X = readout_matrix(x.motion, x.codes, x.g)
+        y = self.readout_.predict(X, x.g)
+        mem = _memberships5(self.classifier_, classifier_matrix(x.motion_classifier, x.codes))
+        return Prediction(motions=np.asarray(y, float), turn=np.argmax(mem, axis=1).astype(int), memberships=mem)
+
+    def codes(self, stacks: np.ndarray) -> np.ndarray:
+        """Sparse-code features ``(n, C)`` float32 of stacks ``(n, K1, H, W)`` in [0, 1] (in batches)."""
+        return np.concatenate([np.asarray(self.extractor_.transform(stacks[b : b + _BATCH]), np.float32)
+                               for b in range(0, len(stacks), _BATCH)])
+
+    def geometric_input(self, unit_motions: np.ndarray, prev: np.ndarray | None = None) -> np.ndarray:
+        """The corrector's geometric input g ``(n,3)`` of frame-aligned unit motions ``(n,3)``: scaled by the
+        mean training speed, failures and rotation outliers holding the previous g (``prev`` before the
+        first row; straight ahead at the mean speed when None). No ground truth is used."""
+        speed = getattr(self, "mean_speed_", None)
+        if speed is None:
+            raise UsageError("geometric_input needs a fitted model (its mean training speed).")
+        return fill_geometric(np.asarray(unit_motions, float), float(speed), self.max_geometric_yaw, prev)
+
+    # -- batch inference -------------------------------------------------------------------------------
+    def predict(self, stacks: np.ndarray, geometric: np.ndarray | None = None) -> Prediction:
+        """Per stack ``(n, K1, H, W)`` float32 in [0,1] (models reading codes only; a model with
+        motion features needs the frames' flow: use ``predict_sequence`` or the stream)."""
+        self.check_fitted()
+        if self.inputs.motion_frames:
+            raise UsageError("This model reads motion (optical flow between frames): use predict_sequence() or the stream "
+                             "(sparsenav.runtime.stream.Navigator).")
+        stacks = np.asarray(stacks, np.float32)
+        if stacks.ndim != 4 or stacks.shape[1] != self.k1:
+            raise DataError(f"predict expects stacks of shape (n, {self.k1}, H, W), got {stacks.shape}.")
+        g = None
+        if self.mode == "corrector":
+            if geometric is None:
+                raise UsageError("A corrector-mode model needs the geometric (ORB) motion of every stack.")
+            g = self.geometric_input(np.asarray(geometric, float).reshape(-1, 3))
+        return self.decide(ModelInputs(codes=self.codes(stacks), g=g))
+
+    def geometric_unit_motions(self, prepared: Any, geometric: np.ndarray | None = None) -> np.ndarray | None:
+        """The partner's unit motions ``(N,3)`` for a sequence: ``geometric`` (ORB) or the flow odometry."""
+        if self.mode != "corrector":
+            return None
+        if self.partner == "flow":
+            from sparsenav.training.frontends import motion_track
+
+            return motion_track(prepared, self.config, with_partner=True).partner.unit_motions()
+        if geometric is None:
+            raise UsageError("A corrector-mode model with the ORB partner needs the geometric (ORB) motions of the sequence.")
+        return np.asarray(geometric, float)
+
+    def predict_sequence(self, prepared: Any, geometric: np.ndarray | None = None, progress: bool = False):
+        """Frame-aligned ``(motions (N,3), turns (N,), memberships (N,5))`` for a ``PreparedSequence``.
+
+        Row 0 of motions is NaN (no previous frame); rows 1..K1-2 (no full stack yet) are the
+        warm-up motion (module docstring), with turn -1 and NaN memberships. ``geometric``: the
+        ORB unit motions ``(N,3)`` of a corrector with the ORB partner.
+        """
+        with blas_limit(self.config.training.blas_threads):
+            return self._predict_sequence(prepared, geometric, progress)
+
+    def _predict_sequence(self, prepared: Any, geometric: np.ndarray | None, progress: bool):
+        from sparsenav.training.frontends import motion_track, stacked_flows
+
+        self.check_fitted()
+        prepared = prepared_for(prepared, self.config, progress)
+        spec = self.inputs
+        N = len(prepared.images)
+        v = np.asarray(prepared.valid_indices(self.k1))
+        if len(v) == 0:
+            raise DataError(f"Sequence {prepared.name} has {N} frames; the model needs at least K1 = {self.k1}.")
+        x = ModelInputs()
+        g_all = None
+        if self.mode == "corrector":
+            unit = self.geometric_unit_motions(prepared, geometric)
+            if len(unit) != N:
+                raise DataError(f"The geometric motions have {len(unit)} rows for {N} frames of {prepared.name}.")
+            g_all = self.geometric_input(unit)
+            x.g = g_all[v]
+        if spec.motion:
+            tr = motion_track(prepared, self.config, with_partner=spec.partner == "flow", progress=progress)
+            x.motion = stacked_flows(tr.features, v, spec.readout_flows)
+            x.motion_classifier = stacked_flows(tr.features, v, spec.classifier_flows)[:, list(spec.classifier_columns)]
+        if spec.codes:
+            x.codes = np.concatenate([np.asarray(self.extractor_.transform(prepared.stacks(self.k1, v[b : b + _BATCH])),
+                                                 np.float32) for b in range(0, len(v), _BATCH)])
+        pred = self.decide(x)
+        motions = np.full((N, 3), np.nan)
+        turns = np.full(N, -1, int)
+        mem = np.full((N, N_CLASSES), np.nan)
+        motions[v] = pred.motions
+        turns[v] = pred.turn
+        mem[v] = pred.memberships
+        motions[1 : v[0]] = self.warmup_motion if g_all is None else g_all[1 : v[0]]
+        return motions, turns, mem
+
+    # -- persistence --------------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """One ``.npz`` (arrays) with JSON metadata (format version, config, summary); atomic
+        (``training.modelfile.save_model``)."""
+        from sparsenav.training.modelfile import save_model
+
+        save_model(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> NavigationModel:
+        """Load a model file (``allow_pickle=False``); other versions / damaged files raise ``ModelFileError``
+        (``training.modelfile.load_model``)."""
+        from sparsenav.training.modelfile import load_model
+
+        return load_model(path, cls)
