@@ -233,3 +233,36 @@ def test_corrector_removes_a_known_geometric_bias():
     end_geo = np.linalg.norm(geometric_only[-1, :3, 3] - test.poses[-1, :3, 3])
     end_cor = np.linalg.norm(corrected.poses[-1, :3, 3] - test.poses[-1, :3, 3])
     assert end_cor < 0.5 * end_geo, (end_cor, end_geo)
+
+
+@pytest.mark.parametrize("mode", ["standalone", "corrector_flow"])
+def test_the_motion_scales_with_the_camera_height(models, flight, mode):
+    """The model decides in units of camera height: twice the height, twice dx and dz, the same yaw;
+    the motion into a frame is scaled by the previous frame's height."""
+    model = models[mode]
+    assert model.reference_height_ == pytest.approx(1.6)  # the synthetic flight's exact heights
+
+    def run(heights):
+        with Navigator(model, flight.camera) as nav:
+            return [nav.process(flight.frame(i), float(flight.timestamps[i]), i, height=heights[i]) for i in range(12)]
+
+    base = run(np.full(12, 1.6))
+    high = np.full(12, 1.6)
+    high[6:] = 3.2
+    up = run(high)
+    for i in range(1, 12):
+        k = 2.0 if i >= 7 else 1.0  # frame 6's motion starts at frame 5, still 1.6 m
+        np.testing.assert_allclose(up[i].motion[:2], k * base[i].motion[:2], rtol=1e-12)
+        assert up[i].motion[2] == base[i].motion[2]
+        assert up[i].height_m == pytest.approx(1.6 * k) and up[i].height_source == "given"
+    # the batch path scales by the same rule
+    prep = prepare(flight, model.config.preprocess, progress=False, motion=model.config.motion)
+    m1 = model.predict_sequence(prep.select(0, 12))[0]
+    m2 = model.predict_sequence(prep.select(0, 12), heights=high)[0]
+    np.testing.assert_allclose(m2[7:, :2], 2.0 * m1[7:, :2], rtol=1e-12)
+    np.testing.assert_allclose(m1[1:], np.array([r.motion for r in base[1:]]), rtol=1e-6, atol=1e-9)
+    # without a height: the training camera's (the reference height), said so per frame
+    with Navigator(model, flight.camera) as nav:
+        r = [nav.process(flight.frame(i), 0.1 * i, i) for i in range(4)]
+    assert r[3].height_m == pytest.approx(model.reference_height_) and r[3].height_source == "training camera"
+    assert r[3].to_dict()["height_m"] == pytest.approx(1.6)

@@ -56,7 +56,7 @@ from sparsenav.config.data import PreprocessConfig
 from sparsenav.config.motion import MotionConfig
 from sparsenav.data.base import CameraModel, Sequence
 from sparsenav.errors import DataError, UsageError
-from sparsenav.geometry import mirror_poses, motions_from_poses
+from sparsenav.geometry import level_from_camera, level_motions, mirror_poses, motions_from_poses
 from sparsenav.io.atomic import atomic_save_npz
 
 __all__ = ["Preprocessor", "PreparedSequence", "prepare", "to_gray_uint8", "cache_dir", "cache_path", "clear_memo", "CACHE_VERSION"]
@@ -152,6 +152,14 @@ class PreparedSequence:
     source_index: np.ndarray  # (N,) original frame numbers
     #: the same frames at the motion front-end's working size (``prepare(..., motion=cfg)``), or None
     motion: PreparedSequence | None = None
+    #: per-frame camera height above the ground (N,) in metres, or None (``Sequence.heights``)
+    heights: np.ndarray | None = None
+    #: per-frame body attitude (N, 3) roll, pitch, yaw in radians, or None (``Sequence.attitudes``)
+    attitudes: np.ndarray | None = None
+    #: the camera's downward tilt from the body's forward axis, radians
+    camera_tilt: float = 0.0
+    #: where the heights come from (``Sequence.height_source``)
+    height_source: str = ""
 
     def __len__(self) -> int:
         return int(len(self.images))
@@ -160,11 +168,32 @@ class PreparedSequence:
     def has_ground_truth(self) -> bool:
         return self.poses is not None
 
+    def level_rotations(self) -> np.ndarray | None:
+        """Per frame the rotation from the camera to its level frame ``(N,3,3)`` (``geometry.level_from_camera``),
+        or None when the source gives no attitude (a level camera)."""
+        if self.attitudes is None:
+            return None
+        return level_from_camera(np.asarray(self.attitudes, float), float(self.camera_tilt))
+
     def targets(self) -> np.ndarray:
-        """Frame-aligned regression targets ``(N, 3)`` = (dx, dz, yaw); row 0 is NaN."""
+        """Frame-aligned regression targets ``(N, 3)`` = (dx, dz, yaw); row 0 is NaN.
+
+        With attitudes, the planar motion of the level frames (``geometry.level_motions``), as the
+        paper's planar trajectory of a camera that pitches and rolls."""
         if self.poses is None:
             raise DataError(f"Sequence {self.name} has no ground-truth poses, so it has no motion targets.")
-        return motions_from_poses(self.poses)
+        L = self.level_rotations()
+        return motions_from_poses(self.poses) if L is None else level_motions(self.poses, L)[0]
+
+    def step_heights(self, default: float | None = None) -> np.ndarray:
+        """Frame-aligned ``(N,)`` height of the camera at the start of each motion (row i: frame i-1; row 0 NaN):
+        the unit of the motion over height; ``default`` for a sequence without heights (None: NaN)."""
+        out = np.full(len(self), np.nan)
+        if self.heights is not None:
+            out[1:] = np.asarray(self.heights, float)[:-1]
+        elif default is not None:
+            out[1:] = float(default)
+        return out
 
     def valid_indices(self, k1: int) -> np.ndarray:
         """Frames that have a full stack of ``k1`` frames: ``k1-1 .. N-1``."""
@@ -202,6 +231,7 @@ class PreparedSequence:
             poses=None if self.poses is None else mirror_poses(self.poses),
             camera=replace(self.camera, K=K),
             motion=None if self.motion is None else self.motion.mirrored(),
+            attitudes=None if self.attitudes is None else np.asarray(self.attitudes, float) * np.array([-1.0, 1.0, -1.0]),
         )
 
     def reversed(self) -> PreparedSequence:
@@ -215,6 +245,8 @@ class PreparedSequence:
             poses=None if self.poses is None else np.ascontiguousarray(self.poses[::-1]),
             source_index=np.ascontiguousarray(self.source_index[::-1]),
             motion=None if self.motion is None else self.motion.reversed(),
+            heights=None if self.heights is None else np.ascontiguousarray(self.heights[::-1]),
+            attitudes=None if self.attitudes is None else np.ascontiguousarray(self.attitudes[::-1]),
         )
 
     def skipped(self, k: int) -> PreparedSequence:
@@ -231,6 +263,8 @@ class PreparedSequence:
             poses=None if self.poses is None else np.ascontiguousarray(self.poses[::k]),
             source_index=np.asarray(self.source_index)[::k],
             motion=None if self.motion is None else self.motion.skipped(k),
+            heights=None if self.heights is None else np.asarray(self.heights)[::k],
+            attitudes=None if self.attitudes is None else np.asarray(self.attitudes)[::k],
         )
 
     def select(self, a: int | None, b: int | None) -> PreparedSequence:
@@ -248,6 +282,8 @@ class PreparedSequence:
             poses=None if self.poses is None else self.poses[a:b],
             source_index=np.asarray(self.source_index)[a:b],
             motion=None if self.motion is None else self.motion.select(a, b),
+            heights=None if self.heights is None else np.asarray(self.heights)[a:b],
+            attitudes=None if self.attitudes is None else np.asarray(self.attitudes)[a:b],
         )
 
 
@@ -338,15 +374,37 @@ def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion:
     return replace(base, motion=_prepare(seq, mcfg, progress))
 
 
+def _frame_metadata(seq: Sequence, n: int) -> dict:
+    """The per-frame heights and attitude of ``seq`` (checked against its length) and their digest."""
+    out: dict = {"heights": None, "attitudes": None, "camera_tilt": float(getattr(seq, "camera_tilt", 0.0) or 0.0),
+                 "height_source": str(getattr(seq, "height_source", "") or "")}
+    h = hashlib.sha1(repr((out["camera_tilt"], out["height_source"])).encode())
+    for name, cols in (("heights", None), ("attitudes", 3)):
+        v = getattr(seq, name, None)
+        if v is None:
+            continue
+        a = np.array(v, dtype=float)
+        if len(a) != n or (cols is not None and a.shape[1:] != (cols,)):
+            raise DataError(f"Sequence {seq.name} has {name} of shape {a.shape} for {n} frames.")
+        a.setflags(write=False)
+        out[name] = a
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    out["digest"] = h.hexdigest()
+    return out
+
+
 def _prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool) -> PreparedSequence:
     n = len(seq)
     if n == 0:
         raise DataError(f"Sequence {seq.name} has no frames.")
     key = _cache_key(seq, cfg)
+    per_frame = _frame_metadata(seq, n)
+    memo_key = key + "|" + per_frame.pop("digest")  # the images are cached by ``key``; the per-frame data come from seq
     with _MEMO_LOCK:
-        hit = _MEMO.get(key)
+        hit = _MEMO.get(memo_key)
         if hit is not None:
-            _MEMO.move_to_end(key)
+            _MEMO.move_to_end(memo_key)
     if hit is not None:
         return hit
     pre = Preprocessor(cfg, seq.camera)
@@ -376,10 +434,11 @@ def _prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool) -> PreparedSe
         camera=pre.output_camera,
         raw_camera=seq.camera,
         source_index=np.array(seq.source_index, dtype=np.int64),
+        **per_frame,
     )
     with _MEMO_LOCK:
-        _MEMO[key] = out
-        _MEMO.move_to_end(key)
+        _MEMO[memo_key] = out
+        _MEMO.move_to_end(memo_key)
         while len(_MEMO) > MEMO_SIZE:
             _MEMO.popitem(last=False)
     return out

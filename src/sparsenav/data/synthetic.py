@@ -161,6 +161,8 @@ class SyntheticFlight(Sequence):
         K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
         self.camera = CameraModel(K=K, width=self.width, height=self.height)
         self.timestamps = np.arange(self.length, dtype=float) / rate_hz
+        self.heights = np.full(self.length, float(camera_height))  # exact: the camera flies level over flat ground
+        self.height_source = "synthetic flight (exact)"
 
         self._motions, self.turns = self._plan(np.random.default_rng([self.seed, 1]))
         self._poses = integrate_motions(self._motions)

@@ -173,6 +173,7 @@ def run_protocol(
     from sparsenav.models.labels import turn_labels
     from sparsenav.training.frontends import motion_track
     from sparsenav.training.model import NavigationModel
+    from sparsenav.training.samples import metric
 
     bad = [m for m in methods if m not in METHODS]
     if bad:
@@ -259,14 +260,15 @@ def run_protocol(
     add("orb100", orb.poses(scale_from_gt(gt)), None,
         {"scale": "gt step length", "n_failed": int(orb.n_failed), "ms_per_frame": float(orb.ms_per_frame), "n_train_frames": 0})
     speed = float(ref.mean_speed_)
-    g_prior = ref.geometric_input(orb.unit_motions())
+    step_h = ref.step_heights(prep)  # g is in units of camera height
+    g_prior = metric(ref.geometric_input(orb.unit_motions()), step_h)
     g_prior[0] = np.nan
     add("orb100_const", integrate_motions(g_prior), None,
         {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "
                   "(exactly the ORB corrector's geometric input)", "n_train_frames": 0})
     if "corrector_flow" in trained:  # the flow corrector's own input, from its own (memoised) motion track
         tr = motion_track(prep, trained["corrector_flow"].config, with_partner=True)
-        fp = ref.geometric_input(tr.partner.unit_motions())
+        fp = metric(ref.geometric_input(tr.partner.unit_motions()), step_h)
         fp[0] = np.nan
         add("flow_const", integrate_motions(fp), None,
             {"scale": f"constant mean training speed {speed:.3f} m/frame, rotation outliers held "

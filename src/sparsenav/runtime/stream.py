@@ -18,8 +18,8 @@ calls ``model.decide``. No ground truth is used at run time. Poses are integrate
 Decisions (not fixed by the paper / DESIGN.md):
 
 - Warm-up: until K1 frames are buffered the model has no sample; frames 1..K1-2 move by
-  the model's warm-up motion (``NavigationModel.warmup_motion``, the mean training
-  motion; in corrector mode the partner's scaled motion g of the frame) and are emitted
+  the model's warm-up motion (``NavigationModel.warmup_motion_h``, the mean training
+  motion, times the height; in corrector mode the partner's scaled motion g of the frame) and are emitted
   with ``ready = false`` and a null turn; frame 0 has no motion. ``run_batch`` and
   ``predict_sequence`` follow the same rule, so every path gives the same trajectory.
 - Per frame the navigator makes what the model reads: the preprocessed frame (models
@@ -92,7 +92,9 @@ class FrameResult:
     (None while warming up) with its ``memberships`` (eq. 5), ``latency_ms`` the wall
     time from receiving the frame to this result; ``geometric`` is the corrector's scaled
     geometric input g of the frame (corrector mode only); ``skipped``/``dropped`` are the
-    running counts.
+    running counts; ``height_m`` the camera height that scaled the motion (the previous
+    frame's) and ``height_source`` where it came from ("training camera" when the run has no
+    height: the scale is then the training camera's).
     """
 
     frame: int
@@ -106,6 +108,8 @@ class FrameResult:
     geometric: np.ndarray | None = None
     skipped: int = 0
     dropped: int = 0
+    height_m: float | None = None
+    height_source: str | None = None
 
     @property
     def dx(self) -> float:
@@ -141,6 +145,8 @@ class FrameResult:
         }
         if self.geometric is not None:
             d["geometric"] = [_f(v) for v in self.geometric]
+        d["height_m"] = None if self.height_m is None else _f(self.height_m)
+        d["height_source"] = self.height_source
         return d
 
     def to_json(self) -> str:
@@ -192,6 +198,8 @@ class Navigator:
         self.cfg = cfg or RuntimeConfig()
         self.spec: InputSpec = model.inputs
         self.mode = model.mode
+        #: what the heights given to ``process`` are (for the per-frame output), e.g. "source", "rangefinder"
+        self.height_source = "given"
         self.partner = self.spec.partner
         pre_cfg = preprocess_cfg or model.config.preprocess
         self.preprocessor = Preprocessor(pre_cfg, camera) if self.spec.codes else None
@@ -259,6 +267,8 @@ class Navigator:
         self._stack: deque[np.ndarray] = deque(maxlen=max(1, self.spec.k1))
         self._count = 0  # frames given to the model since the reset
         self._last_g: np.ndarray | None = None
+        self._last_height: tuple[float, str] | None = None  # the last valid height given, and its source
+        self._step_height: tuple[float, str] | None = None  # the height of the previous frame
         for part in (self.frontend, self.history, self.flow_partner):
             if part is not None:
                 part.reset()
@@ -343,23 +353,40 @@ class Navigator:
             x.motion_classifier = self.history.stacked(spec.classifier_flows)[list(spec.classifier_columns)][None]
         return x, g
 
+    def _height(self, height: float | None) -> tuple[float, str]:
+        """This frame's camera height and where it comes from: the one given (finite and positive), else the
+        last one given, else the model's reference height (the training camera's)."""
+        if height is not None and math.isfinite(float(height)) and float(height) > 0:
+            self._last_height = (float(height), self.height_source)
+        if self._last_height is not None:
+            return self._last_height
+        return float(self.model.reference_height_), "training camera"
+
     def process(self, frame_gray: np.ndarray, t: float, frame: int | None = None,
-                *, geometric: np.ndarray | None = None, t_received: float | None = None) -> FrameResult:
+                *, geometric: np.ndarray | None = None, height: float | None = None,
+                t_received: float | None = None) -> FrameResult:
         """Run one frame through the pipeline and integrate its motion (eq. 21-22).
 
         Corrector mode with the ORB partner: ``geometric`` is this frame's unit-scale
         geometric motion (dx, dz, yaw) from another odometry (e.g. the vehicle's own);
         without it the built-in ORB odometry measures it on ``frame_gray``. The flow
-        partner runs on the motion front-end's own flow.
+        partner runs on the motion front-end's own flow. ``height``: the camera's height above
+        the ground at this frame, metres (a rangefinder, the source's ground truth); the motion
+        into this frame is scaled by the previous frame's (the model decides in units of height).
+        Without one, the last height given holds, and before any the model's reference height.
         """
         t0 = time.perf_counter() if t_received is None else t_received
         self._numba_threads()
         gray = to_gray_uint8(frame_gray)
         index = len(self._frames) if frame is None else int(frame)
+        h_start = self._step_height  # the height at the start of this frame's motion
+        self._step_height = self._height(height)
+        if h_start is None:
+            h_start = self._step_height
         x, g = self._inputs(gray, geometric)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)
-            warm = self.model.warmup_motion if g is None else g[0]
+            warm = self.model.warmup_motion_h if g is None else g[0]
             motion = np.full(3, np.nan) if not self._frames else np.asarray(warm, float).reshape(3).copy()
             turn = None
             memb = None
@@ -368,6 +395,8 @@ class Navigator:
             motion = np.asarray(p.motions[0], float).reshape(3).copy()
             turn = int(p.turn[0])
             memb = np.asarray(p.memberships[0], float).ravel()
+        motion[:2] *= h_start[0]  # units of height -> metres
+        g_metric = None if g is None else g[0] * np.array([h_start[0], h_start[0], 1.0])
         if self._poses and np.all(np.isfinite(motion)):
             self.pose = self.pose @ se3_from_planar(motion)
         latency = (time.perf_counter() - t0) * 1000.0
@@ -380,7 +409,8 @@ class Navigator:
         self._lat.append(latency)
         return FrameResult(frame=index, t=float(t), motion=motion, pose=self.pose.copy(), turn=turn,
                            memberships=memb, latency_ms=latency, ready=x is not None,
-                           geometric=None if g is None else g[0].copy(), skipped=self.n_skipped, dropped=self.n_dropped)
+                           geometric=g_metric, skipped=self.n_skipped, dropped=self.n_dropped,
+                           height_m=h_start[0], height_source=h_start[1])
 
     def trajectory(self) -> Trajectory:
         """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""
@@ -399,22 +429,23 @@ class Navigator:
 
 
 # --- sources -------------------------------------------------------------------------------
-def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
-    """(index, t, frame or None, reason) from a StreamSource or a finite Sequence."""
+def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, str, float | None]]:
+    """(index, t, frame or None, reason, height or None) from a StreamSource or a finite Sequence."""
     if hasattr(source, "stream"):
         for i, t, frame in source.stream():
-            yield i, t, frame, "could not be read or decoded"
+            yield i, t, frame, "could not be read or decoded", None
         return
     if not hasattr(source, "frame"):
         raise UsageError(f"navigate() needs a Sequence or a StreamSource, not {type(source).__name__}.")
     ts = np.asarray(getattr(source, "timestamps", np.zeros(0)), float)
+    hs = getattr(source, "heights", None)
     for i in range(len(source)):
         t = float(ts[i]) if i < len(ts) else float("nan")
         try:
             frame, reason = source.frame(i), ""
         except DataError as e:
             frame, reason = None, f"could not be read ({str(e).rstrip('.')})"
-        yield i, t, frame, reason
+        yield i, t, frame, reason, None if hs is None else float(hs[i])
 
 
 def _is_stop(stop: Any) -> bool:
@@ -453,7 +484,9 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
         bar = tqdm(total=total, desc="navigate", unit="frame", file=sys.stderr, leave=False)
     count = 0
     try:
-        for k, (i, t, frame, reason) in enumerate(_iter_source(source)):
+        if getattr(source, "heights", None) is not None:
+            nav.height_source = getattr(source, "height_source", "") or "source"
+        for k, (i, t, frame, reason, height) in enumerate(_iter_source(source)):
             if _is_stop(stop) or (max_frames is not None and count >= max_frames):
                 break
             received = time.perf_counter()
@@ -474,7 +507,7 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
                     time.sleep(due - received)
                     received = time.perf_counter()
             try:
-                res = nav.process(frame, t, i, t_received=received)
+                res = nav.process(frame, t, i, height=height, t_received=received)
             except DataError as e:
                 nav.skip(i, t, f"could not be processed ({e})")
                 continue

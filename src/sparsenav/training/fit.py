@@ -95,8 +95,9 @@ class FitState:
 
     @property
     def target(self) -> np.ndarray:
-        """What the read-out learns: the motion, or in corrector mode its correction of g."""
-        Y = self.ts.targets
+        """What the read-out learns: the motion in units of camera height, or in corrector mode its
+        correction of g."""
+        Y = self.ts.targets_h
         return Y if self.G is None else Y - self.G
 
 
@@ -146,13 +147,27 @@ def _checked_inputs(model: NavigationModel, sequences: list, geometric: list | N
 # ---- 1. training set ----------------------------------------------------------------------------
 def training_set(st: FitState) -> None:
     """Step 1: the training samples (``training.samples.assemble``) and the mean training motion."""
-    from sparsenav.training.samples import assemble
+    from sparsenav.training.samples import assemble, per_height, reference_height
 
     model = st.model
-    # mean training speed (metres per frame) and motion of the original sequences
+    # mean training speed and motion of the original sequences, in metres (the floor, the summary) and in
+    # units of camera height (the warm-up motion and the corrector's speed prior the model scales at run time)
+    model.reference_height_, _ = reference_height(st.sequences)
     steps = np.concatenate([np.asarray(s.targets(), float)[1:] for s in st.sequences])
+    steps_h = np.concatenate([per_height(np.asarray(s.targets(), float)[1:], s.step_heights(model.reference_height_)[1:])
+                              for s in st.sequences])
     model.mean_speed_ = float(np.nanmean(np.hypot(steps[:, 0], steps[:, 1])))
     model.mean_motion_ = np.nanmean(steps, axis=0)
+    model.mean_speed_h_ = float(np.nanmean(np.hypot(steps_h[:, 0], steps_h[:, 1])))
+    model.mean_motion_h_ = np.nanmean(steps_h, axis=0)
+    heights = [np.asarray(s.heights, float) for s in st.sequences if s.heights is not None]
+    model.training_heights_ = {
+        "reference_m": model.reference_height_,
+        "min_m": float(min(h.min() for h in heights)) if heights else None,
+        "max_m": float(max(h.max() for h in heights)) if heights else None,
+        "sources": sorted({s.height_source for s in st.sequences if s.heights is not None and s.height_source}),
+        "sequences_without": [s.name for s in st.sequences if s.heights is None],
+    }
     partner = model.partner
     _log(st.progress, f"{st.tag} training set: {len(st.sequences)} sequence(s), features {model.feature_set}, mode "
                       f"{model.mode}" + (f" (partner {partner})" if partner else ""))
@@ -185,7 +200,7 @@ def front_ends(st: FitState) -> None:
             st.M_c = np.concatenate([stacked_flows(tr.features, c.indices, mc.classifier_flows)[:, ccols]
                                      for c, tr in zip(ts.copies, tracks)])
     if partner is not None:
-        st.G = np.concatenate([fill_geometric(c.g_unit, model.mean_speed_, model.max_geometric_yaw)[c.indices]
+        st.G = np.concatenate([fill_geometric(c.g_unit, model.mean_speed_h_, model.max_geometric_yaw)[c.indices]
                                for c in ts.copies])
     st.timings["motion_s"] = time.perf_counter() - t
 
@@ -340,9 +355,9 @@ def fit_readout_step(st: FitState) -> None:
     _log(st.progress, f"{st.tag} stage 3/3: ELM read-out (penalty and nodes by validation over {ts.n_groups} groups)")
     t = time.perf_counter()
     X = readout_matrix(st.M_r, st.C, st.G)
-    st.model.readout_ = fit_readout(X, ts.targets, ts.groups, cfg.elm, g=st.G, column_weights=st.cw)
+    st.model.readout_ = fit_readout(X, ts.targets_h, ts.groups, cfg.elm, g=st.G, column_weights=st.cw)
     if st.G is not None:
-        drift_shrinkage(st.model.readout_, ts, st.G, step=cfg.evaluation.step)
+        drift_shrinkage(st.model.readout_, ts, st.G, step=cfg.evaluation.step, heights=ts.heights)
     st.timings["stage3_elm_s"] = time.perf_counter() - t
 
 
@@ -382,6 +397,8 @@ def summarise(st: FitState) -> None:
         "n_samples": int(ts.n), "n_groups": ts.n_groups,
         "validation": "leave one training sequence out" if len(st.sequences) >= 2 else f"{cfg.elm.cv} contiguous blocks",
         "mean_speed_m_per_frame": model.mean_speed_,
+        "mean_speed_per_height": model.mean_speed_h_,
+        "heights": model.training_heights_,
         "sources": [str(getattr(s, "name", f"seq{i}")) for i, s in enumerate(st.sequences)],
         "augmentation": sorted({c.kind for c in ts.copies}),
         "timings": st.timings,

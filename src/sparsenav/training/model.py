@@ -9,9 +9,18 @@ read-out and boosted information-extreme turn classifier.
   corrector's geometric input g of a partner's unit motions is ``geometric_input``.
 - ``save`` / ``load`` go through the model file code (``training.modelfile``).
 
+**Motion over height.** Flow over the ground measures translation over camera height (DESIGN.md
+section 8), so the model learns and decides the motion in units of the camera's height above the
+ground: ``decide`` returns (dx/h, dz/h, yaw), the corrector's g is in the same units, and whoever
+feeds the model multiplies dx and dz by the height of the camera at the start of each motion
+(the previous frame's). A model trained on KITTI at 1.65 m thus gives metric motion at 5 m.
+Without a height the model's ``reference_height_`` (the median training height) is used: the
+scale is then the training camera's.
+
 The **warm-up rule**, one for every path: before the first full stack (frames 1..K1-2) the
-motion is the mean training motion (``warmup_motion``), or in corrector mode the partner's
-scaled motion g of that frame (the corrector's output with no correction); frame 0 has none.
+motion is the mean training motion (``warmup_motion_h`` times the height), or in corrector
+mode the partner's scaled motion g of that frame (the corrector's output with no correction);
+frame 0 has none.
 """
 
 from __future__ import annotations
@@ -64,7 +73,10 @@ class NavigationModel:
     """The navigation system of Fig. 1 (see the module docstring).
 
     Trained attributes: ``readout_`` (``training.readout.ReadOut``), ``classifier_``,
-    ``mean_speed_`` (metres per frame), ``mean_motion_`` (3,), ``block_shares_``,
+    ``mean_speed_`` (metres per frame) and ``mean_motion_`` (3,) of the training sequences,
+    the same in units of camera height ``mean_speed_h_`` / ``mean_motion_h_``,
+    ``reference_height_`` (metres: the median training height, the unit of a run without a
+    height) and ``training_heights_`` (their range and sources), ``block_shares_``,
     ``summary_``, ``annealing_history_``; with codes ``extractor_`` and its stored arrays
     ``extractor_arrays_`` / ``extractor_meta_``.
     """
@@ -122,10 +134,10 @@ class NavigationModel:
         return self.config.motion.working_size(int(camera.width), int(camera.height))
 
     @property
-    def warmup_motion(self) -> np.ndarray:
-        """The motion reported before the first full stack: the mean training motion."""
+    def warmup_motion_h(self) -> np.ndarray:
+        """The motion reported before the first full stack, in units of camera height: the mean training motion."""
         self.check_fitted()
-        return np.asarray(self.mean_motion_, float).copy()
+        return np.asarray(self.mean_motion_h_, float).copy()
 
     def check_fitted(self) -> None:
         if not hasattr(self, "readout_"):
@@ -174,7 +186,8 @@ class NavigationModel:
 
     # -- the decision (stateless) ------------------------------------------------------------------------
     def decide(self, x: ModelInputs) -> Prediction:
-        """Motion and turn of the samples of ``x`` (the read-out of eq. 16-18 and the memberships of eq. 5)."""
+        """Motion (in units of camera height: dx/h, dz/h, yaw) and turn of the samples of ``x`` (the read-out
+        of eq. 16-18 and the memberships of eq. 5)."""
         X = readout_matrix(x.motion, x.codes, x.g)
         y = self.readout_.predict(X, x.g)
         mem = _memberships5(self.classifier_, classifier_matrix(x.motion_classifier, x.codes))
@@ -186,18 +199,34 @@ class NavigationModel:
                                for b in range(0, len(stacks), _BATCH)])
 
     def geometric_input(self, unit_motions: np.ndarray, prev: np.ndarray | None = None) -> np.ndarray:
-        """The corrector's geometric input g ``(n,3)`` of frame-aligned unit motions ``(n,3)``: scaled by the
-        mean training speed, failures and rotation outliers holding the previous g (``prev`` before the
-        first row; straight ahead at the mean speed when None). No ground truth is used."""
-        speed = getattr(self, "mean_speed_", None)
+        """The corrector's geometric input g ``(n,3)`` in units of camera height, of frame-aligned unit motions
+        ``(n,3)``: scaled by the mean training speed over height, failures and rotation outliers holding the
+        previous g (``prev`` before the first row; straight ahead at the mean speed when None). No ground truth
+        is used."""
+        speed = getattr(self, "mean_speed_h_", None)
         if speed is None:
             raise UsageError("geometric_input needs a fitted model (its mean training speed).")
         return fill_geometric(np.asarray(unit_motions, float), float(speed), self.max_geometric_yaw, prev)
 
+    def step_heights(self, prepared: Any, heights: np.ndarray | None = None) -> np.ndarray:
+        """``(N,)`` the height each frame's motion is scaled by: ``heights`` (per frame, metres) or the
+        sequence's own, taken at the start of the motion (row i: frame i-1), else the reference height."""
+        if heights is not None:
+            h = np.asarray(heights, float)
+            if h.shape != (len(prepared),):
+                raise DataError(f"{len(h)} heights for the {len(prepared)} frames of {prepared.name}.")
+            out = np.full(len(h), np.nan)
+            out[1:] = h[:-1]
+            return out
+        return prepared.step_heights(default=self.reference_height_)
+
     # -- batch inference -------------------------------------------------------------------------------
-    def predict(self, stacks: np.ndarray, geometric: np.ndarray | None = None) -> Prediction:
-        """Per stack ``(n, K1, H, W)`` float32 in [0,1] (models reading codes only; a model with
-        motion features needs the frames' flow: use ``predict_sequence`` or the stream)."""
+    def predict(self, stacks: np.ndarray, geometric: np.ndarray | None = None,
+                heights: np.ndarray | None = None) -> Prediction:
+        """Metric motion and turn per stack ``(n, K1, H, W)`` float32 in [0,1] (models reading codes only; a
+        model with motion features needs the frames' flow: use ``predict_sequence`` or the stream).
+        ``heights`` ``(n,)``: the camera height at the start of each stack's motion (default: the
+        reference height)."""
         self.check_fitted()
         if self.inputs.motion_frames:
             raise UsageError("This model reads motion (optical flow between frames): use predict_sequence() or the stream "
@@ -210,7 +239,12 @@ class NavigationModel:
             if geometric is None:
                 raise UsageError("A corrector-mode model needs the geometric (ORB) motion of every stack.")
             g = self.geometric_input(np.asarray(geometric, float).reshape(-1, 3))
-        return self.decide(ModelInputs(codes=self.codes(stacks), g=g))
+        from sparsenav.training.samples import metric
+
+        p = self.decide(ModelInputs(codes=self.codes(stacks), g=g))
+        h = np.full(len(stacks), self.reference_height_) if heights is None else np.asarray(heights, float).reshape(-1)
+        p.motions = metric(p.motions, h)
+        return p
 
     def geometric_unit_motions(self, prepared: Any, geometric: np.ndarray | None = None) -> np.ndarray | None:
         """The partner's unit motions ``(N,3)`` for a sequence: ``geometric`` (ORB) or the flow odometry."""
@@ -224,18 +258,21 @@ class NavigationModel:
             raise UsageError("A corrector-mode model with the ORB partner needs the geometric (ORB) motions of the sequence.")
         return np.asarray(geometric, float)
 
-    def predict_sequence(self, prepared: Any, geometric: np.ndarray | None = None, progress: bool = False):
-        """Frame-aligned ``(motions (N,3), turns (N,), memberships (N,5))`` for a ``PreparedSequence``.
+    def predict_sequence(self, prepared: Any, geometric: np.ndarray | None = None, progress: bool = False,
+                         heights: np.ndarray | None = None):
+        """Frame-aligned metric ``(motions (N,3), turns (N,), memberships (N,5))`` for a ``PreparedSequence``.
 
         Row 0 of motions is NaN (no previous frame); rows 1..K1-2 (no full stack yet) are the
         warm-up motion (module docstring), with turn -1 and NaN memberships. ``geometric``: the
-        ORB unit motions ``(N,3)`` of a corrector with the ORB partner.
+        ORB unit motions ``(N,3)`` of a corrector with the ORB partner. ``heights``: per frame the
+        camera's height in metres (default: the sequence's, else ``reference_height_``).
         """
         with blas_limit(self.config.training.blas_threads):
-            return self._predict_sequence(prepared, geometric, progress)
+            return self._predict_sequence(prepared, geometric, progress, heights)
 
-    def _predict_sequence(self, prepared: Any, geometric: np.ndarray | None, progress: bool):
+    def _predict_sequence(self, prepared: Any, geometric: np.ndarray | None, progress: bool, heights: np.ndarray | None):
         from sparsenav.training.frontends import motion_track, stacked_flows
+        from sparsenav.training.samples import metric
 
         self.check_fitted()
         prepared = prepared_for(prepared, self.config, progress)
@@ -266,8 +303,8 @@ class NavigationModel:
         motions[v] = pred.motions
         turns[v] = pred.turn
         mem[v] = pred.memberships
-        motions[1 : v[0]] = self.warmup_motion if g_all is None else g_all[1 : v[0]]
-        return motions, turns, mem
+        motions[1 : v[0]] = self.warmup_motion_h if g_all is None else g_all[1 : v[0]]
+        return metric(motions, self.step_heights(prepared, heights)), turns, mem
 
     # -- persistence --------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:

@@ -30,7 +30,7 @@ __all__ = ["save_container", "load_container", "pack_state", "unpack_state", "sa
 
 _META = "__meta__"
 MODEL_FORMAT = "sparsenav.navigation-model"
-MODEL_VERSION = 3  # 3: feature sets (motion front-end), ridge read-out, corrector shrinkage, flow partner
+MODEL_VERSION = 4  # 4: motion in units of camera height; 3: feature sets, ridge read-out, corrector shrinkage
 
 
 def save_container(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any], fmt: str, version: int) -> None:
@@ -122,6 +122,9 @@ def save_model(model: Any, path: str | Path) -> None:
         "features": model.feature_set,
         "partner": model.partner,
         "mean_speed": model.mean_speed_,
+        "mean_speed_h": model.mean_speed_h_,
+        "reference_height": model.reference_height_,
+        "training_heights": model.training_heights_,
         "block_shares": model.block_shares_,
         "summary": model.summary_,
     }
@@ -137,6 +140,7 @@ def save_model(model: Any, path: str | Path) -> None:
     arrays.update({f"classifier/{k}": v for k, v in model.classifier_.to_arrays().items()})
     meta["classifier"] = model.classifier_.metadata()
     arrays["mean_motion"] = np.asarray(model.mean_motion_)
+    arrays["mean_motion_h"] = np.asarray(model.mean_motion_h_)
     if model.annealing_history_ is not None:
         arrays.update({f"history/{k}": np.asarray(v) for k, v in model.annealing_history_.items()})
     save_container(path, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
@@ -179,6 +183,10 @@ def load_model(path: str | Path, cls: type | None = None) -> Any:
         m.classifier_ = BoostedInformationExtremeClassifier.from_arrays(sub("classifier"), meta["classifier"])
         m.mean_speed_ = float(meta["mean_speed"])
         m.mean_motion_ = np.asarray(arrays["mean_motion"], float)
+        m.mean_speed_h_ = float(meta["mean_speed_h"])
+        m.mean_motion_h_ = np.asarray(arrays["mean_motion_h"], float)
+        m.reference_height_ = float(meta["reference_height"])
+        m.training_heights_ = dict(meta["training_heights"])
         m.block_shares_ = dict(meta.get("block_shares", {}))
         m.summary_ = meta.get("summary", {})
     except KeyError as e:

@@ -130,12 +130,15 @@ def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: n
     return ro
 
 
-def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10) -> None:
-    """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``."""
+def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10, heights: np.ndarray | None = None) -> None:
+    """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``.
 
+    ``G`` and the corrections are in units of camera height when ``heights`` ``(n,)`` is given (each
+    sample's height): the trajectories are integrated in metres, against the metric ground truth."""
     from sparsenav.errors import DataError
     from sparsenav.evaluation.metrics import default_lengths, kitti_errors
     from sparsenav.geometry import integrate_motions, inv_se3, path_length
+    from sparsenav.training.samples import metric
 
     oof = getattr(ro, "oof_", None)
     if oof is None or ro.shrink is None:
@@ -166,7 +169,7 @@ def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10) -> None
         out = []
         for r, gt, lens in folds:
             m = np.full((len(r) + 1, 3), np.nan)
-            m[1:] = G[r] + s * oof[r]
+            m[1:] = metric(G[r] + s * oof[r], None if heights is None else heights[r])
             try:
                 e = kitti_errors(gt, integrate_motions(m), lengths=lens, step=step)
             except DataError:

@@ -22,6 +22,10 @@ Decisions (docs/decisions.md, "Validation by sequence"):
   the inverse step, re-aligned; frame-skipped copies have no matching stream from a
   full-resolution partner and are left out (noted), unless the partner is the flow
   odometry, whose motions each copy measures on its own frames (``need_partner``).
+- **Heights.** Every sample carries the camera height at the start of its motion
+  (``PreparedSequence.step_heights``): the read-out learns the motion in units of camera
+  height (``targets_h``). A sequence without heights is taken at the median height of those
+  that have them (``reference_height``; 1 m when none has), with a note.
 - **Label file** (``labels.label_file``): its frame numbers are those of the first
   training sequence; it overrides that sequence's labels (and, class-mirrored, those of
   its mirrored copy); the other copies keep the ground-truth labels.
@@ -36,7 +40,39 @@ import numpy as np
 
 from sparsenav.errors import DataError
 
-__all__ = ["Copy", "TrainingSet", "assemble", "invert_planar"]
+__all__ = ["Copy", "TrainingSet", "assemble", "invert_planar", "per_height", "metric", "reference_height"]
+
+
+def per_height(motions: np.ndarray, heights: np.ndarray | None) -> np.ndarray:
+    """Planar motions ``(n,3)`` with dx and dz divided by ``heights`` ``(n,)`` (None: unchanged)."""
+    m = np.asarray(motions, float)
+    if heights is None:
+        return m
+    out = m.copy()
+    out[:, :2] /= np.asarray(heights, float)[:, None]
+    return out
+
+
+def metric(motions_h: np.ndarray, heights: np.ndarray | None) -> np.ndarray:
+    """Planar motions in units of height ``(n,3)`` times the heights ``(n,)`` (dx, dz; yaw as it is)."""
+    m = np.asarray(motions_h, float)
+    if heights is None:
+        return m
+    out = m.copy()
+    out[:, :2] *= np.asarray(heights, float)[:, None]
+    return out
+
+
+def reference_height(sequences: list) -> tuple[float, str]:
+    """The height a model's unit stands for: the median camera height of the training sequences that
+    give one, or 1 m when none does; and a note saying which."""
+    known = [np.asarray(s.heights, float) for s in sequences if getattr(s, "heights", None) is not None]
+    if not known:
+        return 1.0, "no training sequence gives a camera height: the model's unit is the training camera's height, taken as 1 m"
+    h = float(np.median(np.concatenate(known)))
+    if len(known) < len(sequences):
+        return h, f"sequences without a camera height are taken at the median height of the others, {h:.3g} m"
+    return h, ""
 
 
 def invert_planar(m: np.ndarray) -> np.ndarray:
@@ -66,10 +102,17 @@ class TrainingSet:
     origin: np.ndarray  #: (n,) original sequence
     groups: np.ndarray  #: (n,) validation group (see module docstring)
     notes: list[str] = field(default_factory=list)
+    #: (n,) camera height at the start of each sample's motion (metres; the reference height where unknown)
+    heights: np.ndarray | None = None
 
     @property
     def n(self) -> int:
         return len(self.targets)
+
+    @property
+    def targets_h(self) -> np.ndarray:
+        """``targets`` in units of camera height: dx and dz over the height, yaw as it is."""
+        return per_height(self.targets, self.heights)
 
     def slices(self) -> list[slice]:
         """The rows of each copy, in order."""
@@ -139,7 +182,10 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
         lo, hi = int(src0.min()), int(src0.max()) + 1
         blocks = contiguous_blocks(hi - lo, cfg.elm.cv)
         block_of = lambda s: blocks[np.clip(np.asarray(s) - lo, 0, hi - lo - 1)]  # noqa: E731
-    T, L, Orig, G = [], [], [], []
+    ref_h, h_note = reference_height(sequences)
+    if h_note:
+        notes.append(h_note)
+    T, L, Orig, G, H = [], [], [], [], []
     kept: list[Copy] = []
     for c in copies:
         seq = c.seq
@@ -161,6 +207,7 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
         c.indices = v[keep]
         kept.append(c)
         T.append(tg[keep])
+        H.append(seq.step_heights(default=ref_h)[c.indices])
         L.append(lb_all[v][keep])
         Orig.append(np.full(int(keep.sum()), c.origin))
         if multi:
@@ -169,5 +216,9 @@ def assemble(sequences: list, cfg: Any, geometric: list | None = None, need_part
             G.append(block_of(np.asarray(seq.source_index)[c.indices]))
     if not kept:
         raise DataError("No training samples.")
+    heights = np.concatenate(H)
+    if not np.all(np.isfinite(heights) & (heights > 0)):
+        raise DataError("The camera heights of the training samples must be positive and finite.")
     return TrainingSet(copies=kept, targets=np.concatenate(T), labels=np.concatenate(L).astype(int),
-                       origin=np.concatenate(Orig), groups=np.concatenate(G).astype(int), notes=sorted(set(notes)))
+                       origin=np.concatenate(Orig), groups=np.concatenate(G).astype(int), notes=sorted(set(notes)),
+                       heights=heights)
