@@ -5,6 +5,11 @@ synthetic and rosbag, and a ``StreamSource`` for camera (and for video with ``st
 spec's frame range is applied with ``Sequence.select`` (out of range -> ``UsageError``);
 for a video stream the range skips the frames before A and stops at B.
 
+A video whose path is a network stream URL (``sparsenav.data.video.is_stream_url``: udp://,
+rtsp://, http://, tcp://, ...) is always a live ``VideoStream``; a command that needs a finite
+sequence (``stream=False``, ``open_sequences``) refuses it with a ``UsageError``. A camera's
+``width``, ``height`` and ``fps`` are the capture mode asked of it (``CameraStream``).
+
 ``require_ground_truth(seq)`` returns the poses or raises a ``DataError`` that says why
 there are none (e.g. which frames the ground truth misses and which ``--frames`` range
 is covered).
@@ -40,6 +45,9 @@ class SourceSpec:
     topic: str | None = None  # rosbag: the image topic; camera_info_topic, gt_topic: see data/rosbag.py
     camera_info_topic: str | None = None
     gt_topic: str | None = None
+    width: int | None = None  # camera: the capture mode asked (CAP_PROP_FRAME_WIDTH / _HEIGHT / CAP_PROP_FPS)
+    height: int | None = None
+    fps: float | None = None
 
     def __post_init__(self) -> None:
         self.frames = tuple(self.frames)  # a list after a JSON round trip
@@ -122,8 +130,11 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
 
         seq = ImageFolderSequence(_need_path(spec), poses=getattr(spec, "poses", None), calib=calib)
     elif kind == "video":
-        from sparsenav.data.video import VideoSequence, VideoStream
+        from sparsenav.data.video import VideoSequence, VideoStream, is_stream_url
 
+        live = is_stream_url(_need_path(spec))
+        if live and not stream:
+            raise UsageError(f"{spec.path} is a live stream, not a finite sequence; this command needs a video file.")
         if stream:
             vs = VideoStream(_need_path(spec), calib=calib)
             a, b = frames
@@ -139,7 +150,8 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
         index = getattr(spec, "index", None)
         if index is None:
             raise UsageError("A camera source needs a device index.")
-        return CameraStream(index, calib=calib)
+        return CameraStream(index, calib=calib, width=getattr(spec, "width", None), height=getattr(spec, "height", None),
+                            fps=getattr(spec, "fps", None))
     elif kind == "rosbag":
         from sparsenav.data.rosbag import RosbagSequence
 
@@ -170,6 +182,11 @@ def open_sequences(specs: Iterable[SourceSpec]) -> list[Sequence]:
     for spec in specs:
         if spec.kind == "camera":
             raise UsageError("A live camera (--camera) is not a finite sequence; this command needs one.")
+        if spec.kind == "video" and spec.path:
+            from sparsenav.data.video import is_stream_url
+
+            if is_stream_url(spec.path):
+                raise UsageError(f"{spec.path} is a live stream, not a finite sequence; this command needs a video file.")
         src = open_source(spec)
         assert isinstance(src, Sequence)
         out.append(src)
