@@ -267,6 +267,18 @@ def test_heartbeat_once_a_second_with_our_ids():
     assert m.mavlink_version == 3
 
 
+def test_timesync_requests_are_answered_with_the_monotonic_clock():
+    with MavlinkLink("udpin:127.0.0.1:0", heartbeat_period=None) as link:
+        ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_port}", source_system=1, source_component=1)
+        try:
+            before = time.monotonic_ns()
+            ap.mav.send(mav.MAVLink_timesync_message(0, 123456789))
+            got = _of(_collect(ap, quiet=1.0, until=lambda ms: bool(_of(ms, "TIMESYNC"))), "TIMESYNC")
+        finally:
+            ap.close()
+    assert len(got) == 1 and got[0].ts1 == 123456789 and before <= got[0].tc1 <= time.monotonic_ns()
+
+
 def test_reset_counter_rises_on_reset_and_on_a_new_run():
     motion = np.array([0.0, 0.5, 0.0])
     run = [FrameResult(frame=i, t=0.1 * i, motion=motion if i else np.full(3, np.nan),

@@ -47,6 +47,8 @@ thread flushes.
 HEARTBEAT: ``MAV_TYPE_ONBOARD_CONTROLLER``, ``MAV_AUTOPILOT_INVALID``, ``MAV_STATE_ACTIVE``,
 from system ``source_system`` (default 1: a companion uses its autopilot's system id) and
 component ``source_component`` (default 197, ``MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY``).
+TIMESYNC requests (``tc1 = 0``; PX4 sends them to learn a companion's clock) are answered with
+``time.monotonic_ns()``, the clock of live frames' times (below).
 
 A link that drops mid-run (UDP peer gone: ECONNREFUSED; TCP reset or closed; serial unplugged:
 an OS error) does not stop the run. The first drop is said once, as a ``RuntimeWarning``; later
@@ -719,6 +721,8 @@ class MavlinkLink:
             if msg.get_srcSystem() == self.source_system and msg.get_srcComponent() == self.source_component:
                 continue  # our own, echoed by a router
             self.n_received += 1
+            if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:  # a request (PX4 sends them): our clock, in ns
+                self.send(self.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
             for cb in list(self._listeners):
                 try:
                     cb(msg, t_rx)
