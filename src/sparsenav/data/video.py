@@ -37,7 +37,9 @@
     back the stream ends (one more warning); the run then ends as at the end of a file.
     ``source.n_reconnects`` counts the recoveries.
   - OpenCV's own warnings are silenced while a live source is open (it would repeat each timeout);
-    FFmpeg's decoder messages are OpenCV's ``OPENCV_FFMPEG_LOGLEVEL`` (e.g. ``-8``: quiet).
+    FFmpeg's messages (a refused connection at each open attempt, every damaged packet) are
+    limited to fatal ones: ``OPENCV_FFMPEG_LOGLEVEL`` is set to 8 unless the user set it (OpenCV
+    reads it once, at its first use of FFmpeg in the process: set 24 to see FFmpeg's warnings).
   - FFmpeg's options for a stream (e.g. ``rtsp_transport;tcp``, ``fflags;nobuffer``) are OpenCV's
     ``OPENCV_FFMPEG_CAPTURE_OPTIONS`` environment variable (``key;value|key;value``).
 
@@ -288,8 +290,9 @@ class _Live:
         self._quiet = False
 
     def open(self) -> tuple[float, np.ndarray] | None:
-        _quiet_begin()
-        self._quiet = True
+        if not self._quiet:
+            _quiet_begin()
+            self._quiet = True
         try:
             self._cap, self._first = self._opener()
         except BaseException:
@@ -444,6 +447,9 @@ class VideoStream(StreamSource):
         self._live: _Live | None = None
         self._cap: cv2.VideoCapture | None = None
         if self.live:
+            # FFmpeg's own messages (a refused connection at every open attempt, each damaged packet):
+            # fatal ones only, unless the user chose; OpenCV reads this once, at its first FFmpeg use
+            os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")
             self.url = _stream_url(path)
             self.name = f"stream/{_redact(self.url)}"
             self.path = None

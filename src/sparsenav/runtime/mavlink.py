@@ -129,9 +129,10 @@ Input (``MavlinkInput``), read by the link thread from the same link or another 
 - Matching: linear interpolation between the two readings around ``t`` when both are within
   ``max_age`` (default 0.5 s) of it (angles unwrapped), else the nearest reading within ``max_age``,
   else None (stale, or nothing yet). ``history_s`` (10 s) of readings is kept.
-- Streams: when the first HEARTBEAT of an autopilot arrives, ``MAV_CMD_SET_MESSAGE_INTERVAL`` asks
-  it for ATTITUDE, GLOBAL_POSITION_INT and DISTANCE_SENSOR at ``request_hz`` (20 Hz; None: ask
-  nothing and rely on ``SRn_*`` / ``MAV_n_*`` stream settings).
+- Streams: when the first HEARTBEAT of an autopilot arrives (and again when it comes back after
+  5 s of silence, e.g. a reboot), ``MAV_CMD_SET_MESSAGE_INTERVAL`` asks it for ATTITUDE,
+  GLOBAL_POSITION_INT and DISTANCE_SENSOR at ``request_hz`` (20 Hz; None: ask nothing and rely on
+  ``SRn_*`` / ``MAV_n_*`` stream settings).
 - Messages from our own system and component (an echo through a router) are ignored.
 
 Cost: encoding and sending the per-frame messages is pure Python (pymavlink) plus one
@@ -1058,6 +1059,7 @@ class MavlinkInput:
         self.n_home = 0
         self.n_attitudes = 0
         self.autopilot: tuple[int, int] | None = None
+        self._autopilot_seen = -math.inf
         self.link, self._own = _link(url_or_link, link_kw)
         self.link.add_listener(self._on_message)
 
@@ -1090,10 +1092,15 @@ class MavlinkInput:
         elif kind == "GLOBAL_POSITION_INT":
             self._home.add(t, (msg.relative_alt / 1000.0,))
             self.n_home += 1
-        elif kind == "HEARTBEAT" and self.autopilot is None:
-            if msg.autopilot != m.MAV_AUTOPILOT_INVALID and msg.type not in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
-                self.autopilot = (msg.get_srcSystem(), msg.get_srcComponent())
+        elif kind == "HEARTBEAT":
+            if msg.autopilot == m.MAV_AUTOPILOT_INVALID or msg.type in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
+                return
+            ids = (msg.get_srcSystem(), msg.get_srcComponent())
+            if self.autopilot is None or (ids == self.autopilot and t - self._autopilot_seen > 5.0):
+                self.autopilot = ids  # the first heartbeat, or the autopilot back after 5 s of silence (a reboot)
                 self._request_streams()
+            if ids == self.autopilot:
+                self._autopilot_seen = t
 
     def _request_streams(self) -> None:
         if not self.request_hz or self.autopilot is None:
