@@ -78,7 +78,7 @@ def _rebase(poses: np.ndarray) -> np.ndarray:
 
 @app.command("baseline", help=_BASELINE_HELP)
 @friendly_errors
-@source_options(exclude=("camera",))
+@source_options(exclude=("camera", "camera_mode"))
 def baseline_cmd(
     out: Annotated[Path, typer.Option("--out", help="Folder for poses_kitti.txt, poses_tum.txt, gt_poses_kitti.txt, gt_poses_tum.txt, metrics.json, trajectory.png, config.yaml.")],
     sources: SourceOptions,

@@ -66,14 +66,16 @@ def run_cmd(
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Stop after this many processed frames.")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
     assume_intrinsics: Annotated[bool, typer.Option("--assume-intrinsics", help="Run a corrector on a source without calibration, on the assumed intrinsics (focal length 0.9 x image width); better: --calib FILE.")] = False,
+    mavlink: Annotated[Optional[str], typer.Option("--mavlink", metavar="URL", help="Send the estimate to the flight controller over MAVLink: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT or a serial device with its baud rate (/dev/ttyAMA0:921600). Per frame VISION_POSITION_ESTIMATE + VISION_SPEED_ESTIMATE (or ODOMETRY) and NAMED_VALUE_INT turn; HEARTBEAT once a second.")] = None,
+    mavlink_message: Annotated[str, typer.Option("--mavlink-message", help="vision (VISION_POSITION_ESTIMATE + VISION_SPEED_ESTIMATE, ArduPilot) or odometry (ODOMETRY, PX4 and ArduPilot).")] = "vision",
+    mavlink_system: Annotated[int, typer.Option("--mavlink-system", help="MAVLink source system id (a companion computer uses its autopilot's).")] = 1,
+    mavlink_component: Annotated[int, typer.Option("--mavlink-component", help="MAVLink source component id (197: visual-inertial odometry).")] = 197,
+    height_from: Annotated[str, typer.Option("--height-from", help="Where the camera height comes from: source (the source's own, --camera-height or --heights) or mavlink (DISTANCE_SENSOR from a downward rangefinder, else the altitude above home, on the --mavlink link).")] = "source",
+    attitude_from: Annotated[str, typer.Option("--attitude-from", help="Where the attitude comes from: source (--attitude FILE, a synthetic flight) or mavlink (ATTITUDE on the --mavlink link).")] = "source",
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
-    from sparsenav.data.sources import open_source
-    from sparsenav.io.atomic import atomic_write_text
-    from sparsenav.runtime.outputs import RUN_OUTPUT_FILES, write_run_outputs
-    from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
-    from sparsenav.training.model import NavigationModel
+    from sparsenav.runtime.outputs import RUN_OUTPUT_FILES
 
     check_outputs(folders=[("--out", out)],
                   files=[("--out", out / f) for f in (*RUN_OUTPUT_FILES, "config.yaml")]
@@ -87,6 +89,43 @@ def run_cmd(
     seg = parse_lengths(lengths) if lengths is not None else cfg.evaluation.lengths
     specs = sources.specs(allow_stream=True)
     spec = specs[0]
+    for flag, value in (("--height-from", height_from), ("--attitude-from", attitude_from)):
+        if value not in ("source", "mavlink"):
+            raise UsageError(f"{flag} must be source or mavlink, not {value!r}.")
+        if value == "mavlink" and mavlink is None:
+            raise UsageError(f"{flag} mavlink needs the link: --mavlink URL.")
+    if batch and (mavlink is not None):
+        raise UsageError("--mavlink streams to a flight controller frame by frame; it cannot be combined with --batch.")
+    link = _open_mavlink(mavlink, mavlink_message, mavlink_system, mavlink_component, height_from, attitude_from)
+    try:
+        _run(model, out, spec, cfg, seg, mode, jsonl, realtime, batch, max_frames, progress, assume_intrinsics, lengths, link)
+    finally:
+        if link is not None:
+            link[0].link.close()
+
+
+def _open_mavlink(url: str | None, message: str, system: int, component: int, height_from: str, attitude_from: str):
+    """The MAVLink output (and input, for --height-from / --attitude-from mavlink), checked before any output
+    is written: a malformed or unreachable address or an unknown message name is one sentence, exit 2."""
+    if url is None:
+        return None
+    from sparsenav.runtime.mavlink import MavlinkInput, MavlinkOutput, parse_message, parse_url
+
+    parse_url(url)
+    msg = parse_message(message)
+    out = MavlinkOutput(url, message=msg, source_system=system, source_component=component)
+    inp = MavlinkInput(out.link) if "mavlink" in (height_from, attitude_from) else None
+    return out, inp, height_from == "mavlink", attitude_from == "mavlink"
+
+
+def _run(model, out, spec, cfg, seg, mode, jsonl, realtime, batch, max_frames, progress, assume_intrinsics,  # noqa: ANN001
+         lengths, link) -> None:
+    from sparsenav.data.sources import open_source
+    from sparsenav.io.atomic import atomic_write_text
+    from sparsenav.runtime.outputs import write_run_outputs
+    from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
+    from sparsenav.training.model import NavigationModel
+
     nm = NavigationModel.load(model)
     if mode is not None and nm.mode != mode:
         raise UsageError(
@@ -106,6 +145,10 @@ def run_cmd(
         raise
     if assumed:
         eprint(assumed)
+    live_height = link is not None and link[2]
+    if not live_height and getattr(source, "heights", None) is None:
+        eprint(f"notice: {source.name} gives no camera height (--camera-height, --heights, --height-from mavlink): the "
+               f"motion is scaled by the training camera's height, {nm.reference_height_:.3g} m.")
     gt = None if is_stream else getattr(source, "poses", None)
     label_cfg = getattr(getattr(nm, "config", None), "labels", None)
     out.mkdir(parents=True, exist_ok=True)
@@ -128,8 +171,12 @@ def run_cmd(
         with stop_on_signals() as stop, warnings.catch_warnings():
             warnings.simplefilter("always", RuntimeWarning)
             warnings.showwarning = _short_warning
+            mav_out, mav_in = (link[0], link[1]) if link is not None else (None, None)
             for res in navigate(source, nav, cfg=cfg.runtime, realtime=realtime or cfg.runtime.realtime,
-                                stop=stop, max_frames=max_frames, progress=progress):
+                                stop=stop, max_frames=max_frames, progress=progress, measurements=mav_in,
+                                live_height=link is not None and link[2], live_attitude=link is not None and link[3]):
+                if mav_out is not None:
+                    mav_out.send_frame(res, attitude=res.attitude)  # usec and velocity from the frame's own time
                 if writer is not None:
                     writer.write(res)
             interrupted = stop.is_set()
@@ -142,6 +189,11 @@ def run_cmd(
         nav.close()
         extra["wall_s"] = time.perf_counter() - t0
         extra["interrupted"] = interrupted
+        if link is not None:
+            extra["mavlink"] = {"output": link[0].stats(), "input": None if link[1] is None else link[1].stats()}
+        for k in ("n_dropped", "n_reconnects"):
+            if getattr(source, k, None) is not None:
+                extra[f"source_{k}"] = int(getattr(source, k))
         metrics = write_run_outputs(out, traj, gt_poses=gt, lengths=seg, step=cfg.evaluation.step,
                                     align=cfg.evaluation.align, label_cfg=label_cfg, title=f"{spec.label}",
                                     extra=extra, lengths_origin=lengths_origin(lengths))

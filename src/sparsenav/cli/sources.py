@@ -11,7 +11,7 @@ A command declares a parameter ``sources: SourceOptions`` and the decorator
 
     @app.command("baseline")
     @friendly_errors
-    @source_options(exclude=("camera",))
+    @source_options(exclude=("camera", "camera_mode"))
     def baseline_cmd(out: Path, sources: SourceOptions, ...) -> None:
         specs = sources.specs()
 """
@@ -47,8 +47,9 @@ class SourceOptions(BaseModel):
     images: Optional[list[str]] = None
     poses: Optional[Path] = None
     calib: Optional[Path] = None
-    video: Optional[Path] = None
+    video: Optional[str] = None
     camera: Optional[int] = None
+    camera_mode: Optional[str] = None
     synthetic: bool = False
     length: int = 300
     seed: int = 0
@@ -89,10 +90,14 @@ class SourceOptions(BaseModel):
         if self.video is not None:
             specs.append(SourceSpec("video", path=str(self.video), frames=parse_frame_range(frames),
                                     calib=str(calib) if calib else None))
+        if self.camera_mode is not None and self.camera is None:
+            raise UsageError("--camera-mode applies to --camera only.")
         if self.camera is not None:
             if frames is not None:
                 raise UsageError("--frames does not apply to a live camera.")
-            specs.append(SourceSpec("camera", index=self.camera, calib=str(calib) if calib else None))
+            w, h, fps = _camera_mode(self.camera_mode)
+            specs.append(SourceSpec("camera", index=self.camera, calib=str(calib) if calib else None, width=w, height=h,
+                                    fps=fps))
         if self.synthetic:
             specs.append(SourceSpec("synthetic", length=self.length, seed=self.seed, frames=parse_frame_range(frames)))
         if poses is not None and not self.images and not self.rosbag:
@@ -107,6 +112,18 @@ class SourceOptions(BaseModel):
         if not allow_stream and any(s.kind == "camera" for s in specs):
             raise UsageError("This command needs a finite sequence; a live camera (--camera) is accepted by 'run' only.")
         return specs
+
+
+def _camera_mode(text: str | None) -> tuple[int | None, int | None, float | None]:
+    """``"640x480@30"`` -> (640, 480, 30.0); ``"640x480"`` -> (640, 480, None); None -> all None."""
+    if text is None:
+        return None, None, None
+    import re
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*(?:@\s*(\d+(?:\.\d*)?)\s*)?", text)
+    if not m or int(m.group(1)) < 16 or int(m.group(2)) < 16 or (m.group(3) is not None and float(m.group(3)) <= 0):
+        raise UsageError(f"--camera-mode takes WIDTHxHEIGHT or WIDTHxHEIGHT@FPS (e.g. 640x480@30), got {text!r}.")
+    return int(m.group(1)), int(m.group(2)), None if m.group(3) is None else float(m.group(3))
 
 
 def _with_range(value: str, frames: str | None) -> tuple[str, tuple[int | None, int | None]]:
@@ -127,8 +144,12 @@ SOURCE_OPTIONS: dict[str, tuple[Any, Any]] = {
     "poses": (Annotated[Optional[Path], typer.Option("--poses", help="Pose file for --images or --rosbag (KITTI or TUM format).")], None),
     "calib": (Annotated[Optional[Path], typer.Option(
         "--calib", help="Calibration for --images/--tum/--video/--rosbag (KITTI calib.txt or YAML).")], None),
-    "video": (Annotated[Optional[Path], typer.Option("--video", help="Video file (no ground truth).")], None),
+    "video": (Annotated[Optional[str], typer.Option(
+        "--video", metavar="FILE|URL", help="Video file (no ground truth), or a live stream URL for 'run' (udp://, rtsp://, "
+        "http:// MJPEG, tcp://; docs/runtime.md says which encodings work).")], None),
     "camera": (Annotated[Optional[int], typer.Option("--camera", help="Live camera index (OpenCV).")], None),
+    "camera_mode": (Annotated[Optional[str], typer.Option(
+        "--camera-mode", metavar="WxH[@FPS]", help="Capture mode asked of --camera, e.g. 640x480@30.")], None),
     "synthetic": (Annotated[bool, typer.Option("--synthetic", help="Built-in synthetic flight with exact ground truth.")], False),
     "length": (Annotated[int, typer.Option("--length", help="Frames of the synthetic flight.")], 300),
     "seed": (Annotated[int, typer.Option("--seed", help="Seed of the synthetic flight.")], 0),

@@ -60,7 +60,7 @@ def _fmt(x, nd: int = 4) -> str:
 
 @app.command("train", help=_TRAIN_HELP)
 @friendly_errors
-@source_options(exclude=("camera",))
+@source_options(exclude=("camera", "camera_mode"))
 def train_cmd(
     out: Annotated[Path, typer.Option("--out", help="Model file to write (.npz).")],
     sources: SourceOptions,

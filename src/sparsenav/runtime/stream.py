@@ -55,7 +55,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -74,7 +74,7 @@ if TYPE_CHECKING:
     from sparsenav.motion.frontend import FeatureHistory, MotionFrontEnd
 
 __all__ = [
-    "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch", "JsonLinesWriter", "stop_on_signals",
+    "FrameResult", "Trajectory", "Navigator", "navigate", "run_batch", "JsonLinesWriter", "stop_on_signals", "Measurements",
 ]
 
 
@@ -110,6 +110,7 @@ class FrameResult:
     dropped: int = 0
     height_m: float | None = None
     height_source: str | None = None
+    attitude: np.ndarray | None = None
 
     @property
     def dx(self) -> float:
@@ -147,6 +148,8 @@ class FrameResult:
             d["geometric"] = [_f(v) for v in self.geometric]
         d["height_m"] = None if self.height_m is None else _f(self.height_m)
         d["height_source"] = self.height_source
+        if self.attitude is not None:
+            d["attitude"] = [_f(v) for v in self.attitude]
         return d
 
     def to_json(self) -> str:
@@ -279,7 +282,7 @@ class Navigator:
             self.orb = OrbOdometry(self.camera, self._baseline_cfg)
         self.pose = np.eye(4)
         self.n_skipped = 0
-        self.n_dropped = 0
+        self.n_dropped = 0  # late frames the real-time loop dropped, and those a live source's reader replaced
         self._frames: list[int] = []
         self._times: list[float] = []
         self._motions: list[np.ndarray] = []
@@ -364,7 +367,7 @@ class Navigator:
 
     def process(self, frame_gray: np.ndarray, t: float, frame: int | None = None,
                 *, geometric: np.ndarray | None = None, height: float | None = None,
-                t_received: float | None = None) -> FrameResult:
+                attitude: np.ndarray | None = None, t_received: float | None = None) -> FrameResult:
         """Run one frame through the pipeline and integrate its motion (eq. 21-22).
 
         Corrector mode with the ORB partner: ``geometric`` is this frame's unit-scale
@@ -374,6 +377,7 @@ class Navigator:
         the ground at this frame, metres (a rangefinder, the source's ground truth); the motion
         into this frame is scaled by the previous frame's (the model decides in units of height).
         Without one, the last height given holds, and before any the model's reference height.
+        ``attitude``: the body's (roll, pitch, yaw) at this frame from the autopilot or a log.
         """
         t0 = time.perf_counter() if t_received is None else t_received
         self._numba_threads()
@@ -410,7 +414,8 @@ class Navigator:
         return FrameResult(frame=index, t=float(t), motion=motion, pose=self.pose.copy(), turn=turn,
                            memberships=memb, latency_ms=latency, ready=x is not None,
                            geometric=g_metric, skipped=self.n_skipped, dropped=self.n_dropped,
-                           height_m=h_start[0], height_source=h_start[1])
+                           height_m=h_start[0], height_source=h_start[1],
+                           attitude=None if attitude is None else np.asarray(attitude, float).reshape(3))
 
     def trajectory(self) -> Trajectory:
         """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""
@@ -429,23 +434,25 @@ class Navigator:
 
 
 # --- sources -------------------------------------------------------------------------------
-def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, str, float | None]]:
-    """(index, t, frame or None, reason, height or None) from a StreamSource or a finite Sequence."""
+def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, str, float | None, np.ndarray | None]]:
+    """(index, t, frame or None, reason, height or None, attitude or None) from a StreamSource or a finite
+    Sequence (the heights and attitudes a sequence carries, per frame)."""
     if hasattr(source, "stream"):
         for i, t, frame in source.stream():
-            yield i, t, frame, "could not be read or decoded", None
+            yield i, t, frame, "could not be read or decoded", None, None
         return
     if not hasattr(source, "frame"):
         raise UsageError(f"navigate() needs a Sequence or a StreamSource, not {type(source).__name__}.")
     ts = np.asarray(getattr(source, "timestamps", np.zeros(0)), float)
     hs = getattr(source, "heights", None)
+    att = getattr(source, "attitudes", None)
     for i in range(len(source)):
         t = float(ts[i]) if i < len(ts) else float("nan")
         try:
             frame, reason = source.frame(i), ""
         except DataError as e:
             frame, reason = None, f"could not be read ({str(e).rstrip('.')})"
-        yield i, t, frame, reason, None if hs is None else float(hs[i])
+        yield i, t, frame, reason, None if hs is None else float(hs[i]), None if att is None else np.asarray(att[i], float)
 
 
 def _is_stop(stop: Any) -> bool:
@@ -456,9 +463,19 @@ def _is_stop(stop: Any) -> bool:
     return bool(stop())
 
 
+class Measurements(Protocol):
+    """Live per-frame measurements from outside the camera (e.g. ``runtime.mavlink.MavlinkInput``), on the
+    ``time.monotonic()`` clock at which a frame arrived; None when there is none recent enough."""
+
+    def height_at(self, t: float) -> tuple[float, str] | None: ...
+
+    def attitude_at(self, t: float) -> tuple[float, float, float] | None: ...
+
+
 def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realtime: bool | None = None,
              stop: threading.Event | Callable[[], bool] | None = None, max_frames: int | None = None,
-             progress: bool = False) -> Iterator[FrameResult]:
+             progress: bool = False, measurements: Measurements | None = None, live_height: bool = True,
+             live_attitude: bool = True) -> Iterator[FrameResult]:
     """Iterate the navigation results of ``source`` frame by frame (the embeddable API).
 
     ``model`` is a loaded ``NavigationModel`` or a ``Navigator`` (pass your own to read
@@ -467,6 +484,10 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
     frames are skipped and counted; ``realtime`` paces file sources at their timestamps
     and drops late frames; ``stop`` (an Event or a callable) ends the loop cleanly after
     the current frame. The source is closed at the end.
+
+    Heights and attitude per frame: ``measurements`` (when given, and as far as
+    ``live_height`` / ``live_attitude`` ask for them) queried at the frame's arrival on the
+    monotonic clock, else what the source carries (``Sequence.heights`` / ``attitudes``).
     """
     cfg = cfg or (model.cfg if isinstance(model, Navigator) else RuntimeConfig())
     realtime = cfg.realtime if realtime is None else realtime
@@ -483,13 +504,27 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
         total = len(source) if hasattr(source, "__len__") and not hasattr(source, "stream") else None
         bar = tqdm(total=total, desc="navigate", unit="frame", file=sys.stderr, leave=False)
     count = 0
+    own_drops = 0
     try:
         if getattr(source, "heights", None) is not None:
             nav.height_source = getattr(source, "height_source", "") or "source"
-        for k, (i, t, frame, reason, height) in enumerate(_iter_source(source)):
+        for k, (i, t, frame, reason, height, attitude) in enumerate(_iter_source(source)):
             if _is_stop(stop) or (max_frames is not None and count >= max_frames):
                 break
             received = time.perf_counter()
+            src_dropped = getattr(source, "n_dropped", None)  # a live stream's newest-frame reader
+            if src_dropped is not None:
+                nav.n_dropped = own_drops + int(src_dropped)
+            if measurements is not None:
+                now = time.monotonic()
+                if live_height:
+                    got = measurements.height_at(now)  # None: the last height received holds (Navigator._height)
+                    height = None
+                    if got is not None:
+                        height, nav.height_source = float(got[0]), str(got[1])
+                if live_attitude:
+                    a = measurements.attitude_at(now)
+                    attitude = None if a is None else np.asarray(a, float)
             t = float(t) if t is not None and math.isfinite(float(t)) else k * period
             if bar is not None:
                 bar.update(1)
@@ -502,12 +537,13 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
                 due = wall0 + (t - src0)
                 if received > due + cfg.late_frames * period:
                     nav.drop()
+                    own_drops += 1
                     continue
                 if received < due:
                     time.sleep(due - received)
                     received = time.perf_counter()
             try:
-                res = nav.process(frame, t, i, height=height, t_received=received)
+                res = nav.process(frame, t, i, height=height, attitude=attitude, t_received=received)
             except DataError as e:
                 nav.skip(i, t, f"could not be processed ({e})")
                 continue
