@@ -34,10 +34,10 @@ def test_caches_are_dropped_when_a_kernel_source_changes_and_kept_otherwise(tmp_
     assert drop_stale_caches(root) is True and nb() == []  # no stamp yet: dropped, stamp written
     assert (root / "__pycache__" / "numba-sources.stamp").read_text() == sources_stamp(root)
     assert len(list(root.glob("**/*.pyc"))) == len(KERNEL_MODULES)  # only numba's files go
-    cache = root / "features" / "__pycache__" / "network._k-1.py311.nbi"
+    cache = root / "features" / "__pycache__" / "_network_kernels._k-1.py311.nbi"
     cache.write_text("index")
     assert drop_stale_caches(root) is False and cache.exists()  # unchanged sources: kept
-    omp = root / "features" / "omp.py"
+    omp = root / "features" / "_omp_kernels.py"
     st = omp.stat()
     os.utime(omp, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # only the callee's file changes
     assert drop_stale_caches(root) is True and not cache.exists()

@@ -295,7 +295,7 @@ def test_layer1_code_lists_and_sparse_layer2_equal_the_map_path(sign_split, stri
     # them; the lists must hold exactly the map's codes; the features must equal those from
     # the dense layer-1 map (the same lists rebuilt from it) bit for bit, and those of the
     # dense im2col + matrix product up to the summation order
-    from sparsenav.features.network import _im2col_strided
+    from sparsenav.features._network_kernels import _im2col_strided
 
     cfg = _tiny_cfg(kernels=[3, 3, 1], strides=[stride, 1, 1], sign_split=sign_split, n_nonzero=n_nonzero)
     st = _stacks(3, seed=21)
@@ -309,7 +309,7 @@ def test_layer1_code_lists_and_sparse_layer2_equal_the_map_path(sign_split, stri
     _im2col_strided(maps[0][0], 3, stride, ho, wo, X)
     dense_corr = ext.filters_[2] @ X  # the matrix-product correlations agree to rounding
     lists = ext._layer0(st[0], lists=True)
-    from sparsenav.features.network import _sparse_correlate
+    from sparsenav.features._network_kernels import _sparse_correlate
 
     sparse_corr = np.empty_like(dense_corr)
     _sparse_correlate(lists[0], lists[1], 2 * len(cfg.layer1_kernels), 13, np.ascontiguousarray(ext.filters_[2].T),

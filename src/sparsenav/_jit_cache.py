@@ -5,7 +5,7 @@ numba (``cache=True``) stamps each module's cache with that module's own source 
 compiled into its own cache entry; after an update that changes only the callee's file, the
 caller's entry still holds the old callee: the caller silently runs the old code, and when
 the new module's data (tables, work arrays) changed layout it can crash the process (seen
-during development: "Fatal Python error: Aborted" in layer 1 after a change to omp.py). That happens with an editable install after a
+during development: "Fatal Python error: Aborted" in layer 1 after a change to the OMP kernels). That happens with an editable install after a
 ``git pull`` (the quick start's setup), where unchanged files keep their caches.
 
 So before the kernels are imported, :func:`drop_stale_caches` compares a stamp of all the
@@ -27,7 +27,7 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches", "sources_stamp"]
 _PACKAGE = Path(__file__).resolve().parent
 
 #: the modules with numba kernels (``@njit``), relative to the package; a test checks the list
-KERNEL_MODULES = ("data/area_resize.py", "features/gscng.py", "features/network.py", "features/omp.py")
+KERNEL_MODULES = ("data/area_resize.py", "features/_network_kernels.py", "features/_omp_kernels.py", "features/gscng.py")
 
 _STAMP = "__pycache__/numba-sources.stamp"
 

@@ -11,7 +11,7 @@ class GSCNGConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     nu: float = Field(0.45, gt=0.0, le=1.0, description="similarity threshold nu: a fixed winner with (w'x)^2 < nu spawns a node "
-                      "(0.45 gives K2 ~ 21 for the 5x5 bank on KITTI 07, the paper's optimum; see features/network.py)")
+                      "(0.45 gives K2 ~ 21 for the 5x5 bank on KITTI 07, the paper's optimum; see docs/decisions.md, 'Feature extractor')")
     eps_b: float = Field(0.1, gt=0.0, lt=1.0, description="winner update strength eps_b (eq. 9)")
     eps_n: float = Field(0.006, gt=0.0, lt=1.0, description="neighbour update strength eps_n << eps_b (eq. 10)")
     eta0: float = Field(1.0, gt=0.0, description="initial learning rate eta_0 (eq. 12)")

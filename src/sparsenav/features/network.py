@@ -1,4 +1,4 @@
-"""The 4-layer convolutional sparse-coding feature extractor (paper Fig. 2; DESIGN.md section 3).
+"""The 4-layer convolutional sparse-coding feature extractor (paper section 2, Fig. 2; DESIGN.md section 3).
 
 Layer 1 correlates the K1-channel stack with three dictionaries (5x5, 3x3 and 1x1 by
 default), zero-padded "same", stride 1, and concatenates their code maps; layers 2-4 use
@@ -6,9 +6,16 @@ one dictionary each with kernels 3, 3, 3 and strides 3, 2, 2 ("valid": no paddin
 size ``(h - k) // s + 1``; 200 -> 200 -> 66 -> 32 -> 15). Every output pixel is the
 Batch-OMP code (``n_nonzero`` atoms) of its patch over the dictionary, then ReLU or the
 sign split {max(0,x), max(0,-x)} (which doubles the channels a layer passes on). The
-feature vector is the flattened layer-4 map (channel, row, column order).
+feature vector is the flattened layer-4 map (channel, row, column order). The
+dictionaries are learned bottom-up by GSCNG (eq. 8-12, :mod:`sparsenav.features.gscng`).
 
-Decisions (not fixed by the paper or DESIGN.md):
+Layout (as scikit-learn's ``_omp.py``): the compiled kernels are in
+:mod:`sparsenav.features._network_kernels` and :mod:`sparsenav.features._omp_kernels`,
+the OMP functions in :mod:`sparsenav.features.omp`; this module holds the estimator,
+:class:`ConvSparseExtractor`.
+
+Decisions (not fixed by the paper or DESIGN.md; the measurements behind them are in
+docs/decisions.md, "Feature extractor"):
 
 - patch vectors, and so the rows of every filter bank (K, d), are flattened in
   (kernel row, kernel column, channel) order, d = k·k·C_in;
@@ -22,38 +29,27 @@ Decisions (not fixed by the paper or DESIGN.md):
 - dictionaries are learned bottom-up: each bank's GSCNG gets ``gscng.n_patches`` patches
   cropped at uniformly random output positions of uniformly random training stacks
   (seeded by ``random_state``; bank b uses seed ``random_state + b``); patches of the zero
-  padding are allowed, zero patches are dropped by GSCNG.
-
-- K2 calibration (KITTI 07, first 40 stacks, K1 = 5, 20000 patches, seeds 0-2): the 5x5 bank
-  grows 5/14/28/87/256+/256+ atoms at nu = 0.3/0.4/0.5/0.6/0.7/0.8 (3x3: 5/10/20/39/91/256+;
-  1x1: 3/4/7/9/12/20), and 17/19/20-21/22/25/33 at nu = 0.42/0.44/0.45/0.46/0.48/0.5; so the
-  default nu is 0.45 (K2 ~ 21, the paper's optimum; on all 156 stacks of 07 it gives ~34).
-  Patches are NOT mean-removed: with the patch mean (DC) removed before normalisation, the
-  5x5 and 3x3 banks hit the 256 cap at every nu in 0.3-0.8 (the residual texture is far more
-  diverse than the DC-dominated raw patch), so DC removal is what would make K2 explode;
-  raw patches also keep the brightness changes across the K1 frames that carry motion;
+  padding are allowed, zero patches are dropped by GSCNG;
+- patches are not mean-removed (with the DC removed, K2 hits the node cap at every ν;
+  raw patches also keep the brightness changes across the K1 frames that carry motion);
+  the default ν = 0.45 gives K2 ≈ 21 for the 5x5 bank on KITTI 07, the paper's optimum;
 - layers 2-4 see sparse non-negative codes, whose GSCNG always grows to its node cap at any
-  usual nu: their K2 is set by ``upper_max_nodes`` (default 32, 32, 16, each capped by
-  ``gscng.max_nodes``), giving 225 x 16 = 3600 features; ``upper_nu`` optionally sets their nu.
+  usual ν: their K2 is set by ``upper_max_nodes`` (default 32, 32, 16, each capped by
+  ``gscng.max_nodes``), giving 225 x 16 = 3600 features; ``upper_nu`` optionally sets their ν.
 
-Computation (default: n_nonzero <= 2, no patch norms), per frame: layer 1 in bands of rows,
-one compiled call (:func:`_layer1_codes`): per output row one float32 matrix product of all
-banks' (atom, column tap) rows with the 25 (kernel row, channel) input rows under it, the
-column taps added (:func:`_fold_row`; no im2col), then the specialised n <= 2 OMP kernel of
-:mod:`sparsenav.features.omp` while the band is in cache, with the activation fused. Its
-codes are kept as lists, 2 (channel, value) entries per bank and pixel (lower channel
-first), and layer 2 correlates them sparsely (:func:`_sparse_correlate`: 54 x 32
-multiply-adds per output pixel instead of the dense 315 x 32); layers 3 and 4 likewise, so
-no dense map exists below layer 4. The non-zero terms are added in the im2col row order, so
-the correlations equal the dense matrix product's. Dense maps given to :meth:`forward_from`
-(or made by :meth:`layer_outputs`) are turned into the same lists (:func:`_map_to_lists`);
-every path gives the same features. With ``normalize_codes`` / ``omp_tol``: im2col (the
-largest kernel's, rows ordered by ring around the centre, so the 3x3 and 1x1 patches are
-its first rows) and one float32 matrix product per bank and band, which also give the
-patch norms. Scratch buffers are reused per thread (:class:`_Workspace`).
+Computation. With the default n_nonzero <= 2 and no patch norms, layer 1 runs as row
+products plus the n <= 2 OMP kernel in one compiled call per frame, every layer keeps its
+codes as (channel, value) lists and the next layer correlates them sparsely, so no dense
+map exists below layer 4 (:mod:`sparsenav.features._network_kernels`). Dense maps given to
+:meth:`ConvSparseExtractor.forward_from` (or made by :meth:`ConvSparseExtractor.layer_outputs`)
+are turned into the same lists; every path gives the same features. With
+``normalize_codes`` / ``omp_tol``: im2col (the largest kernel's, rows ordered by ring around
+the centre, so the 3x3 and 1x1 patches are its first rows) and one float32 matrix product
+per bank and band, which also give the patch norms. Scratch buffers are reused per thread
+(:class:`_Workspace`).
 
-Complexity (``complexity_of``), multiply-adds per frame, for a layer with P output pixels,
-patch dimension d = k²·C_in, K atoms and n non-zeros::
+Complexity C of eq. 6 (:meth:`ConvSparseExtractor.complexity_of`), multiply-adds per frame,
+for a layer with P output pixels, patch dimension d = k²·C_in, K atoms and n non-zeros::
 
     P · (d·K + omp(K, n)),   omp(K, n) = Σ_{j=1..n} [(j-1)(j-2)/2 + (j-1) + j(j-1) + [j<n]·j·K]
 
@@ -69,14 +65,22 @@ import threading
 from collections.abc import Iterable, Sequence
 
 import numpy as np
-from numba import njit
 from tqdm.auto import tqdm
 
 from sparsenav.checks import all_finite
 from sparsenav.config.features import ExtractorConfig
 from sparsenav.errors import DataError, ModelFileError, UsageError
-from sparsenav.features.gscng import GSCNG
-from sparsenav.features.omp import (
+from sparsenav.features._network_kernels import (
+    _crop_padded,
+    _crop_strided,
+    _im2col_strided,
+    _layer1_codes,
+    _layer1_layout,
+    _map_to_lists,
+    _sparse_correlate,
+    _zero_border,
+)
+from sparsenav.features._omp_kernels import (
     _EPS32,
     _NO_LIST_CH,
     _NO_LIST_VAL,
@@ -85,42 +89,24 @@ from sparsenav.features.omp import (
     _omp_small_blocked,
     _omp_small_core,
     _omp_tables,
-    omp_encode,
-    omp_macs_per_pixel,
-    small_omp_mode,
 )
+from sparsenav.features.gscng import GSCNG
+from sparsenav.features.omp import omp_encode, omp_macs_per_pixel, small_omp_mode
 
 __all__ = ["ConvSparseExtractor"]
 
 FORMAT = "sparsenav.extractor"
 FORMAT_VERSION = 1
-_BAND_PIXELS = 1000  # layer-1 pixels per band (5 rows at 200): the correlations of all banks stay in L2
-# (bands of 1000, 2000, 4096 and 8000 pixels: within 7 % of each other in no consistent order, interleaved)
-
-
-@njit(cache=True, nogil=True, boundscheck=False)
-def _im2col_strided(m, k, s, ho, wo, X):  # pragma: no cover
-    """X[(dy*k + dx)*C + c, oy*wo + ox] = m[c, oy*s + dy, ox*s + dx]: one pass that reads
-    each input row contiguously (the strided numpy slices of the same copy cost 3x more)."""
-    C = m.shape[0]
-    for c in range(C):
-        for oy in range(ho):
-            for dy in range(k):
-                row = m[c, oy * s + dy]
-                for dx in range(k):
-                    dst = X[(dy * k + dx) * C + c]
-                    base = oy * wo
-                    for ox in range(wo):
-                        dst[base + ox] = row[ox * s + dx]
+#: layer-1 pixels per band (5 rows at 200 x 200): the correlations of all banks stay in L2
+_BAND_PIXELS = 1000
 
 
 class _Workspace:
     """Scratch buffers reused from frame to frame (one per thread).
 
-    A fresh multi-MB array per frame costs a page fault per 4 KiB page on first touch: on the
-    benchmark VM about 1,800 faults and several ms per frame, more than the OMP of a layer.
     ``get`` hands out a view of a buffer that only grows, so after the first frame inference
-    allocates nothing large.
+    allocates nothing large (a fresh multi-MB array per frame costs a page fault per 4 KiB
+    page on first touch).
     """
 
     def __init__(self) -> None:
@@ -135,142 +121,28 @@ class _Workspace:
         return buf[:size].reshape(shape)
 
 
-def _zero_border(xp: np.ndarray, pad: int, H: int, W: int, rows_first: bool) -> None:
-    """Zero the ``pad``-wide border of a reused padded buffer (the interior is overwritten):
-    (C, Hp, Wp) or, with ``rows_first``, (Hp, C, Wp)."""
-    if not pad:
-        return
-    v = xp.transpose(1, 0, 2) if rows_first else xp  # (C, Hp, Wp) view
-    v[:, :pad] = 0.0
-    v[:, H + pad:] = 0.0
-    v[:, pad:H + pad, :pad] = 0.0
-    v[:, pad:H + pad, W + pad:] = 0.0
-
-
-@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
-def _fold_row(T, r0, K, k, o, W, dst, ob):  # pragma: no cover
-    """dst[a, ob + x] = sum_dx T[r0 + a*k + dx, o + dx + x]: the k column taps of one output
-    row, from the per-column-tap partial sums of :func:`_layer1_codes`'s matrix product."""
-    for a in range(K):
-        d = dst[a, ob:ob + W]
-        r = r0 + a * k
-        t = T[r, o:o + W]  # slices, so that the loops index from 0 (an offset index such as
-        for x in range(W):  # t[o + x] costs a negative-index check per element: 17x slower)
-            d[x] = t[x]
-        for dx in range(1, k):
-            t = T[r + dx, o + dx:o + dx + W]
-            for x in range(W):
-                d[x] += t[x]
-
-
-@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _layer1_codes(xt, H, W, rows, A, r0s, ks, Ks, tables, chan_off, n_nonzero, mode, eps, out, lst_ch, lst_val,
-                  cbuf, tbuf):  # pragma: no cover
-    """All of layer 1 in one call, band by band of ``rows`` output rows.
-
-    ``xt``: the zero-padded stack in (row, channel, column) order, so that the kmax input rows
-    of all K1 channels under output row y are one contiguous (kmax·K1, Wp) block. Per output
-    row one float32 matrix product with ``A`` (rows: (atom, column tap) of every bank; columns:
-    (kernel row, channel)) gives per-column-tap partial sums T, and :func:`_fold_row` adds the
-    k column taps of each bank into its band of correlations (kmax·K1 = 25 columns instead of
-    im2col's 125: 5x less data than im2col, and the product runs in BLAS's wide kernels).
-    Then per bank the n <= 2 OMP kernel (``tables``: each bank's :func:`_omp_tables`) while the
-    band is in cache, codes to channels ``chan_off[b]``.. of ``out``, or (non-empty ``lst_ch``)
-    as 2 (channel, value) entries per bank and pixel, 2·n_banks per pixel.
-    """
-    nb = len(tables)
-    S = 2 * nb
-    scratch = _omp_scratch(cbuf)
-    Wp = xt.shape[2]
-    kr = A.shape[1]
-    M = A.shape[0]
-    T = tbuf[:M * Wp].reshape((M, Wp))
-    kmax = kr // xt.shape[1]
-    pad = kmax // 2
-    for y0 in range(0, H, rows):
-        y1 = min(H, y0 + rows)
-        n = (y1 - y0) * W
-        corrs = []  # each bank's (K, n) correlations of this band, one after the other in cbuf
-        c0 = 0
-        for b in range(nb):
-            corrs.append(cbuf[c0:c0 + Ks[b] * n].reshape((Ks[b], n)))
-            c0 += Ks[b] * n
-        for y in range(y0, y1):
-            np.dot(A, xt[y:y + kmax].reshape((kr, Wp)), T)
-            for b in range(nb):
-                _fold_row(T, r0s[b], Ks[b], ks[b], pad - ks[b] // 2, W, corrs[b], (y - y0) * W)
-        for b in range(nb):
-            _omp_small_core(corrs[b], tables[b], scratch, n_nonzero, _NO_SCALE, out, chan_off[b], y0 * W, mode, eps,
-                            lst_ch, lst_val, S, 2 * b)
-
-
-@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-def _map_to_lists(m, S, lst_ch, lst_val):  # pragma: no cover
-    """The code lists of a dense (C, P) map: per pixel its non-zero channels in ascending order,
-    padded with (0, 0.0) to S entries, the order :func:`_layer1_codes` writes (so the sparse
-    correlation adds the same terms in the same order). False when a pixel has more than S."""
-    C, P = m.shape
-    for e in range(P * S):
-        lst_ch[e] = 0
-        lst_val[e] = 0.0
-    cnt = np.zeros(P, np.int64)
-    for c in range(C):  # channel-outer: contiguous reads, ascending channel per pixel
-        row = m[c]
-        for p in range(P):
-            v = row[p]
-            if v != 0.0:
-                n = cnt[p]
-                if n >= S:
-                    return False
-                lst_ch[p * S + n] = c
-                lst_val[p * S + n] = v
-                cnt[p] = n + 1
-    return True
-
-
-@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
-def _sparse_correlate(lst_ch, lst_val, S, W, FT, k, st, ho, wo, out):  # pragma: no cover
-    """Correlations of the next layer from the code lists of :func:`_layer1_codes` (no dense
-    map, no im2col): out[j, oy*wo + ox] = sum over the k x k input pixels (st*oy + dy,
-    st*ox + dx) and their S (channel c, value v) entries of v * FT[(dy*k + dx)*C + c, j].
-    ``FT`` is the (k²·C, K) transposed filter bank; only the S listed channels of a pixel cost
-    multiply-adds, not all C. S is even (2 entries per bank): the entries are added two at a
-    time into a pixel-major accumulator of one output row (about 10 % faster than one at a
-    time into one pixel's accumulator), with the atom loop's trip count a constant for the
-    default bank sizes 32 and 16 (another 17 % for layer 2; same sums)."""
-    K = FT.shape[1]
-    C = FT.shape[0] // (k * k)
-    acc = np.empty((wo, K), np.float32)
-    for oy in range(ho):
-        acc[:] = 0.0
-        for dy in range(k):
-            for dx in range(k):
-                r0 = (dy * k + dx) * C
-                for ox in range(wo):
-                    e0 = ((st * oy + dy) * W + st * ox + dx) * S
-                    a = acc[ox]
-                    for e in range(e0, e0 + S, 2):
-                        v0 = lst_val[e]
-                        v1 = lst_val[e + 1]
-                        ra = FT[r0 + lst_ch[e]]
-                        rb = FT[r0 + lst_ch[e + 1]]
-                        if K == 32:  # the default bank sizes, as compile-time trip counts
-                            for j in range(32):
-                                a[j] += v0 * ra[j] + v1 * rb[j]
-                        elif K == 16:
-                            for j in range(16):
-                                a[j] += v0 * ra[j] + v1 * rb[j]
-                        else:
-                            for j in range(K):
-                                a[j] += v0 * ra[j] + v1 * rb[j]
-        for ox in range(wo):
-            p = oy * wo + ox
-            for j in range(K):
-                out[j, p] = acc[ox, j]
-
-
 def _geometry(input_shape, layer1_kernels, kernels, strides):
-    """Spatial sizes [(h, w)] of the input and the 4 layer outputs; validates the configuration."""
+    """Spatial sizes of the input and the 4 layer outputs; validates the configuration.
+
+    Parameters
+    ----------
+    input_shape : (H, W)
+        Input frame size.
+    layer1_kernels : list of int
+        Layer-1 kernel sizes (odd, zero padding "same").
+    kernels, strides : list of 3 int
+        Kernel sizes and strides of layers 2-4 ("valid").
+
+    Returns
+    -------
+    list of (h, w)
+        The input's and each layer's output size (5 entries).
+
+    Raises
+    ------
+    UsageError
+        When the configuration is invalid or a layer does not fit the input.
+    """
     H, W = (int(input_shape[0]), int(input_shape[1]))
     if len(kernels) != 3 or len(strides) != 3:
         raise UsageError("The extractor needs 3 kernels and 3 strides for layers 2-4.")
@@ -289,11 +161,33 @@ def _geometry(input_shape, layer1_kernels, kernels, strides):
 
 
 class ConvSparseExtractor:
-    """4-layer convolutional sparse-coding network with GSCNG-learned dictionaries.
+    """4-layer convolutional sparse-coding network with GSCNG-learned dictionaries (paper Fig. 2).
 
-    ``fit(stacks)`` learns the filters; ``transform(stacks) -> (n, F)`` float32 features.
-    Filters are plain unit-norm arrays (``get_filters`` / ``set_filters``); ``forward_from``
-    recomputes from a cached intermediate map.
+    Parameters
+    ----------
+    cfg : ExtractorConfig, optional
+        Architecture (K1, kernels, strides), OMP (``n_nonzero``, ``sign_split``, ``omp_tol``,
+        ``normalize_codes``) and the GSCNG settings; default ``ExtractorConfig()``.
+    input_shape : (H, W)
+        Frame size of the stacks (default 200 x 200).
+
+    Attributes
+    ----------
+    filters_ : list of (K, d) float32, or None before ``fit``
+        Unit-norm dictionaries: the layer-1 banks, then layers 2-4.
+    gscng_ : list of GSCNG
+        The fitted GSCNG of each bank (after ``fit``).
+    k2_ : list of int
+        Atoms per bank (K2).
+    n_features_ : int
+        Length of the feature vector (the flattened layer-4 map).
+
+    Notes
+    -----
+    ``fit(stacks)`` learns the filters; ``transform(stacks)`` gives (n, F) float32 features.
+    Filters are plain arrays (``get_filters`` / ``set_filters``, as the annealing of eq. 19
+    moves them); ``forward_from`` recomputes from a cached intermediate map. An extractor can
+    be shared by threads: each thread gets its own scratch buffers.
     """
 
     def __init__(self, cfg: ExtractorConfig | None = None, input_shape: tuple[int, int] = (200, 200)) -> None:
@@ -347,7 +241,7 @@ class ConvSparseExtractor:
         return [self.cfg.k1, m * sum(k2s[:nb])] + [m * k for k in k2s[nb:]]
 
     def map_shapes(self) -> list[tuple[int, int, int]]:
-        """(C, h, w) of the input stack and of the 4 layer outputs."""
+        """(C, h, w) of the input stack and of the 4 layer outputs (5 entries; needs a fitted extractor)."""
         ch = self._channels(self.k2_)
         return [(c, h, w) for c, (h, w) in zip(ch, self._sizes)]
 
@@ -367,7 +261,19 @@ class ConvSparseExtractor:
         return [f.copy() for f in self.filters_]
 
     def set_filters(self, filters: Sequence[np.ndarray]) -> None:
-        """Replace the dictionaries (same shapes); rows are re-normalised to unit length."""
+        """Replace the dictionaries (same shapes); rows are re-normalised to unit length.
+
+        Parameters
+        ----------
+        filters : sequence of (K, d) arrays
+            One per bank, each of its bank's shape. Banks equal to the current ones are kept bit
+            for bit (no re-normalisation), so the layers below a changed bank give the same maps.
+
+        Raises
+        ------
+        UsageError
+            When the number or a shape of the banks differs.
+        """
         self._check_fitted()
         if len(filters) != len(self.filters_):
             raise UsageError(f"set_filters needs {len(self.filters_)} filter banks, got {len(filters)}.")
@@ -401,43 +307,12 @@ class ConvSparseExtractor:
         self._l1_filters = None
 
     def _layer1_plan(self):
-        """The layer-1 filters in the layouts of its two paths, cached until the filters change.
-
-        Returns (positions, permuted filters, row counts, row-product plan). The patch-norm
-        path's shared im2col: patch positions [(dy, dx)] of the largest kernel ordered by ring
-        (Chebyshev radius from the centre), so that the patch of every smaller kernel is a
-        prefix of the rows, each bank's filters with columns permuted to that order and its
-        row count. The row-product plan of :func:`_layer1_codes`: the stacked (atom, column
-        tap) x (kernel row, channel) matrix of all banks, each bank's first row, kernel size,
-        atom count, OMP tables (Gram matrix and 2x2 constants) and first output channel."""
+        """:func:`_layer1_layout` of the current layer-1 filters, cached until the filters change."""
         ks = list(self.cfg.layer1_kernels)
         key = tuple(self.filters_[:len(ks)])
         if self._l1_filters is not None and all(a is b for a, b in zip(self._l1_filters[0], key)):
             return self._l1_filters[1]
-        K1 = self.cfg.k1
-        kmax = max(ks)
-        r = kmax // 2
-        pos = sorted(((dy, dx) for dy in range(kmax) for dx in range(kmax)),
-                     key=lambda q: (max(abs(q[0] - r), abs(q[1] - r)), q))
-        perm_f, nrows, blocks = [], [], []
-        r0s = [0]
-        for b, k in enumerate(ks):
-            o = r - k // 2
-            cols = [((dy - o) * k + (dx - o)) * K1 + c for dy, dx in pos[:k * k] for c in range(K1)]
-            perm_f.append(np.ascontiguousarray(self.filters_[b][:, cols]))
-            nrows.append(k * k * K1)
-            # row-product path: rows (atom, column tap dx), columns (kernel row of the largest
-            # kernel, channel); a smaller kernel sits in its centred kernel rows, zeros elsewhere
-            K = self.filters_[b].shape[0]
-            blk = np.zeros((K, k, kmax, K1), np.float32)
-            blk[:, :, o:o + k, :] = self.filters_[b].reshape(K, k, k, K1).transpose(0, 2, 1, 3)
-            blocks.append(blk.reshape(K * k, kmax * K1))
-            r0s.append(r0s[-1] + K * k)
-        chan = np.cumsum([0] + [self._mult * f.shape[0] for f in self.filters_[:len(ks)]])[:-1].astype(np.int64)
-        rowprod = (np.ascontiguousarray(np.concatenate(blocks, 0)), np.array(r0s[:-1], np.int64),
-                  np.array(ks, np.int64), np.array([f.shape[0] for f in self.filters_[:len(ks)]], np.int64),
-                  tuple(_omp_tables(np.ascontiguousarray(g), _EPS32) for g in self._grams[:len(ks)]), chan)
-        plan = (pos, perm_f, nrows, rowprod)
+        plan = _layer1_layout(self.filters_[:len(ks)], self._grams[:len(ks)], ks, self.cfg.k1, self._mult)
         self._l1_filters = (key, plan)
         return plan
 
@@ -454,9 +329,27 @@ class ConvSparseExtractor:
         sign_split: bool = False,
         with_tol: bool = False,
     ) -> int:
-        """Exact multiply-adds per frame (correlations + OMP) of a configuration (module docstring).
+        """Exact multiply-adds per frame (correlations + OMP) of a configuration: C of eq. 6.
 
-        ``k2s``: atoms per filter bank (layer-1 banks then layers 2-4), or one int for all.
+        Parameters
+        ----------
+        k1 : int
+            Input channels K1.
+        k2s : sequence of int, or int
+            Atoms per filter bank (the layer-1 banks, then layers 2-4), or one count for all.
+        input_shape, layer1_kernels, kernels, strides
+            The architecture, as in ``ExtractorConfig``.
+        n_nonzero : int
+            OMP non-zeros per pixel.
+        sign_split : bool
+            Layers pass on 2K channels.
+        with_tol : bool
+            Count the OMP with a tolerance (an upper bound).
+
+        Returns
+        -------
+        int
+            Σ over layers and banks of ``P · (d·K + omp(K, n))`` (module docstring).
         """
         nb = len(layer1_kernels)
         if isinstance(k2s, (int, np.integer)):
@@ -478,7 +371,7 @@ class ConvSparseExtractor:
         return int(total)
 
     def complexity(self) -> int:
-        """Multiply-adds per frame of this fitted network."""
+        """Multiply-adds per frame of this fitted network (:meth:`complexity_of`)."""
         c = self.cfg
         return self.complexity_of(c.k1, self.k2_, self.input_shape, c.layer1_kernels, c.kernels, c.strides,
                                   c.n_nonzero, c.sign_split, c.omp_tol is not None)
@@ -513,17 +406,25 @@ class ConvSparseExtractor:
                    scale=scale, out=out, out_offset=off)
 
     def _layer0(self, stack: np.ndarray, out: np.ndarray | None = None, lists: bool = False):
-        """Layer-1 map (C1, H, W) of one (K1, H, W) stack (into ``out`` when given); with
-        ``lists`` (row-product path only, see :meth:`_fast_layer1`) instead the codes as lists
-        ``(channels, values)``, 2 entries per bank and pixel (reused buffers: use them at once).
+        """Layer-1 map (C1, H, W) of one (K1, H, W) stack, or its codes as lists.
 
+        Parameters
+        ----------
+        stack : (K1, H, W) float32
+            One checked stack.
+        out : array, optional
+            Written in place (a view of the caller's buffer).
+        lists : bool
+            Row-product path only (:meth:`_fast_layer1`): return the codes as lists
+            ``(channels, values)``, 2 entries per bank and pixel (reused buffers: use them at once).
+
+        Notes
+        -----
         Bands of rows. Default (no patch norms needed): :func:`_layer1_codes`, one matrix
         product per output row for all banks plus the column-tap sums, then per bank the n <= 2
-        OMP kernel while the band is in cache (20-25 % less layer-1 time than the direct
-        correlation of the previous version, in same-process comparisons on the benchmark VM).
-        With ``normalize_codes`` / ``omp_tol``: one im2col of the largest kernel per band
-        (rows in ring order, see :meth:`_layer1_plan`) serves all banks (bank b correlates
-        with its first k_b²·K1 rows) and gives the patch norms.
+        OMP kernel while the band is in cache. With ``normalize_codes`` / ``omp_tol``: one im2col
+        of the largest kernel per band (rows in ring order, :func:`_layer1_layout`) serves all
+        banks (bank b correlates with its first k_b²·K1 rows) and gives the patch norms.
         """
         K1, H, W = stack.shape
         ks = list(self.cfg.layer1_kernels)
@@ -579,7 +480,8 @@ class ConvSparseExtractor:
         When the OMP is the n <= 2 kernel (:meth:`_fast_layer1`), every map the layer below
         makes has at most 2 codes per bank and pixel: it is turned into code lists and
         correlated sparsely, as :meth:`transform` does, so both give the same features bit
-        for bit. Other maps (or configurations): im2col and one matrix product."""
+        for bit. Other maps (or configurations): im2col and one matrix product.
+        """
         ho, wo = self._sizes[layer + 1]
         C, h, w = m_in.shape
         bank = len(self.cfg.layer1_kernels) + layer - 1
@@ -658,8 +560,22 @@ class ConvSparseExtractor:
         return np.asarray(stacks, dtype=np.float32)
 
     def forward_from(self, layer: int, maps_in: np.ndarray, progress: bool = False) -> np.ndarray:
-        """Features (n, F) recomputed from layer ``layer`` on; ``maps_in`` is that layer's input
-        (the stacks for 0, ``layer_outputs(...)[layer - 1]`` otherwise)."""
+        """Features recomputed from layer ``layer`` on, from that layer's input.
+
+        Parameters
+        ----------
+        layer : int
+            0..3: 0 starts from the stacks, ``l`` from ``layer_outputs(...)[l - 1]``.
+        maps_in : (n, C, h, w) array
+            The stacks (layer 0) or the maps of layer ``layer - 1``.
+        progress : bool
+            Show a progress bar.
+
+        Returns
+        -------
+        (n, F) float32
+            The same features as :meth:`transform` of the stacks that made ``maps_in``.
+        """
         self._check_fitted()
         maps_in = self._check_stacks(maps_in) if layer == 0 else self._check_maps(layer, maps_in)
         return self._forward(layer, maps_in, progress)
@@ -672,7 +588,7 @@ class ConvSparseExtractor:
         # with the n <= 2 OMP every layer keeps its codes as lists and the next one correlates
         # them sparsely: no dense map below layer 4 and no im2col
         fused = self._fast_layer1()
-        # a disabled tqdm still costs about 0.1 ms to make: per-frame streaming calls skip it
+        # a disabled tqdm still costs time to make: per-frame streaming calls skip it
         for i in (tqdm(range(len(maps_in)), desc="features", leave=False) if progress else range(len(maps_in))):
             m = maps_in[i]
             if fused:
@@ -700,10 +616,29 @@ class ConvSparseExtractor:
         return not need_norm and small_omp_mode(self.cfg.n_nonzero, act) is not None
 
     def transform(self, stacks: np.ndarray, progress: bool = False, batch_size: int = 64) -> np.ndarray:
-        """Features (n, F) float32 of K1-frame stacks (n, K1, H, W) in [0, 1].
+        """Features of K1-frame stacks.
 
-        Frames are computed one at a time (memory stays at one frame's maps); ``batch_size``
-        only groups the progress updates.
+        Parameters
+        ----------
+        stacks : (n, K1, H, W) array
+            Stacks of frames in [0, 1] (finite).
+        progress : bool
+            Show a progress bar.
+        batch_size : int
+            Frames per progress update (frames are computed one at a time; memory stays at one
+            frame's maps).
+
+        Returns
+        -------
+        (n, F) float32
+            The flattened layer-4 maps (channel, row, column order).
+
+        Raises
+        ------
+        UsageError
+            Before ``fit``.
+        DataError
+            On stacks of another shape, an empty batch, or non-finite values.
         """
         self._check_fitted()
         stacks = self._check_stacks(stacks)
@@ -720,7 +655,22 @@ class ConvSparseExtractor:
 
     def layer_outputs(self, stacks: np.ndarray, keep: Iterable[int] | None = None,
                       progress: bool = False) -> list[np.ndarray | None]:
-        """Per-layer maps [(n, C, h, w)] x 4; with ``keep`` only those layers (others None)."""
+        """Per-layer dense maps of the stacks.
+
+        Parameters
+        ----------
+        stacks : (n, K1, H, W) array
+            Stacks of frames in [0, 1].
+        keep : iterable of int, optional
+            Only these layers (0..3) are returned, the others are None.
+        progress : bool
+            Show a progress bar.
+
+        Returns
+        -------
+        list of 4 (n, C, h, w) float32 arrays or None
+            The outputs of layers 1-4.
+        """
         self._check_fitted()
         stacks = self._check_stacks(stacks)
         keep = set(range(4)) if keep is None else {int(k) for k in keep}
@@ -737,7 +687,33 @@ class ConvSparseExtractor:
 
     # ------------------------------------------------------------------ training
     def fit(self, stacks: np.ndarray, progress: bool = True) -> ConvSparseExtractor:
-        """Learn the dictionaries layer by layer by GSCNG on patches of the training stacks."""
+        """Learn the dictionaries layer by layer by GSCNG (eq. 8-12) on patches of the training stacks.
+
+        Parameters
+        ----------
+        stacks : (n, K1, H, W) array
+            Training stacks in [0, 1].
+        progress : bool
+            Progress bars and one line per bank (atoms, epochs) on stderr.
+
+        Returns
+        -------
+        ConvSparseExtractor
+            self.
+
+        Raises
+        ------
+        DataError
+            On bad stacks, or when all training patches of a bank are zero.
+
+        Notes
+        -----
+        Layer 1: each bank gets ``gscng.n_patches`` patches of the zero-padded stacks
+        (:func:`_crop_padded`). Layers 2-4: the maps below are recomputed frame by frame with
+        the banks learned so far and the patches are cut at random output positions
+        (:func:`_crop_strided`), the patch count per stack drawn multinomially; the small maps
+        of layers 2 and 3 are cached for the next layer.
+        """
         stacks = self._check_stacks(stacks)
         cfg = self.cfg
         n = len(stacks)
@@ -803,10 +779,12 @@ class ConvSparseExtractor:
 
     # ------------------------------------------------------------------ persistence
     def to_arrays(self) -> dict[str, np.ndarray]:
+        """The filter banks as plain arrays (``filters_0``, ...), for ``.npz`` storage without pickle."""
         self._check_fitted()
         return {f"filters_{i}": f.copy() for i, f in enumerate(self.filters_)}
 
     def metadata(self) -> dict:
+        """JSON-serialisable format, shapes, K2, complexity and configuration that go with ``to_arrays``."""
         self._check_fitted()
         return {
             "format": FORMAT,
@@ -821,7 +799,28 @@ class ConvSparseExtractor:
 
     @classmethod
     def from_arrays(cls, cfg: ExtractorConfig | None, arrays: dict, meta: dict) -> ConvSparseExtractor:
-        """Rebuild a fitted extractor from ``to_arrays()`` / ``metadata()`` (no code is run)."""
+        """Rebuild a fitted extractor from ``to_arrays()`` / ``metadata()`` (no code is run).
+
+        Parameters
+        ----------
+        cfg : ExtractorConfig or None
+            The configuration; None takes the stored one.
+        arrays : dict
+            ``filters_0`` ... as written by :meth:`to_arrays`.
+        meta : dict
+            As written by :meth:`metadata`.
+
+        Returns
+        -------
+        ConvSparseExtractor
+            With the filters exactly as stored (identical features).
+
+        Raises
+        ------
+        ModelFileError
+            When the file holds no extractor, another format version, or inconsistent or
+            non-unit-norm filter banks.
+        """
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise ModelFileError("The model file holds no sparsenav feature extractor.")
         if meta.get("format_version") != FORMAT_VERSION:
@@ -850,31 +849,3 @@ class ConvSparseExtractor:
                 raise ModelFileError(f"Filter bank {i} in the model file is not a unit-norm dictionary.")
         ext._install(filters, normalize=False)  # stored exactly as saved: identical features
         return ext
-
-
-def _crop_padded(stacks: np.ndarray, fi, ys, xs, k: int, pad: int) -> np.ndarray:
-    """Patches (m, k·k·K1) centred at (ys, xs) of the zero-padded stacks, (row, col, channel) order."""
-    n, K1, H, W = stacks.shape
-    r = k // 2
-    dy = np.arange(k) - r
-    yy = ys[:, None] + dy[None, :]  # (m, k)
-    xx = xs[:, None] + dy[None, :]
-    vy = (yy >= 0) & (yy < H)
-    vx = (xx >= 0) & (xx < W)
-    yc = np.clip(yy, 0, H - 1)
-    xc = np.clip(xx, 0, W - 1)
-    # (m, k, k, K1)
-    P = stacks[fi[:, None, None], :, yc[:, :, None], xc[:, None, :]]
-    P = P * (vy[:, :, None] & vx[:, None, :])[..., None]
-    return P.reshape(len(fi), -1).astype(np.float32)
-
-
-def _crop_strided(m_in: np.ndarray, rng: np.random.Generator, count: int, k: int, s: int) -> np.ndarray:
-    """``count`` random patches (row, col, channel order) at output positions of a stride-s layer."""
-    C, h, w = m_in.shape
-    ho, wo = (h - k) // s + 1, (w - k) // s + 1
-    oy = rng.integers(0, ho, count) * s
-    ox = rng.integers(0, wo, count) * s
-    d = np.arange(k)
-    P = m_in[:, oy[:, None, None] + d[None, :, None], ox[:, None, None] + d[None, None, :]]  # (C, m, k, k)
-    return np.ascontiguousarray(P.transpose(1, 2, 3, 0)).reshape(count, -1)
