@@ -20,8 +20,9 @@ Choices the paper leaves open (documented for docs/decisions.md):
   so sigmoid/tanh are not saturated even for 20,000-dimensional sparse features.
   Candidates are drawn in blocks of 64 from ``numpy.random.default_rng(random_state)``.
 - Gram-Schmidt is "classical Gram-Schmidt applied twice" (CGS2, numerically as stable as
-  modified GS and vectorised): a block of 64 candidates is projected off the kept basis
-  with two matrix products, then each candidate off the nodes kept earlier in its block.
+  modified GS and vectorised; one projection, :func:`sparsenav.models._elm_kernels.cgs2`):
+  a block of 64 candidates is projected off the kept basis with two matrix products per
+  pass, then each candidate off the nodes kept earlier in its block.
 - A node is dropped when ``||v_r|| < eps * ||h_r||`` (eps relative to the node's own norm,
   so the rule does not depend on n or on the activation's range). At most n nodes can be
   kept (rank of H); the loop ends when n are kept.
@@ -53,7 +54,12 @@ columns themselves as the first candidate nodes (identity activation), before th
 ones: the same orthogonal construction, eq. 16-18, then starts from the linear least-squares
 fit, and a node count of about the number of inputs is a ridge regression. A read-out of a
 few physically meaningful inputs (the motion features) extrapolates linearly where sigmoid
-nodes saturate (measured in docs/decisions.md, "Read-out").
+nodes saturate (docs/decisions.md, "Direct links").
+
+Layout (as scikit-learn's ``_omp.py``): the numeric core of eq. 16-18 (the CGS2
+projection and the block-by-block construction) is in :mod:`sparsenav.models._elm_kernels`;
+this module holds the estimator (standardisation, the candidate stream, the read-out and
+its validation, storage).
 """
 
 from __future__ import annotations
@@ -69,6 +75,7 @@ from tqdm.auto import tqdm
 
 from sparsenav.errors import ModelFileError, UsageError
 from sparsenav.models._common import InputError, check_input, check_meta, require
+from sparsenav.models._elm_kernels import add_block
 from sparsenav.models.validation import validation_folds
 
 __all__ = ["OrthogonalIncrementalELM", "ACTIVATIONS", "ALPHA_GRID"]
@@ -103,18 +110,59 @@ _N_NODE_STEPS = 14  # node counts tried by ``n_nodes="auto"``: 0 and a geometric
 
 
 class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
-    """Orthogonal incremental ELM regressor (eq. 1-4, 16-18), multi-output.
+    """Orthogonal incremental ELM regressor (eq. 1-4, 16-18), multi-output, with a validated ridge read-out.
 
-    Parameters: ``max_hidden`` (L_max, candidate nodes), ``e0`` (stop when the RMS
-    standardised residual is <= e0), ``eps`` (relative norm below which a node is
-    dropped), ``activation``, ``random_state``, ``progress`` (tqdm bar on stderr).
+    Parameters
+    ----------
+    max_hidden : int
+        L_max: candidate random nodes offered (kept or dropped).
+    e0 : float
+        Stop once the RMS standardised residual is <= e0.
+    eps : float
+        A node is dropped when ``‖v‖ < eps · ‖h‖`` (its orthogonal part is too small).
+    activation : {"sigmoid", "tanh", "sin", "gaussian"}
+        φ of eq. 1 for the random nodes.
+    alpha : float or "auto"
+        Ridge penalty of the read-out (standardised units, per sample); 0 is eq. 17;
+        "auto" chooses it per output by validation from ``alpha_grid``.
+    n_nodes : int, None or "auto"
+        Kept nodes the read-out uses (a prefix); None: all; "auto": per output by validation.
+    cv : int
+        Contiguous validation blocks when ``fit`` gets no groups.
+    alpha_grid : sequence of float, optional
+        Penalties tried by ``alpha="auto"`` (default :data:`ALPHA_GRID`).
+    direct_link : bool
+        Offer the standardised inputs themselves (identity activation) as the first candidates.
+    random_state : int or None
+        Seed of the candidate stream.
+    progress : bool
+        A tqdm bar on stderr.
 
-    Learned: ``n_hidden_`` (kept nodes), ``residual_norms_`` (n_hidden_+1,),
-    ``hidden_weights_`` (n_features, n_hidden_), ``hidden_biases_``, ``output_weights_``
-    (equivalent weights on the raw hidden outputs, standardised targets),
-    ``orthogonal_weights_`` (eq. 17 weights of the normalised orthogonal basis),
-    ``triangular_`` (R of H = QR), ``x_mean_``, ``x_scale_``, ``y_mean_``, ``y_scale_``,
-    ``n_candidates_``, ``n_dropped_``.
+    Attributes
+    ----------
+    n_hidden_ : int
+        Kept nodes.
+    n_linear_ : int
+        Kept direct links (the first nodes).
+    residual_norms_ : (n_hidden_ + 1,)
+        RMS standardised residual after k kept nodes (index 0: no node).
+    hidden_weights_ : (n_features, n_hidden_)
+        w_r of eq. 1 (on standardised inputs); ``hidden_biases_`` (n_hidden_,) b_r.
+    triangular_ : (n_hidden_, n_hidden_)
+        R of ``H = Q R``.
+    orthogonal_weights_ : (n_hidden_, n_outputs)
+        Eq. 17's weights of the normalised orthogonal basis, ``C = Qᵀ Y``.
+    output_weights_ : (K, n_outputs)
+        β of eq. 1 on the raw hidden outputs (standardised targets): each output with its
+        own node count ``n_nodes_`` and penalty ``alpha_`` (zero rows past its count).
+    n_nodes_, alpha_ : (n_outputs,)
+        The read-out's choices per output.
+    validation_ : dict or None
+        The validation grid and its MSE (nodes x alphas x outputs), when it ran.
+    x_mean_, x_scale_, y_mean_, y_scale_ : arrays
+        The standardisation.
+    n_candidates_, n_dropped_ : int
+        Candidates examined and dropped.
     """
 
     def __init__(
@@ -180,15 +228,36 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     def fit(self, X: Any, Y: Any, groups: Any = None, sample_weight: Any = None,
             column_weights: Any = None) -> OrthogonalIncrementalELM:
-        """Add hidden nodes one by one (eq. 16-18) until ``max_hidden`` or residual <= ``e0``;
-        then the ridge output weights, penalty and node count chosen by validation when "auto".
+        """Build the hidden layer (eq. 16-18) and choose the read-out.
 
-        ``groups``: one label per row (e.g. the sequence each sample comes from); validation
-        then leaves one group out at a time. Without groups (or with one group), ``cv``
-        contiguous blocks of rows. ``sample_weight``: per-row weights of the least squares
-        (and of the validation errors). ``column_weights``: per input column, a factor applied
-        after standardisation, so a block of columns can be given more or less of the hidden
-        nodes' pre-activation variance (0 switches a column off); default 1.
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Inputs.
+        Y : (n,) or (n, m) array
+            Targets.
+        groups : (n,) array, optional
+            One label per row (e.g. its sequence); validation leaves one group out at a time.
+            Without groups (or with one group): ``cv`` contiguous blocks of rows, never shuffled.
+        sample_weight : (n,) array, optional
+            Per-row weights of the least squares and of the validation errors.
+        column_weights : (n_features,) array, optional
+            Per input column, a factor applied after standardisation, so a block of columns can
+            be given more or less of the hidden nodes' pre-activation variance (0 switches a
+            column off); default 1.
+
+        Returns
+        -------
+        OrthogonalIncrementalELM
+            self.
+
+        Notes
+        -----
+        Nodes are added until ``max_hidden`` candidates or residual <= ``e0``. With "auto"
+        choices the construction is re-run on each fold's training rows (same seeded candidate
+        stream), the validation error of every (node count, penalty) of the grids is summed over
+        the folds, each output takes its best pair, and the final model is built on all rows.
+        Too few rows to validate: all nodes with penalty 1e-3.
         """
         self._check_params()
         X, Y = check_input(self, X, Y, reset=True, multi_output=True, y_numeric=True, dtype=(np.float64, np.float32))
@@ -260,8 +329,26 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     def _construct(self, X: np.ndarray, Y2: np.ndarray, sw: np.ndarray | None = None,
                    cw: np.ndarray | None = None) -> None:
-        """The incremental orthogonal construction (eq. 16-18) on standardised X, Y2 (rows
-        weighted by ``sw``, standardised columns scaled by ``cw``)."""
+        """The incremental orthogonal construction (eq. 16-18) on X, Y2, standardised here.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Inputs (standardised per column; a column with zero spread, or weight 0, is off).
+        Y2 : (n, m) array
+            Targets (standardised per column).
+        sw : (n,) array, optional
+            Row weights of the least squares (rows scaled by ``sqrt(sw)``).
+        cw : (n_features,) array, optional
+            Factors on the standardised columns.
+
+        Notes
+        -----
+        Candidates come in blocks of 64 (:data:`_BLOCK`): ``w ~ N(0, 1/Σ gain²)`` over the
+        active inputs, ``b ~ U(-1, 1)``; each block goes through
+        :func:`sparsenav.models._elm_kernels.add_block`. Sets the fitted attributes with all
+        kept nodes and no penalty (eq. 17).
+        """
         n, n_feat = X.shape
         m_out = Y2.shape[1]
         wn = np.ones(n) / n if sw is None else sw / sw.sum()  # normalised row weights
@@ -319,55 +406,16 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
                     Hb = act(Xs @ Wb + bb)  # (n, bsz) raw hidden outputs h_r
                 if sw is not None:
                     Hb *= rw[:, None]
-                hn = np.linalg.norm(Hb, axis=0)
-                r0 = r
-                if r0 > 0:  # eq. 16 against the kept basis, twice (CGS2)
-                    Qk = Q[:, :r0]
-                    S = Qk.T @ Hb
-                    V = Hb - Qk @ S
-                    S2 = Qk.T @ V
-                    V -= Qk @ S2
-                    S += S2
-                else:
-                    V = Hb
-                    S = np.zeros((0, bsz))
-                keep_j = []
-                for j in range(bsz):
-                    n_cand += 1
-                    v = V[:, j]
-                    if r > r0:  # eq. 16 against the nodes kept earlier in this block
-                        Qn = Q[:, r0:r]
-                        s_new = Qn.T @ v
-                        v = v - Qn @ s_new
-                        s2 = Qn.T @ v
-                        v -= Qn @ s2
-                        s_new += s2
-                    else:
-                        s_new = np.zeros(0)
-                    nv = float(np.linalg.norm(v))
-                    if not hn[j] > 0 or nv < self.eps * hn[j]:
-                        continue  # redundant node: r = r - 1 in the paper
-                    q = v / nv
-                    Q[:, r] = q
-                    R[:r0, r] = S[:, j]
-                    R[r0:r, r] = s_new
-                    R[r, r] = nv
-                    c = q @ E  # eq. 17: beta_r = v^T E / v^T v = c / ||v||
-                    E -= np.outer(q, c)  # eq. 18
-                    C[r] = c
-                    r += 1
-                    keep_j.append(j)
-                    res.append(float(np.linalg.norm(E)) * norm_scale)
-                    if res[-1] <= self.e0 or r >= cap:
-                        done = True
-                        break
+                keep_j, r, seen, done = add_block(Hb, Q, R, C, E, r, res, eps=self.eps, e0=self.e0, cap=cap,
+                                                  norm_scale=norm_scale)
+                n_cand += seen
                 if keep_j:
                     kept_w.append(Wb[:, keep_j])
                     kept_b.append(bb[keep_j])
                     if start is None:
                         n_linear = len(keep_j)
                 if start is not None:
-                    bar.update(j + 1)
+                    bar.update(seen)
         finally:
             bar.close()
 
@@ -388,8 +436,12 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     def _grid_sse(self, Xv: np.ndarray, Yv: np.ndarray, k_grid: np.ndarray, a_grid: np.ndarray,
                   unit: np.ndarray, wv: np.ndarray | None = None) -> np.ndarray:
-        """Validation sum of squared errors ``(len(k_grid), len(a_grid), m)`` in units of
-        ``unit``, rows weighted by ``wv``."""
+        """Validation sum of squared errors ``(len(k_grid), len(a_grid), m)`` in units of ``unit``.
+
+        For k nodes and penalty α the weights are ``V diag(s / (s² + n α)) Uᵀ C_k`` from the SVD
+        ``R_k = U diag(s) Vᵀ`` of the leading k x k block of R: one small SVD per k, no pass over
+        the training data. Rows weighted by ``wv``.
+        """
         k_all = self.n_hidden_
         H = self.hidden_outputs(Xv) if k_all else np.zeros((len(Xv), 0))
         m_out = Yv.shape[1]
@@ -411,7 +463,11 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return out
 
     def _ridge(self, k: int, alpha: float) -> np.ndarray:
-        """Output weights ``(k, m)`` of the first k nodes with penalty alpha (eq. 17 when 0)."""
+        """Output weights ``(k, m)`` of the first k nodes with penalty alpha (eq. 17 when 0).
+
+        ``beta = argmin ‖Y - H_k beta‖² / n + alpha ‖beta‖²`` = ``(R_kᵀ R_k + n alpha I)⁻¹ R_kᵀ C_k``,
+        from the SVD of R_k; alpha = 0 is the triangular solve ``R_k beta = C_k``.
+        """
         if k == 0:
             return np.zeros((0, self.orthogonal_weights_.shape[1]))
         if alpha == 0:
@@ -436,8 +492,20 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return B
 
     def set_choices(self, n_nodes: Any, alpha: Any) -> OrthogonalIncrementalELM:
-        """Use the given node count and penalty per output (e.g. another fit's ``n_nodes_`` and
-        ``alpha_``; counts above the kept nodes are cut to them) and recompute the weights."""
+        """Use the given node count and penalty per output and recompute the weights.
+
+        Parameters
+        ----------
+        n_nodes : int or (m,) array
+            Node counts (cut to the kept nodes), e.g. another fit's ``n_nodes_``.
+        alpha : float or (m,) array
+            Penalties, e.g. another fit's ``alpha_``.
+
+        Returns
+        -------
+        OrthogonalIncrementalELM
+            self.
+        """
         check_is_fitted(self, "output_weights_")
         m_out = self.orthogonal_weights_.shape[1]
         k = np.minimum(np.broadcast_to(np.asarray(n_nodes, int), (m_out,)), self.n_hidden_)
@@ -450,17 +518,40 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     # ------------------------------------------------------------------ inference
     def equivalent_weights(self, n_nodes: int | None = None) -> np.ndarray:
-        """Output weights beta (eq. 1) on the raw hidden outputs: the fitted ones (``None``), or
-        those of the first ``n_nodes`` kept nodes with each output's penalty ``alpha_``. A caller
-        predicting often with the same prefixes can keep them and use :meth:`predict_prefixes`."""
+        """Output weights β (eq. 1) on the raw hidden outputs.
+
+        Parameters
+        ----------
+        n_nodes : int, optional
+            None: the fitted weights; else those of the first ``n_nodes`` kept nodes, each output
+            with its penalty ``alpha_``.
+
+        Returns
+        -------
+        (K, m) array
+            A caller predicting often with the same prefixes can keep them and use
+            :meth:`predict_prefixes`.
+        """
         check_is_fitted(self, "output_weights_")
         if n_nodes is None:
             return self.output_weights_
         return self._combined_weights(self._n_nodes(n_nodes))
 
     def predict_prefixes(self, X: Any, betas: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
-        """:meth:`predict` for several node counts at once, ``{k: beta_k}`` with beta_k from
-        :meth:`equivalent_weights`: the hidden outputs are computed once, for the largest k."""
+        """:meth:`predict` for several node counts at once; the hidden outputs are computed once.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Inputs.
+        betas : dict
+            ``{k: beta_k}`` with ``beta_k`` from :meth:`equivalent_weights`.
+
+        Returns
+        -------
+        dict
+            ``{k: predictions}``.
+        """
         check_is_fitted(self, "output_weights_")
         if not betas:
             return {}
@@ -486,7 +577,20 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return k
 
     def hidden_outputs(self, X: Any, n_nodes: int | None = None) -> np.ndarray:
-        """Raw hidden-layer outputs H (eq. 2) of the first ``n_nodes`` kept nodes."""
+        """Raw hidden-layer outputs H (eq. 2) of the first ``n_nodes`` kept nodes.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Inputs (standardised with the training statistics, as in ``fit``).
+        n_nodes : int, optional
+            Default: all kept nodes.
+
+        Returns
+        -------
+        (n, k) float64
+            The direct links (identity) first, then φ(wᵀx + b) of the random nodes.
+        """
         check_is_fitted(self, "hidden_weights_")
         k = self._n_nodes(n_nodes)
         X = check_input(self, X, reset=False, dtype=(np.float64, np.float32))
@@ -509,8 +613,21 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return Y.reshape((Y.shape[0],) + self._y_shape)
 
     def predict(self, X: Any, n_nodes: int | None = None) -> np.ndarray:
-        """Eq. 1 with the fitted output weights (each output with its own node count and
-        penalty), or with the first ``n_nodes`` kept nodes for every output."""
+        """Eq. 1: ``H β``, in the targets' units.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Inputs.
+        n_nodes : int, optional
+            None: the fitted read-out (each output with its own node count and penalty); else
+            the first ``n_nodes`` kept nodes for every output.
+
+        Returns
+        -------
+        (n,) or (n, m) array
+            Predictions, in the shape of the training targets.
+        """
         check_is_fitted(self, "output_weights_")
         beta = self.output_weights_ if n_nodes is None else self._combined_weights(self._n_nodes(n_nodes))
         H = self.hidden_outputs(X, beta.shape[0])
@@ -519,11 +636,24 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
     def holdout_curve(self, X_val: Any, Y_val: Any, per_output: bool = False) -> np.ndarray:
         """Held-out mean square error for every node count k = 0..n_hidden_.
 
-        Default: shape ``(n_hidden_+1,)``, the MSE of the standardised targets averaged over
-        the outputs (1 ≈ the training-mean predictor). ``per_output=True``: shape
-        ``(n_hidden_+1, n_outputs)`` in the targets' own units. Each output uses its penalty
-        ``alpha_``; without a penalty the prefix solutions come from ``H R^{-1}`` at once (the
-        solution of k nodes is the leading k-block of the triangular system).
+        Parameters
+        ----------
+        X_val, Y_val : arrays
+            Held-out inputs and targets.
+        per_output : bool
+            Return the error per output, in the targets' own units.
+
+        Returns
+        -------
+        (n_hidden_ + 1,) or (n_hidden_ + 1, m) array
+            Default: the MSE of the standardised targets averaged over the outputs (1 ≈ the
+            training-mean predictor).
+
+        Notes
+        -----
+        Each output uses its penalty ``alpha_``; without a penalty the prefix solutions come
+        from ``H R⁻¹`` at once (the solution of k nodes is the leading k-block of the
+        triangular system).
         """
         check_is_fitted(self, "output_weights_")
         Yv = np.asarray(Y_val, dtype=np.float64)
@@ -554,8 +684,7 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
         return mse.mean(axis=1)
 
     def truncate(self, n_nodes: int) -> OrthogonalIncrementalELM:
-        """A fitted copy that keeps only the first ``n_nodes`` nodes, every output using them
-        with its penalty ``alpha_``."""
+        """A fitted copy that keeps only the first ``n_nodes`` nodes, every output using them with its penalty ``alpha_``."""
         check_is_fitted(self, "output_weights_")
         k = self._n_nodes(n_nodes)
         arrays, meta = self.to_arrays(), self.metadata()
@@ -598,7 +727,26 @@ class OrthogonalIncrementalELM(RegressorMixin, BaseEstimator):
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> OrthogonalIncrementalELM:
-        """Rebuild a fitted estimator from ``to_arrays()`` / ``metadata()`` (runs no code)."""
+        """Rebuild a fitted estimator from ``to_arrays()`` / ``metadata()`` (runs no code).
+
+        Parameters
+        ----------
+        arrays : dict
+            As written by :meth:`to_arrays`.
+        meta : dict
+            As written by :meth:`metadata`.
+
+        Returns
+        -------
+        OrthogonalIncrementalELM
+            The stored output weights are used as they are (recomputing them under another BLAS
+            thread count can differ in the last bit).
+
+        Raises
+        ------
+        ModelFileError
+            When the state is of another estimator or version, incomplete or inconsistent.
+        """
         check_meta(meta, cls.__name__, ELM_FORMAT_VERSION)
         require(arrays, list(cls._ARRAYS), cls.__name__)
         try:
