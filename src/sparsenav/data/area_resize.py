@@ -1,4 +1,4 @@
-"""OpenCV's ``INTER_AREA`` downscaling of a gray uint8 image, the same bytes in a sixth of the time.
+"""OpenCV's ``INTER_AREA`` downscaling of a gray uint8 image, the same bytes, vectorised.
 
 For a non-integer shrink factor OpenCV (``resizeArea``) builds, per axis, a table of
 (destination index, source index, weight) entries (``computeResizeAreaTab``: the overlap
@@ -6,15 +6,14 @@ of each source pixel with the destination cell, in double, rounded to float); th
 entry of the row table it recomputes the weighted row sums of one source row, one float
 multiply-add at a time, and accumulates ``sum += beta * row`` over the rows of each
 destination row, rounding to uint8 at the end (``saturate_cast``: round half to even).
-On the benchmark VM that takes 2.8-3 ms for a 1226x370 KITTI frame, a seventh of the
-whole pipeline, because the float additions into one destination pixel form a serial
-dependency chain.
+The float additions into one destination pixel form a serial dependency chain, which is
+what makes it slow (the figures: BENCHMARKS.md, "Kernel design").
 
 :class:`AreaResize` does the same float operations in the same order for every pixel, so
 the result is identical, but vectorised: the image is transposed (``cv2.transpose``) so
 that one pass over the column table computes the row sums of *all* source rows at once,
 each source row once (OpenCV recomputes a row shared by two destination rows), then the
-rows are accumulated as OpenCV does. 0.4-0.5 ms for the same frame.
+rows are accumulated as OpenCV does.
 
 Decisions:
 
