@@ -34,6 +34,7 @@ import numpy as np
 from sparsenav.data.calib import read_sensor_yaml
 from sparsenav.data.folder import ImageListSequence, associate_nearest, read_gray
 from sparsenav.errors import DataError
+from sparsenav.io.lines import read_lines
 from sparsenav.io.posefiles import quat_to_rotmat, read_tum_poses
 
 __all__ = ["AslSequence", "read_asl_image_csv", "read_asl_pose_csv", "find_asl_ground_truth"]
@@ -41,20 +42,16 @@ __all__ = ["AslSequence", "read_asl_image_csv", "read_asl_pose_csv", "find_asl_g
 
 def read_asl_image_csv(path: Path) -> tuple[np.ndarray, list[str]]:
     """``(timestamps_ns int64, filenames)`` of an ASL camera ``data.csv``."""
-    if not path.is_file():
-        raise DataError(f"Camera list {path} does not exist.")
+    lines = read_lines(path, "Camera list")
     stamps, names = [], []
-    for k, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for k, s in lines:
         parts = [p.strip() for p in s.split(",")]
         if len(parts) < 2 or not parts[1]:
-            raise DataError(f"{path}:{k}: expected 'timestamp_ns,filename', found {s[:60]!r}.")
+            raise lines.error(k, f"expected 'timestamp_ns,filename', found {s[:60]!r}.")
         try:
             stamps.append(int(parts[0]))
         except ValueError:
-            raise DataError(f"{path}:{k}: timestamp {parts[0][:30]!r} is not an integer (ns).") from None
+            raise lines.error(k, f"timestamp {parts[0][:30]!r} is not an integer (ns).") from None
         names.append(parts[1])
     if not stamps:
         raise DataError(f"Camera list {path} lists no images.")
@@ -67,23 +64,19 @@ def read_asl_image_csv(path: Path) -> tuple[np.ndarray, list[str]]:
 
 def read_asl_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(timestamps s, T_WB (N,4,4))`` of an ASL ground-truth csv (ts_ns, p xyz, q wxyz, ...)."""
-    if not path.is_file():
-        raise DataError(f"Ground-truth file {path} does not exist.")
+    lines = read_lines(path, "Ground-truth file")
     rows = []
-    for k, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for k, s in lines:
         parts = s.split(",")
         if len(parts) < 8:
-            raise DataError(f"{path}:{k}: expected at least 8 columns (ts, px, py, pz, qw, qx, qy, qz), found {len(parts)}.")
+            raise lines.error(k, f"expected at least 8 columns (ts, px, py, pz, qw, qx, qy, qz), found {len(parts)}.")
         try:
             ts = int(parts[0])
             v = [float(x) for x in parts[1:8]]
         except ValueError:
-            raise DataError(f"{path}:{k}: not a number in {s[:60]!r}.") from None
+            raise lines.error(k, f"not a number in {s[:60]!r}.") from None
         if not np.all(np.isfinite(v)) or np.linalg.norm(v[3:7]) < 1e-9:
-            raise DataError(f"{path}:{k}: non-finite value or zero quaternion.")
+            raise lines.error(k, "non-finite value or zero quaternion.")
         rows.append((ts, *v))
     if not rows:
         raise DataError(f"Ground-truth file {path} holds no poses.")

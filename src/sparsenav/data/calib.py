@@ -39,6 +39,7 @@ import yaml
 
 from sparsenav.data.base import CameraModel
 from sparsenav.errors import DataError
+from sparsenav.io.lines import read_lines
 
 __all__ = [
     "default_camera", "freiburg_camera", "read_kitti_calib", "read_sensor_yaml", "SensorInfo",
@@ -101,25 +102,21 @@ def normalise_model(name: str | None, dist: np.ndarray, where: str) -> str:
 # --- KITTI --------------------------------------------------------------------------------
 def read_kitti_calib(path: str | os.PathLike, key: str, width: int, height: int) -> CameraModel:
     """Intrinsics of projection ``key`` (``"P0"``..``"P3"``) of a KITTI ``calib.txt``."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"Calibration file {p} does not exist.")
+    lines = read_lines(path, "Calibration file", comment=None)
+    p = lines.path
     found = None
-    for k, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s:
-            continue
+    for k, s in lines:
         name, sep, rest = s.partition(":")
         if not sep:
-            raise DataError(f"{p}:{k}: expected 'NAME: numbers', found {s[:40]!r}.")
+            raise lines.error(k, f"expected 'NAME: numbers', found {s[:40]!r}.")
         if name.strip() != key:
             continue
         try:
             vals = [float(v) for v in rest.split()]
         except ValueError:
-            raise DataError(f"{p}:{k}: not a number in the {key} line.") from None
+            raise lines.error(k, f"not a number in the {key} line.") from None
         if len(vals) != 12:
-            raise DataError(f"{p}:{k}: {key} needs 12 numbers (a 3x4 matrix), found {len(vals)}.")
+            raise lines.error(k, f"{key} needs 12 numbers (a 3x4 matrix), found {len(vals)}.")
         found = np.array(vals).reshape(3, 4)
     if found is None:
         raise DataError(f"Calibration file {p} has no {key} line.")

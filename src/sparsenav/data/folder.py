@@ -47,6 +47,7 @@ from sparsenav.data.base import Sequence
 from sparsenav.data.calib import default_camera, load_calibration
 from sparsenav.errors import DataError
 from sparsenav.geometry import inv_se3
+from sparsenav.io.lines import read_lines
 from sparsenav.io.posefiles import detect_pose_format, read_kitti_poses, read_tum_poses
 
 __all__ = [
@@ -112,17 +113,13 @@ def list_images(folder: Path) -> list[Path]:
 
 def read_times_txt(path: Path, n: int) -> np.ndarray:
     """First ``n`` timestamps (s) of a one-number-per-line file (KITTI ``times.txt``)."""
-    if not path.is_file():
-        raise DataError(f"Timestamp file {path} does not exist.")
+    lines = read_lines(path, "Timestamp file")
     vals = []
-    for k, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for k, s in lines:
         try:
             vals.append(float(s.split()[0]))
         except ValueError:
-            raise DataError(f"{path}:{k}: not a timestamp: {s[:40]!r}.") from None
+            raise lines.error(k, f"not a timestamp: {s[:40]!r}.") from None
         if len(vals) == n:
             break
     if len(vals) < n:

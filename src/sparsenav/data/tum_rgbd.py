@@ -28,6 +28,7 @@ import numpy as np
 from sparsenav.data.calib import default_camera, freiburg_camera, load_calibration
 from sparsenav.data.folder import ImageListSequence, associate_nearest, image_size
 from sparsenav.errors import DataError
+from sparsenav.io.lines import read_lines
 from sparsenav.io.posefiles import read_tum_poses
 
 __all__ = ["TumRgbdSequence", "read_tum_file_list", "freiburg_of"]
@@ -42,20 +43,16 @@ def freiburg_of(folder_name: str) -> str | None:
 
 def read_tum_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     """``(timestamps s, relative filenames)`` of a TUM ``rgb.txt`` / ``depth.txt``."""
-    if not path.is_file():
-        raise DataError(f"Image list {path} does not exist.")
+    lines = read_lines(path, "Image list")
     stamps, names = [], []
-    for k, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for k, s in lines:
         parts = s.split()
         if len(parts) < 2:
-            raise DataError(f"{path}:{k}: expected 'timestamp filename', found {s[:60]!r}.")
+            raise lines.error(k, f"expected 'timestamp filename', found {s[:60]!r}.")
         try:
             stamps.append(float(parts[0]))
         except ValueError:
-            raise DataError(f"{path}:{k}: timestamp {parts[0][:30]!r} is not a number.") from None
+            raise lines.error(k, f"timestamp {parts[0][:30]!r} is not a number.") from None
         names.append(parts[1])
     if not stamps:
         raise DataError(f"Image list {path} lists no images.")

@@ -1,1 +1,1 @@
-"""File input/output helpers: atomic writes, pose files."""
+"""File input/output helpers: atomic writes, pose files, the line reader of text inputs."""

@@ -8,7 +8,8 @@
   accepted as separators. Quaternions are normalised on reading; a zero quaternion is
   an error. Timestamps must not decrease (association relies on sorted times).
 
-Every error is a ``DataError`` naming the file and, where it applies, the line.
+Every error is a ``DataError`` naming the file and, where it applies, the line
+(:func:`sparsenav.io.lines.read_lines`).
 Values are written with 12 significant digits (``%.12e``) so that a round trip is
 exact to far below 1e-6.
 """
@@ -16,44 +17,18 @@ exact to far below 1e-6.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sparsenav.errors import DataError
 from sparsenav.io.atomic import atomic_write_text
+from sparsenav.io.lines import read_lines
 
 __all__ = [
     "read_kitti_poses", "write_kitti_poses", "read_tum_poses", "write_tum_poses",
     "read_poses_any", "detect_pose_format", "quat_to_rotmat", "rotmat_to_quat",
 ]
-
-
-def _read_lines(path: str | os.PathLike, what: str) -> tuple[Path, list[str]]:
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"{what} {p} does not exist.")
-    try:
-        text = p.read_text(encoding="utf-8", errors="strict")
-    except UnicodeDecodeError:
-        raise DataError(f"{what} {p} is not a text file.") from None
-    except OSError as e:
-        raise DataError(f"{what} {p} cannot be read ({e.strerror or e}).") from None
-    return p, text.splitlines()
-
-
-def _floats(p: Path, lineno: int, line: str, n: int, fmt: str) -> np.ndarray:
-    fields = line.replace(",", " ").split()
-    if len(fields) != n:
-        raise DataError(f"{p}:{lineno}: expected {n} numbers ({fmt}), found {len(fields)}.")
-    try:
-        vals = np.array([float(f) for f in fields])
-    except ValueError:
-        raise DataError(f"{p}:{lineno}: not a number in {line.strip()[:60]!r}.") from None
-    if not np.all(np.isfinite(vals)):
-        raise DataError(f"{p}:{lineno}: non-finite value (nan or inf).")
-    return vals
 
 
 def quat_to_rotmat(q_xyzw: np.ndarray) -> np.ndarray:
@@ -72,14 +47,10 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI pose file -> ``(N, 4, 4)`` camera-to-world transforms."""
-    p, lines = _read_lines(path, "Pose file")
-    rows = []
-    for k, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        rows.append(_floats(p, k, line, 12, "a 3x4 matrix row-major"))
+    lines = read_lines(path, "Pose file", comment=None, check_text=True)
+    rows = [lines.numbers(k, s, 12, "a 3x4 matrix row-major") for k, s in lines]
     if not rows:
-        raise DataError(f"Pose file {p} holds no poses.")
+        raise DataError(f"Pose file {lines.path} holds no poses.")
     M = np.stack(rows).reshape(-1, 3, 4)
     out = np.zeros((len(M), 4, 4))
     out[:, :3, :] = M
@@ -106,26 +77,23 @@ def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> None:
 
 def read_tum_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory -> ``(timestamps (N,) s, poses (N,4,4))``."""
-    p, lines = _read_lines(path, "Pose file")
+    lines = read_lines(path, "Pose file", check_text=True)
     rows, linenos = [], []
-    for k, line in enumerate(lines, 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        v = _floats(p, k, line, 8, "timestamp tx ty tz qx qy qz qw")
+    for k, s in lines:
+        v = lines.numbers(k, s, 8, "timestamp tx ty tz qx qy qz qw")
         n = np.linalg.norm(v[4:])
         if n < 1e-9:
-            raise DataError(f"{p}:{k}: the quaternion is zero.")
+            raise lines.error(k, "the quaternion is zero.")
         v[4:] /= n
         rows.append(v)
         linenos.append(k)
     if not rows:
-        raise DataError(f"Pose file {p} holds no poses.")
+        raise DataError(f"Pose file {lines.path} holds no poses.")
     A = np.stack(rows)
     t = A[:, 0]
     bad = np.nonzero(np.diff(t) < 0)[0]
     if len(bad):
-        raise DataError(f"{p}:{linenos[bad[0] + 1]}: timestamp {t[bad[0] + 1]!r} goes back in time.")
+        raise lines.error(linenos[bad[0] + 1], f"timestamp {t[bad[0] + 1]!r} goes back in time.")
     poses = np.zeros((len(A), 4, 4))
     poses[:, :3, :3] = quat_to_rotmat(A[:, 4:8])
     poses[:, :3, 3] = A[:, 1:4]
@@ -148,20 +116,15 @@ def write_tum_poses(path: str | os.PathLike, timestamps: np.ndarray, poses: np.n
 
 def detect_pose_format(path: str | os.PathLike) -> str:
     """``"kitti"`` (12 columns) or ``"tum"`` (8 columns), from the first data line."""
-    p, lines = _read_lines(path, "Pose file")
-    for k, line in enumerate(lines, 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    lines = read_lines(path, "Pose file", check_text=True)
+    for k, s in lines:
         n = len(s.replace(",", " ").split())
         if n == 12:
             return "kitti"
         if n == 8:
             return "tum"
-        raise DataError(
-            f"{p}:{k}: {n} columns is neither a KITTI pose file (12) nor a TUM trajectory (8)."
-        )
-    raise DataError(f"Pose file {p} holds no poses.")
+        raise lines.error(k, f"{n} columns is neither a KITTI pose file (12) nor a TUM trajectory (8).")
+    raise DataError(f"Pose file {lines.path} holds no poses.")
 
 
 def read_poses_any(path: str | os.PathLike) -> tuple[np.ndarray | None, np.ndarray]:

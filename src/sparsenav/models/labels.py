@@ -30,6 +30,7 @@ import numpy as np
 
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import inv_se3
+from sparsenav.io.lines import read_lines
 
 __all__ = [
     "TURN_CLASSES", "MIRROR_CLASS", "N_CLASSES", "heading_change", "turn_labels", "read_label_file",
@@ -90,18 +91,13 @@ def _parse_class(token: str) -> int | None:
 def read_label_file(path: str | Path) -> dict[int, int]:
     """Read a manual label file (CSV ``frame,class``) into {frame: class index}."""
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f"The label file {p} does not exist.")
     try:
-        text = p.read_text(encoding="utf-8-sig")
+        lines = read_lines(p, "The label file", encoding="utf-8-sig", errors="strict")
     except (OSError, UnicodeDecodeError) as e:
         raise DataError(f"The label file {p} cannot be read ({e.__class__.__name__}).") from None
     out: dict[int, int] = {}
     first = True
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for lineno, s in lines:
         if re.search(r"[,;\t]", s):
             fields = [f.strip() for f in re.split(r"[,;\t]", s)]
             while len(fields) > 2 and fields[-1] == "":
