@@ -348,14 +348,7 @@ def _pair_tables(gram, eps):  # pragma: no cover
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
 def _omp_tables(gram, eps):  # pragma: no cover
-    """The per-dictionary constants of :func:`_omp_small_core`.
-
-    Parameters
-    ----------
-    gram : (K, K)
-        Gram matrix of the dictionary.
-    eps : float
-        Machine epsilon of its dtype.
+    """The per-dictionary constants of :func:`_omp_small_core` (parameters as :func:`_pair_tables`).
 
     Returns
     -------
