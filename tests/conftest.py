@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import pytest
@@ -33,3 +35,49 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
     cache = tmp_path_factory.getbasetemp() / "sparsenav-cache"
     monkeypatch.setenv("SPARSENAV_CACHE", str(cache))
     monkeypatch.setenv("MPLBACKEND", "Agg")
+
+
+#: The configuration of a fast training (a second or two on synthetic frames): 48 x 48 frames,
+#: K1 = 3, a small GSCNG, ELM and classifier, no annealing. Tests add what they test.
+TINY_OVERRIDES = (
+    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
+    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
+    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
+    "training.annealing.enabled=false",
+)
+
+
+class TinyConfig:
+    """The ``tiny_config`` factory: :data:`TINY_OVERRIDES`, then the extra overrides given.
+
+    Extras are ``"section.key=value"`` strings, or lists of them, and keyword arguments with
+    dotted keys (``**{"training.mode": "corrector"}``; non-string values are written as JSON,
+    which the override parser reads as YAML). Later overrides win.
+
+    - ``tiny_config(*extra, preset=None, **dotted)`` -> ``RootConfig`` (``load_config``);
+    - ``tiny_config.overrides(*extra, **dotted)`` -> the override strings;
+    - ``tiny_config.cli_sets(*extra, **dotted)`` -> ``["--set", "k=v", ...]`` for a CLI call.
+    """
+
+    def overrides(self, *extra: str | Iterable[str], **dotted) -> list[str]:
+        out = list(TINY_OVERRIDES)
+        for e in extra:
+            out += [e] if isinstance(e, str) else list(e)
+        out += [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in dotted.items()]
+        return out
+
+    def __call__(self, *extra: str | Iterable[str], preset: str | None = None, **dotted):
+        from sparsenav.config import load_config
+
+        return load_config(None, self.overrides(*extra, **dotted), preset=preset)
+
+    def cli_sets(self, *extra: str | Iterable[str], **dotted) -> list[str]:
+        return [x for s in self.overrides(*extra, **dotted) for x in ("--set", s)]
+
+
+@pytest.fixture(scope="session")
+def tiny_config() -> TinyConfig:
+    """Factory of fast-training configurations (:class:`TinyConfig`); session-scoped, so
+    module-scoped fixtures can use it."""
+    return TinyConfig()
+

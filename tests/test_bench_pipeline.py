@@ -6,22 +6,14 @@ import pytest
 
 from sparsenav.baseline.orb import ESTIMATORS
 from sparsenav.bench.pipeline import _run_worker
-from sparsenav.config import load_config
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.training.pipeline import NavigationModel
 
-TINY = [
-    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
-    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
-    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
-    "training.annealing.enabled=false", "baseline.estimator=magsac",
-]
 
-
-def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path):
+def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path, tiny_config):
     seq = SyntheticFlight(length=40, seed=3)
-    cfg = load_config(None, TINY)
+    cfg = tiny_config(**{"baseline.estimator": "magsac"})
     model = tmp_path / "m.npz"
     NavigationModel(cfg).fit([prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)], progress=False).save(model)
     source = {"kind": "synthetic", "length": 40, "seed": 3, "frames": [None, None]}

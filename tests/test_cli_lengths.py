@@ -121,22 +121,13 @@ def test_eval_short_path_and_no_length(tmp_path):
 
 
 # --- run ------------------------------------------------------------------------------------------
-TINY = [
-    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
-    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
-    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
-    "training.annealing.enabled=false",
-]
-
-
 @pytest.fixture(scope="module")
-def model_file(tmp_path_factory):
-    from sparsenav.config import load_config
+def model_file(tmp_path_factory, tiny_config):
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.training.pipeline import NavigationModel
 
-    cfg = load_config(None, TINY)
+    cfg = tiny_config()
     m = NavigationModel(cfg).fit([prepare(SyntheticFlight(length=50, seed=3), cfg.preprocess, progress=False, motion=cfg.motion)],
                                  progress=False)
     p = tmp_path_factory.mktemp("model") / "model.npz"

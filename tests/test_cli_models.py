@@ -13,29 +13,20 @@ from sparsenav.cli import app
 
 runner = CliRunner()
 
-TINY = [
-    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
-    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
-    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6", "labels.lookahead=4",
-    "training.annealing.enabled=false",
-]
-
-
-def _sets() -> list[str]:
-    return [x for s in TINY for x in ("--set", s)]
+#: the tests' one addition to the tiny configuration (short synthetic flights)
+LOOKAHEAD = {"labels.lookahead": 4}
 
 
 def _run(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
-def _fit(mode: str, path):
-    from sparsenav.config import load_config
+def _fit(tiny_config, mode: str, path):
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.training.pipeline import NavigationModel
 
-    cfg = load_config(None, TINY + [f"training.mode={mode}", "training.partner=orb"])
+    cfg = tiny_config(**LOOKAHEAD, **{"training.mode": mode, "training.partner": "orb"})
     seq = SyntheticFlight(length=40, seed=3)
     prepared = prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)
     geo = None
@@ -48,9 +39,10 @@ def _fit(mode: str, path):
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory):
+def models(tmp_path_factory, tiny_config):
     d = tmp_path_factory.mktemp("models")
-    return {"standalone": _fit("standalone", d / "standalone.npz"), "corrector": _fit("corrector", d / "corrector.npz")}
+    return {"standalone": _fit(tiny_config, "standalone", d / "standalone.npz"),
+            "corrector": _fit(tiny_config, "corrector", d / "corrector.npz")}
 
 
 @pytest.fixture(scope="module")
@@ -67,17 +59,17 @@ def video(tmp_path_factory):
     return p
 
 
-def test_train_init_keeps_the_corrector_mode(models, tmp_path):
+def test_train_init_keeps_the_corrector_mode(models, tmp_path, tiny_config):
     out = tmp_path / "re.npz"
     res = _run("train", "--synthetic", "--length", "40", "--seed", "4", "--init", models["corrector"], "--out", out,
-               "--no-progress", *_sets())
+               "--no-progress", *tiny_config.cli_sets(**LOOKAHEAD))
     assert res.exit_code == 0, res.output
     assert json.loads(out.with_suffix(".summary.json").read_text())["mode"] == "corrector"
     assert "training a corrector model (the mode of the --init model)" in res.stderr
     # --mode says otherwise: it wins, and the command says so
     out2 = tmp_path / "re2.npz"
     res = _run("train", "--synthetic", "--length", "40", "--seed", "4", "--init", models["corrector"], "--mode",
-               "standalone", "--out", out2, "--no-progress", *_sets())
+               "standalone", "--out", out2, "--no-progress", *tiny_config.cli_sets(**LOOKAHEAD))
     assert res.exit_code == 0, res.output
     assert json.loads(out2.with_suffix(".summary.json").read_text())["mode"] == "standalone"
     assert "training a standalone model (--mode; the --init model is corrector)" in res.stderr
@@ -122,7 +114,7 @@ def test_run_corrector_refuses_assumed_intrinsics(models, video, tmp_path, monke
     assert not _assumed_warnings(res.stderr)
 
 
-def test_train_on_images_without_calib_warns(tmp_path):
+def test_train_on_images_without_calib_warns(tmp_path, tiny_config):
     """The motion features and both partners are in the camera's units: training on an image folder
     without a calibration says which intrinsics it assumes."""
     from sparsenav.data.synthetic import SyntheticFlight
@@ -135,7 +127,7 @@ def test_train_on_images_without_calib_warns(tmp_path):
         cv2.imwrite(str(d / f"{i:06d}.png"), seq.frame(i))
     write_kitti_poses(tmp_path / "poses.txt", seq.poses)
     res = _run("train", "--images", d, "--poses", tmp_path / "poses.txt", "--out", tmp_path / "m.npz", "--no-progress",
-               *_sets())
+               *tiny_config.cli_sets(**LOOKAHEAD))
     assert res.exit_code == 0, res.output
     w = _assumed_warnings(res.stderr)
     assert len(w) == 1 and "--calib" in w[0], res.stderr

@@ -154,16 +154,12 @@ def _doc_node_code() -> str:
 
 
 @pytest.mark.realdata
-def test_docs_ros_node_publishes_valid_world_poses(kitti_root, tmp_path, monkeypatch):
-    from sparsenav.config import load_config
+def test_docs_ros_node_publishes_valid_world_poses(kitti_root, tmp_path, monkeypatch, tiny_config):
     from sparsenav.data.sources import SourceSpec, open_source
     from sparsenav.training.experiments import load_training_data
     from sparsenav.training.pipeline import NavigationModel
 
-    cfg = load_config(None, ["preprocess.width=40", "preprocess.height=40", "extractor.k1=3",
-                             "extractor.gscng.n_patches=300", "extractor.gscng.max_epochs=2",
-                             "extractor.gscng.max_nodes=10", "elm.max_hidden=20", "classifier.n_estimators=2",
-                             "labels.n_per_class=6", "labels.lookahead=5", "training.annealing.enabled=false"])
+    cfg = tiny_config(**{"labels.lookahead": 5})
     prepared, geometric = load_training_data(cfg, [SourceSpec("kitti", path=str(kitti_root), sequence="07",
                                                               frames=(0, 40))], progress=False)
     NavigationModel(cfg).fit(prepared, geometric, progress=False).save(tmp_path / "model.npz")

@@ -250,13 +250,8 @@ def test_cli_baseline_on_kitti_bag(kitti_bag, kitti_root, tmp_path):
         assert m_bag[key] == pytest.approx(m_kitti[key], rel=2e-3), key
 
 
-TINY = ["preprocess.width=48", "preprocess.height=48", "extractor.k1=3", "extractor.gscng.n_patches=600",
-        "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16", "elm.max_hidden=30",
-        "classifier.n_estimators=2", "labels.n_per_class=6", "labels.lookahead=4", "training.annealing.enabled=false"]
-
-
 @pytest.mark.realdata
-def test_cli_train_and_run_on_kitti_bag(kitti_bag, tmp_path):
+def test_cli_train_and_run_on_kitti_bag(kitti_bag, tmp_path, tiny_config):
     """A (tiny) model trained on frames of the bag navigates the whole bag; the run has ground truth."""
     import json
 
@@ -265,7 +260,7 @@ def test_cli_train_and_run_on_kitti_bag(kitti_bag, tmp_path):
 
     p = kitti_bag[0]
     model = tmp_path / "m.npz"
-    sets = [x for s in TINY for x in ("--set", s)]
+    sets = tiny_config.cli_sets(**{"labels.lookahead": 4})
     res = _cli("train", "--rosbag", f"{p}[0:20]", "--gt-topic", "/gt/pose", "--no-progress", "--out", str(model), *sets)
     assert res.exit_code == 0, res.output
     assert f"rosbag:{p}[0:20]" in res.output

@@ -11,7 +11,6 @@ import cv2
 import numpy as np
 import pytest
 
-from sparsenav.config import load_config
 from sparsenav.config.runtime import RuntimeConfig
 from sparsenav.data.base import StreamSource
 from sparsenav.data.preprocess import prepare
@@ -21,16 +20,12 @@ from sparsenav.geometry import integrate_motions, motions_from_poses, rotation_a
 from sparsenav.runtime.stream import FrameResult, Navigator, navigate, run_batch
 from sparsenav.training.pipeline import NavigationModel
 
-TINY = [
-    "preprocess.width=48", "preprocess.height=48", "extractor.k1=3",
-    "extractor.gscng.n_patches=600", "extractor.gscng.max_epochs=2", "extractor.gscng.max_nodes=16",
-    "elm.max_hidden=30", "classifier.n_estimators=2", "labels.n_per_class=6",
-    "training.annealing.enabled=false", "motion.width=96", "augment.skip=[]",
-]
+#: the tests' additions to the tiny configuration: a smaller flow, no frame skipping
+STREAM = ["motion.width=96", "augment.skip=[]"]
 
 
-def _train(mode: str, seq, geometric=None, extra: list[str] | None = None) -> NavigationModel:
-    cfg = load_config(None, TINY + [f"training.mode={mode}"] + (extra or []))
+def _train(tiny_config, mode: str, seq, geometric=None, extra: list[str] | None = None) -> NavigationModel:
+    cfg = tiny_config(STREAM, [f"training.mode={mode}"], extra or [])
     prep = prepare(seq, cfg.preprocess, progress=False, motion=cfg.motion)
     return NavigationModel(cfg).fit([prep], geometric=geometric, progress=False)
 
@@ -41,16 +36,16 @@ def flight():
 
 
 @pytest.fixture(scope="module")
-def models(flight):
+def models(flight, tiny_config):
     from sparsenav.baseline.orb import run_orb
 
-    cfg = load_config(None, TINY)
+    cfg = tiny_config(STREAM)
     geo = [run_orb(flight, cfg.baseline, progress=False).unit_motions()]
-    return {"standalone": _train("standalone", flight),  # the default: motion features
-            "corrector": _train("corrector", flight, geo, ["training.partner=orb"]),
-            "corrector_flow": _train("corrector", flight, None, ["training.partner=flow"]),
-            "codes": _train("standalone", flight, None, ["training.features=codes"]),
-            "codes_corrector": _train("corrector", flight, geo, ["training.features=codes", "training.partner=orb"])}
+    return {"standalone": _train(tiny_config, "standalone", flight),  # the default: motion features
+            "corrector": _train(tiny_config, "corrector", flight, geo, ["training.partner=orb"]),
+            "corrector_flow": _train(tiny_config, "corrector", flight, None, ["training.partner=flow"]),
+            "codes": _train(tiny_config, "standalone", flight, None, ["training.features=codes"]),
+            "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"])}
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +196,7 @@ def _heading_errors(gt: np.ndarray, est: np.ndarray) -> float:
     return float(np.degrees(rotation_angle(R)).mean())
 
 
-def test_corrector_removes_a_known_geometric_bias():
+def test_corrector_removes_a_known_geometric_bias(tiny_config):
     """Geometry with a known bias (rotation under-estimated by 30 %, plus a spurious drift of
     0.01 rad per frame): the corrector, trained on one flight, corrects another."""
 
@@ -215,7 +210,7 @@ def test_corrector_removes_a_known_geometric_bias():
 
     train = SyntheticFlight(length=150, seed=11, width=160, height=120)
     test = SyntheticFlight(length=50, seed=12, width=160, height=120)
-    model = _train("corrector", train, [biased_unit(train)], ["elm.max_hidden=200", "training.partner=orb"])
+    model = _train(tiny_config, "corrector", train, [biased_unit(train)], ["elm.max_hidden=200", "training.partner=orb"])
     g = biased_unit(test)
     nav = Navigator(model, test.camera)
     for i in range(len(test)):
