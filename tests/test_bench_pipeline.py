@@ -11,6 +11,7 @@ from sparsenav.data.synthetic import SyntheticFlight
 from sparsenav.training.pipeline import NavigationModel
 
 
+@pytest.mark.slow
 def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path, tiny_config):
     seq = SyntheticFlight(length=40, seed=3)
     cfg = tiny_config(**{"baseline.estimator": "magsac"})

@@ -15,6 +15,7 @@ from sparsenav.demo import MAIN_JOB_ANNEALING, find_kitti, main_job_config
 from sparsenav.errors import UsageError
 
 
+@pytest.mark.slow
 def test_main_job_quick_runs_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     r = CliRunner().invoke(app, ["demo", "--quick", "--synthetic", "--no-progress", "--out", str(out)])

@@ -232,6 +232,7 @@ def test_clean_rows_skip_sklearn_validation():
             elm.predict(X[:1].tolist())  # a list is not a clean ndarray
 
 
+@pytest.mark.slow
 def test_default_read_out_generalises_on_friedman1():
     """The issue's case: eq. 17 alone interpolates (R^2 = -102); the defaults must generalise."""
     from sklearn.datasets import make_friedman1

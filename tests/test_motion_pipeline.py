@@ -104,6 +104,7 @@ def test_motion_plus_codes_chooses_the_code_share_by_validation():
     assert m.summary_["annealing"]["iterations"] == 2 and m.summary_["n_code_features"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.realdata
 def test_trained_on_two_sequences_beats_the_floor_on_the_third(kitti_root):
     """Leave one sequence out on the real frames (the loso fold of 07): trained on 00[0:200] and 03[0:400],
