@@ -7,6 +7,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,3 +82,26 @@ def tiny_config() -> TinyConfig:
     module-scoped fixtures can use it."""
     return TinyConfig()
 
+
+def _prepared_sequence(name: str, n: int, speed: float = 1.0, yaw: float = 0.0, first: int = 0, poses: bool = True,
+                       seed: int = 0, size: int = 8):
+    """A hand-made ``PreparedSequence``: constant forward speed (m/frame) and yaw rate (rad/frame),
+    random ``size`` x ``size`` frames, source frames ``first ..``."""
+    from sparsenav.data.base import CameraModel
+    from sparsenav.data.preprocess import PreparedSequence
+    from sparsenav.geometry import integrate_motions
+
+    m = np.tile([0.0, speed, yaw], (n, 1))
+    m[0] = np.nan
+    c = (size - 1) / 2
+    cam = CameraModel(K=np.array([[float(size), 0, c], [0, float(size), c], [0, 0, 1]]), width=size, height=size)
+    imgs = np.random.default_rng(seed).integers(0, 256, (n, size, size), dtype=np.uint8)
+    return PreparedSequence(name=name, images=imgs, timestamps=np.arange(n) * 0.1,
+                            poses=integrate_motions(m) if poses else None, camera=cam, raw_camera=cam,
+                            source_index=np.arange(first, first + n))
+
+
+@pytest.fixture(scope="session")
+def prepared_sequence():
+    """Factory of small hand-made prepared sequences with known motion (``_prepared_sequence``)."""
+    return _prepared_sequence
