@@ -1,0 +1,142 @@
+"""The displacement read-out (sparsenav.training.readout): the per-fold shrinkage caps, fit_readout
+with and without the geometric input g."""
+
+import types
+
+import numpy as np
+import pytest
+
+from sparsenav.config.models import ELMConfig
+from sparsenav.errors import UsageError
+from sparsenav.training.readout import ReadOut, drift_shrinkage, fit_readout, new_elm, shrinkage, validation_error
+
+
+def test_shrinkage_is_the_least_squares_value_capped_by_every_fold_optimum():
+    # 4 rows, 2 folds (rows 0-1, rows 2-3), 4 outputs
+    c = np.array([[1.0, 2.0, 0.0, 1.0],
+                  [1.0, 0.0, 0.0, 1.0],
+                  [1.0, 1.0, 1.0, 1.0],
+                  [1.0, 1.0, 1.0, 1.0]])
+    r = np.array([[1.0, -1.0, 5.0, 0.4],
+                  [1.0, 0.0, 5.0, 0.4],
+                  [0.5, 1.0, 3.0, 0.6],
+                  [0.5, 1.0, 3.0, 0.6]])
+    folds = [np.array([0, 1]), np.array([2, 3])]
+    s = shrinkage(c, r, folds)
+    # output 0: least squares B/D = 3/4, fold optima 1 and 0.5 -> 0.5
+    # output 1: fold 0 has B_f = -2 (the correction points the wrong way) -> 0
+    # output 2: fold 0 has no correction (D_f = 0: no cap), fold 1's optimum 3, B/D = 6/2 -> clipped to 1
+    # output 3: B/D = 2/4, fold optima 0.4 and 0.6 -> 0.4
+    np.testing.assert_allclose(s, [0.5, 0.0, 1.0, 0.4])
+    for ix in folds:  # no fold is worse than g alone
+        assert np.all(((r[ix] - s * c[ix]) ** 2).sum(axis=0) <= (r[ix] ** 2).sum(axis=0) + 1e-12)
+
+
+def test_shrinkage_of_no_correction_is_zero():
+    s = shrinkage(np.zeros((4, 2)), np.ones((4, 2)), [np.arange(2), np.arange(2, 4)])
+    np.testing.assert_array_equal(s, [0.0, 0.0])
+
+
+def test_validation_error_is_the_mean_of_each_outputs_best_cell():
+    mse = np.array([[[0.9, 0.5], [0.4, 0.8]], [[0.3, 0.7], [0.6, 0.2]]])  # (nodes, alphas, outputs)
+    elm = types.SimpleNamespace(validation_={"mse": mse.tolist()})
+    assert validation_error(elm) == pytest.approx((0.3 + 0.2) / 2)
+    assert validation_error(types.SimpleNamespace(validation_=None)) is None
+    assert validation_error(object()) is None
+
+
+def test_new_elm_takes_the_config_and_the_overrides():
+    cfg = ELMConfig(max_hidden=17, direct_link=True, cv=3, random_state=5)
+    p = new_elm(cfg, alpha=0.25).get_params()
+    assert (p["max_hidden"], p["direct_link"], p["cv"], p["random_state"], p["alpha"]) == (17, True, 3, 5, 0.25)
+    assert p["n_nodes"] == cfg.n_nodes and p["activation"] == cfg.activation and p["e0"] == cfg.e0
+
+
+def _data(n=90, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3))
+    f = np.c_[0.5 * X[:, 0], np.sin(2 * X[:, 1]), 0.2 * X[:, 2] ** 2]
+    return X, f, np.repeat(np.arange(3), n // 3)
+
+
+def test_fit_readout_without_g_is_the_validated_elm():
+    X, Y, groups = _data()
+    cfg = ELMConfig(max_hidden=30)
+    ro = fit_readout(X, Y, groups, cfg)
+    assert ro.shrink is None and ro.info["n_folds"] == 3
+    assert ro.info["n_hidden"] == ro.elm.n_hidden_ and len(ro.info["nodes_per_output"]) == 3
+    assert ro.info["validation_mse_std"] == pytest.approx(validation_error(ro.elm))
+    np.testing.assert_array_equal(ro.predict(X), ro.elm.predict(X))
+    ref = new_elm(cfg).fit(X, Y, groups=groups)  # the same ELM as fitting it directly
+    np.testing.assert_array_equal(ro.elm.predict(X), ref.predict(X))
+
+
+def test_fit_readout_with_g_learns_the_correction_and_never_worsens_a_fold():
+    X, f, groups = _data(seed=1)
+    g = np.random.default_rng(2).normal(0, 0.05, f.shape) + np.array([0.0, 1.0, 0.0])
+    Y = g + f  # the partner's motion plus a learnable correction
+    ro = fit_readout(X, Y, groups, ELMConfig(max_hidden=30), g=g)
+    assert ro.shrink.shape == (3,) and np.all((ro.shrink >= 0) & (ro.shrink <= 1))
+    assert ro.shrink[0] > 0.8 and ro.shrink[1] > 0.8  # a real correction is kept
+    assert len(ro.info["fold_mse_geometric"]) == 3
+    for mg, mc in zip(ro.info["fold_mse_geometric"], ro.info["fold_mse_corrected"]):
+        assert mc <= mg + 1e-12
+    assert ro.oof_.shape == Y.shape
+    np.testing.assert_allclose(ro.predict(X, g), g + ro.shrink * ro.elm.predict(X))
+    with pytest.raises(UsageError, match="needs the geometric motion g"):
+        ro.predict(X)
+
+
+def test_fit_readout_with_too_few_samples_does_not_apply_a_correction():
+    X, f, _ = _data(n=3)
+    ro = fit_readout(X, f + 1.0, np.zeros(3, int), ELMConfig(max_hidden=5, alpha=0.0, n_nodes=None, cv=2),
+                     g=np.ones((3, 3)))
+    np.testing.assert_array_equal(ro.shrink, [0.0, 0.0, 0.0])
+    assert "not applied" in ro.info["shrink_note"]
+    np.testing.assert_array_equal(ro.predict(X, np.ones((3, 3))), np.ones((3, 3)))
+
+
+def test_drift_shrinkage_leaves_a_read_out_without_out_of_fold_corrections_alone():
+    ro = ReadOut(elm=None, shrink=np.array([0.5, 0.5, 0.5]))
+    drift_shrinkage(ro, ts=None, G=np.zeros((0, 3)))
+    np.testing.assert_array_equal(ro.shrink, [0.5, 0.5, 0.5])
+    assert ro.info == {}
+
+
+def _two_sequences(tiny_config, prepared_sequence):
+    from sparsenav.training.samples import assemble
+
+    cfg = tiny_config(**{"augment.mirror": False, "augment.skip": [], "labels.lookahead": 4})
+    return assemble([prepared_sequence("a", 40, speed=1.0, yaw=0.04), prepared_sequence("b", 40, speed=0.8, yaw=-0.03, seed=1)], cfg)
+
+
+def test_drift_shrinkage_vetoes_a_correction_that_makes_the_drift_worse(tiny_config, prepared_sequence):
+    ts = _two_sequences(tiny_config, prepared_sequence)
+    G = ts.targets.copy()  # a perfect partner: any correction can only add drift
+    ro = ReadOut(elm=None, shrink=np.array([1.0, 1.0, 1.0]))
+    ro.oof_ = np.random.default_rng(0).normal(0, 0.05, G.shape)
+    drift_shrinkage(ro, ts, G)
+    np.testing.assert_array_equal(ro.shrink, [0.0, 0.0, 0.0])
+    assert len(ro.info["fold_drift_geometric"]) == 2  # one fold per training sequence
+    assert ro.info["fold_drift_corrected"] == ro.info["fold_drift_geometric"]
+
+
+def test_drift_shrinkage_keeps_a_correction_that_removes_the_drift(tiny_config, prepared_sequence):
+    ts = _two_sequences(tiny_config, prepared_sequence)
+    G = ts.targets + np.array([0.02, -0.1, 0.01])  # a biased partner
+    ro = ReadOut(elm=None, shrink=np.array([1.0, 1.0, 1.0]))
+    ro.oof_ = ts.targets - G  # the exact correction
+    drift_shrinkage(ro, ts, G)
+    np.testing.assert_array_equal(ro.shrink, [1.0, 1.0, 1.0])
+    for (t, r), (t0, r0) in zip(ro.info["fold_drift_corrected"], ro.info["fold_drift_geometric"]):
+        assert t < t0 and r < r0
+
+
+def test_drift_shrinkage_judges_the_yaw_first_and_keeps_a_good_translation(tiny_config, prepared_sequence):
+    ts = _two_sequences(tiny_config, prepared_sequence)
+    G = ts.targets + np.array([0.02, -0.1, 0.0])  # the partner's translation is biased, its yaw exact
+    ro = ReadOut(elm=None, shrink=np.array([1.0, 1.0, 1.0]))
+    ro.oof_ = ts.targets - G  # the exact translation correction ...
+    ro.oof_[:, 2] = np.random.default_rng(1).normal(0, 0.02, ts.n)  # ... and a yaw correction that is noise
+    drift_shrinkage(ro, ts, G)
+    np.testing.assert_array_equal(ro.shrink, [1.0, 1.0, 0.0])
