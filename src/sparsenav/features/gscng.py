@@ -199,12 +199,42 @@ def _gscng_run(X, order_seed, nu, eps_b, eps_n, eta0, eta_final, t_max, a_max, m
 
 
 class GSCNG:
-    """Growing sparse-coding neural gas estimator (scikit-learn style).
+    """Growing sparse-coding neural gas (eq. 8-12), scikit-learn style.
 
-    ``fit(X)`` with X (n_samples, dim) learns ``atoms_`` (K, dim), unit norm, K grown
-    from the data for the threshold ``nu``. Learned: ``atoms_``, ``fixed_`` (K,) bool,
-    ``edges_`` (E, 2) node pairs and ``edge_ages_`` (E,), ``n_epochs_``, ``converged_``,
-    ``n_capped_`` (insertions refused at ``max_nodes``), ``n_steps_``.
+    Parameters
+    ----------
+    nu : float
+        ν in (0, 1]: a fixed winner with ``(w_s0ᵀx)² < ν`` spawns a node; a non-fixed winner
+        becomes fixed once ``(w_s0ᵀx)² ≥ ν``. Larger ν grows more atoms.
+    eps_b, eps_n : float
+        ε_b and ε_n of eq. 9-11 (winner and neighbour update strengths, ε_n ≪ ε_b).
+    eta0, eta_final : float
+        η_0 and η_final of eq. 12.
+    t_max : int, optional
+        Steps over which η decays (eq. 12); default n_samples × max_epochs.
+    a_max : int
+        Edges older than a_max are removed.
+    max_epochs : int
+        Stop after this many epochs even if nodes are not all fixed.
+    max_nodes : int
+        No insertion beyond this many nodes.
+    random_state : int or None
+        Seed of the initial nodes and of the epochs' sample orders.
+
+    Attributes
+    ----------
+    atoms_ : (K, dim) float64
+        Unit-norm atoms, K grown from the data for ν.
+    fixed_ : (K,) bool
+        Which nodes ended fixed.
+    edges_ : (E, 2) int64, edge_ages_ : (E,) int64
+        The graph's edges (node pairs) and their ages.
+    n_epochs_, n_steps_ : int
+        Epochs and steps run.
+    converged_ : bool
+        Every node fixed before ``max_epochs``.
+    n_capped_ : int
+        Insertions refused at ``max_nodes``.
     """
 
     def __init__(
@@ -239,6 +269,23 @@ class GSCNG:
                    random_state=random_state)
 
     def fit(self, X: np.ndarray) -> GSCNG:
+        """Grow the dictionary on the patch vectors X (module docstring, eq. 8-12).
+
+        Parameters
+        ----------
+        X : (n_samples, dim) array
+            Patch vectors; they are L2-normalised here, and (near-)zero ones (norm < 1e-8) dropped.
+
+        Returns
+        -------
+        GSCNG
+            self.
+
+        Raises
+        ------
+        DataError
+            On a non-2-D or non-finite X, fewer than two non-zero vectors, or ν outside (0, 1].
+        """
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] < 1:
             raise DataError("GSCNG needs a 2-D array of patch vectors (n_samples, dim).")

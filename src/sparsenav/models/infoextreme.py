@@ -59,7 +59,21 @@ __all__ = ["BoostedInformationExtremeClassifier", "information_criterion", "pack
 
 
 def information_criterion(alpha: Any, beta: Any, zeta: float = 1e-2) -> np.ndarray:
-    """Eq. 15: the normed Kullback measure of a rule with false-positive rate α and false-negative rate β."""
+    """Eq. 15: the normed Kullback measure of a rule.
+
+    Parameters
+    ----------
+    alpha, beta : float or array
+        False-positive rate α_z and false-negative rate β_z.
+    zeta : float
+        ζ > 0.
+
+    Returns
+    -------
+    float64 array
+        ``E = (1 - (α+β)) / (log2(2+ζ) - log2 ζ) · log2((2 - (α+β) + ζ) / ((α+β) + ζ))``:
+        1 at α = β = 0, 0 at α + β = 1 (symmetric about it).
+    """
     s = np.asarray(alpha, dtype=np.float64) + np.asarray(beta, dtype=np.float64)
     norm = np.log2(2.0 + zeta) - np.log2(zeta)
     return (1.0 - s) / norm * np.log2((2.0 - s + zeta) / (s + zeta))
@@ -103,7 +117,18 @@ def pack_bits(bits: np.ndarray) -> np.ndarray:
 
 
 def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamming distances (n_a, n_b) between packed codes: XOR + popcount."""
+    """Hamming distances between packed codes: XOR + popcount.
+
+    Parameters
+    ----------
+    a, b : (n_a, n_words), (n_b, n_words) uint64
+        Codes packed by :func:`pack_bits`.
+
+    Returns
+    -------
+    (n_a, n_b) int64
+        The number of differing bits of every pair (the ``Σ b_i ⊕ b*_i`` of eq. 5).
+    """
     out = np.zeros((a.shape[0], b.shape[0]), dtype=np.int64)
     step = max(1, 4_000_000 // max(1, b.shape[0] * a.shape[1]))
     for i in range(0, a.shape[0], step):
@@ -114,15 +139,41 @@ def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
     """Boosted information-extreme classifier (eq. 5, 13-15) on any numeric features.
 
-    Parameters: ``n_estimators`` (K, maximum trees), ``max_depth`` (of each entropy tree),
-    ``tol`` (stop when Ē changes by less), ``zeta`` (ζ of eq. 15), ``random_state``,
-    ``progress`` (tqdm bar on stderr).
+    Parameters
+    ----------
+    n_estimators : int
+        K, the maximum number of boosting rounds (trees).
+    max_depth : int or None
+        Depth of each entropy decision tree.
+    tol : float
+        Stop when the averaged criterion Ē changes by less than ``tol`` between rounds.
+    zeta : float
+        ζ of eq. 15 (keeps the logarithm finite).
+    random_state : int or None
+        Seed of the bootstraps and the trees.
+    progress : bool
+        A tqdm bar on stderr.
 
-    Learned: ``classes_``, ``support_vectors_`` (0/1 uint8, (Z, n_bits_)), ``radii_`` (d_z*),
-    ``criteria_`` (E_z*), ``mean_criterion_`` (Ē), ``false_positive_rates_`` /
-    ``false_negative_rates_`` (α_z, β_z at d_z*), ``n_estimators_`` (rounds run),
-    ``criterion_history_`` (Ē per round), ``error_history_`` (weighted training error per
-    round), ``n_bits_`` (N_2), ``tree_sizes_`` (nodes of each tree).
+    Attributes
+    ----------
+    classes_ : (Z,) array
+        The labels present in y.
+    support_vectors_ : (Z, n_bits_) uint8
+        b_z* of eq. 14, 0/1 bits.
+    radii_ : (Z,) array
+        d_z*, the container radii (eq. 13).
+    criteria_ : (Z,) float
+        E_z* (eq. 13, 15); ``mean_criterion_`` is Ē, their mean.
+    false_positive_rates_, false_negative_rates_ : (Z,) float
+        α_z and β_z at d_z*.
+    n_estimators_ : int
+        Rounds run.
+    criterion_history_, error_history_ : arrays
+        Ē and the weighted training error per round.
+    n_bits_ : int
+        N_2, the bits of the binary code.
+    tree_sizes_ : int64 array
+        Nodes of each tree.
     """
 
     def __init__(
@@ -185,9 +236,21 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
     def refit_rules(self, X, y) -> BoostedInformationExtremeClassifier:
         """Re-build the decision rules (eq. 13-15) for new features, the trees kept.
 
-        The boosted trees (the binary feature induction) stay as fitted; the support
-        vectors (eq. 14), radii and criteria E_z* are rebuilt from the codes of ``X``.
-        Used by the annealing, which changes the features at every step. Returns self.
+        The boosted trees (the binary feature induction) stay as fitted; the support vectors
+        (eq. 14), radii and criteria E_z* are rebuilt from the codes of ``X``. Used by the
+        annealing, which changes the features at every step.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Features.
+        y : (n,) array
+            Labels, each one of ``classes_``.
+
+        Returns
+        -------
+        BoostedInformationExtremeClassifier
+            self.
         """
         check_is_fitted(self, "classes_")
         y = np.asarray(y)
@@ -258,7 +321,28 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
             raise UsageError(f"zeta must be a positive number, got {self.zeta!r}.")
 
     def fit(self, X: Any, y: Any) -> BoostedInformationExtremeClassifier:
-        """Boosting rounds of section 3 (bootstrap, entropy tree, encode, eq. 13-15, re-weight)."""
+        """The boosting rounds of section 3: bootstrap, entropy tree, encode, eq. 13-15, re-weight.
+
+        Parameters
+        ----------
+        X : (n, n_features) array
+            Features.
+        y : (n,) array
+            Class labels (any integers or strings).
+
+        Returns
+        -------
+        BoostedInformationExtremeClassifier
+            self.
+
+        Notes
+        -----
+        Round k: bootstrap the training set by the weights, fit tree T_k, encode every sample by
+        the decision-path bits of T_1..T_k, build the rules (support vectors of eq. 14, the radius
+        maximising E_z of eq. 15 over the admissible radii of eq. 13, one-against-all against the
+        synthetic class), classify the training set by eq. 5 and re-weight (AdaBoost-SAMME). Stop
+        after ``n_estimators`` rounds or when Ē changes by less than ``tol``.
+        """
         self._check_params()
         X, y = check_input(self, X, y, reset=True, dtype=(np.float64, np.float32))
         try:
@@ -333,7 +417,11 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
         return self._log_mu(self.distances(X), self.radii_)
 
     def memberships(self, X: Any) -> np.ndarray:
-        """Eq. 5: μ_z = exp(-h(b, b_z*)/d_z*), shape (n, n_classes), in (0, 1]."""
+        """Eq. 5: ``μ_z(b) = exp(-h(b, b_z*) / d_z*)``, shape (n, n_classes), in (0, 1].
+
+        A radius d_z* = 0 counts as 1; memberships that underflow are clipped to the smallest
+        positive double.
+        """
         return np.maximum(np.exp(self._scores(X)), np.finfo(np.float64).tiny)
 
     def decision_function(self, X: Any) -> np.ndarray:
@@ -353,7 +441,7 @@ class BoostedInformationExtremeClassifier(ClassifierMixin, BaseEstimator):
         return p / p.sum(axis=1, keepdims=True)
 
     def predict(self, X: Any) -> np.ndarray:
-        """argmax_z μ_z (eq. 5); ties go to the first class of ``classes_``."""
+        """``argmax_z μ_z`` (eq. 5); ties go to the first class of ``classes_``."""
         check_is_fitted(self, "support_vectors_")
         return self.classes_[np.argmax(self._scores(X), axis=1)]
 
