@@ -248,7 +248,8 @@ def test_late_frames_are_dropped_when_the_consumer_is_slow(kitti07_images):
     idx = np.array([i for i, _, _, _ in items])
     assert np.all(np.diff(idx) > 0) and np.max(np.diff(idx)) >= 3  # gaps: the frames replaced by newer ones
     age = np.array([got - t for _, t, _, got in items[1:-1]])
-    assert np.median(age) < 0.15 and age.max() < 0.5  # each frame taken is the newest: latency does not grow
+    # a frame that waited more than max_delay (1 s) is dropped: the latency stays bounded, it does not grow
+    assert age.max() < vs.max_delay + 0.35 + 0.2 and age[-5:].max() < vs.max_delay + 0.55
     which, _ = _which_frames(kitti07_images, [f for _, _, f, _ in items], n)
     assert np.all(np.diff(which) > 0)
 

@@ -37,33 +37,28 @@ __all__ = ["read_columns", "heights_for", "attitudes_for", "apply_measurements"]
 
 def read_columns(path: str | Path, what: str, ncols: int) -> tuple[list[str], np.ndarray]:
     """The first-column texts and the numeric columns ``(n, ncols)`` of a whitespace- or comma-separated
-    text file (blank lines and ``#`` comments skipped); ``what`` names the file in messages."""
+    text file (blank lines and ``#`` comments skipped; ``io.lines``); ``what`` names the file in messages.
+    Every problem is a ``UsageError`` (the file is a command-line input) naming the file and the line."""
+    from sparsenav.errors import DataError
+    from sparsenav.io.lines import read_lines
+
     p = Path(path)
     if not p.is_file():
         raise UsageError(f"The {what} file {p} does not exist.")
     keys: list[str] = []
-    rows: list[list[float]] = []
-    for lineno, fields in _data_lines(p):  # TODO(lead): the io line reader once it lands
-        if len(fields) != ncols + 1:
-            raise UsageError(f"{p}:{lineno}: expected {ncols + 1} numbers ({what}), got {len(fields)}.")
-        try:
-            vals = [float(v) for v in fields]
-        except ValueError:
-            raise UsageError(f"{p}:{lineno}: not a number in {' '.join(fields)!r}.") from None
-        if not all(math.isfinite(v) for v in vals):
-            raise UsageError(f"{p}:{lineno}: every value must be finite, got {' '.join(fields)!r}.")
-        keys.append(fields[0])
-        rows.append(vals[1:])
+    rows: list[np.ndarray] = []
+    try:
+        lines = read_lines(p, f"The {what} file", check_text=True)
+        fmt = {1: "frame-or-timestamp height_m", 3: "timestamp roll pitch yaw"}.get(ncols, f"{ncols + 1} columns")
+        for k, text in lines:
+            vals = lines.numbers(k, text, ncols + 1, fmt)
+            keys.append(text.replace(",", " ").split()[0])
+            rows.append(vals[1:])
+    except DataError as e:
+        raise UsageError(str(e)) from None
     if not rows:
         raise UsageError(f"The {what} file {p} holds no data lines.")
     return keys, np.asarray(rows, float)
-
-
-def _data_lines(p: Path):
-    for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
-        s = line.strip()
-        if s and not s.startswith("#"):
-            yield lineno, s.replace(",", " ").split()
 
 
 def _is_frame_column(keys: list[str]) -> bool:

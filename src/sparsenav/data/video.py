@@ -27,9 +27,12 @@
     ``sparsenav.runtime.mavlink``'s input, so frames match the autopilot's readings. A camera's
     times are on the same clock (before, they counted from the stream's start).
   - Late frames (``latest_only=True``): a reader thread (``sparsenav-video``) grabs and decodes
-    every frame as it comes and keeps only the newest; a frame replaced before the consumer took
-    it is dropped and counted (``source.n_dropped``), so a slow consumer never works on old frames
-    and latency does not grow. Frame indices count every received frame (gaps are the drops).
+    every frame as it comes into a queue; the consumer takes the oldest frame that has waited at
+    most ``max_delay`` s (default 1 s) and drops, counting them (``source.n_dropped``), the older
+    ones (the newest is always kept; at most 64 frames are queued), so a consumer that is a little
+    slow for a while (the burst a stream delivers after its opening probe) catches up on every
+    frame, one that stays slow works on recent frames and latency stays bounded (``max_delay=0``:
+    only the newest frame). Frame indices count every received frame (gaps are the drops).
     ``latest_only=False`` reads in the consumer's thread, every frame, in order (recording).
   - Drop and reconnection: a read that fails (end of the stream, nothing for ``read_timeout`` s)
     is said once (a ``RuntimeWarning``) and the source re-opened up to ``reconnect_tries`` times
@@ -68,6 +71,7 @@ import re
 import threading
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -84,6 +88,7 @@ __all__ = ["VideoSequence", "VideoStream", "CameraStream", "to_gray", "is_stream
 DEFAULT_FPS = 30.0
 #: URL schemes read as live network streams (OpenCV's FFmpeg backend)
 STREAM_SCHEMES = ("udp", "rtp", "rtsp", "rtsps", "http", "https", "tcp", "srt", "rtmp")
+_MAX_QUEUE = 64  # frames a live reader holds for a slow consumer
 _BACKOFF = (0.5, 1.0, 2.0, 4.0)
 _URL = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*):/+(.*)$")
 log = logging.getLogger("sparsenav.video")
@@ -271,8 +276,9 @@ class _Live:
     """A live capture: open with a first frame, the newest-frame reader, drops and reconnection."""
 
     def __init__(self, name: str, opener: Callable[[], tuple[cv2.VideoCapture, tuple[float, np.ndarray] | None]],
-                 reconnect_tries: int, latest_only: bool) -> None:
+                 reconnect_tries: int, latest_only: bool, max_delay: float = 1.0) -> None:
         self.name = name
+        self.max_delay = float(max_delay)
         self._opener = opener
         self.reconnect_tries = int(reconnect_tries)
         self.latest_only = bool(latest_only)
@@ -283,7 +289,7 @@ class _Live:
         self._first: tuple[float, np.ndarray] | None = None
         self._stop = threading.Event()
         self._cond = threading.Condition()
-        self._slot: tuple[int, float, np.ndarray | None] | None = None
+        self._queue: deque[tuple[int, float, np.ndarray | None]] = deque()
         self._done = False
         self._thread: threading.Thread | None = None
         self._warned = False
@@ -365,9 +371,10 @@ class _Live:
         try:
             for item in self._frames():
                 with self._cond:
-                    if self._slot is not None:
-                        self.n_dropped += 1  # replaced before the consumer took it
-                    self._slot = item
+                    self._queue.append(item)
+                    while len(self._queue) > _MAX_QUEUE:
+                        self._queue.popleft()
+                        self.n_dropped += 1
                     self._cond.notify()
         finally:
             self._release_cap()
@@ -375,10 +382,24 @@ class _Live:
                 self._done = True
                 self._cond.notify_all()
 
+    def _take(self) -> tuple[int, float, np.ndarray | None] | None:
+        """The oldest queued frame that waited at most ``max_delay`` s (older ones are dropped and counted;
+        the newest is always kept); None at the end of the stream. Called with the lock held."""
+        while not self._queue and not self._done:
+            self._cond.wait(0.1)
+        if not self._queue:
+            return None
+        now = time.monotonic()
+        while len(self._queue) > 1 and now - self._queue[0][1] > self.max_delay:
+            self._queue.popleft()
+            self.n_dropped += 1
+        return self._queue.popleft()
+
     def stream(self) -> Iterator[tuple[int, float, np.ndarray | None]]:
         if self._cap is None and self._first is None:  # streamed before: open again
             self._stop.clear()
-            self._done, self._slot, self._thread = False, None, None
+            self._done, self._thread = False, None
+            self._queue.clear()
             self.open()
         if not self.latest_only:
             try:
@@ -391,11 +412,9 @@ class _Live:
         try:
             while True:
                 with self._cond:
-                    while self._slot is None and not self._done:
-                        self._cond.wait(0.1)
-                    if self._slot is None:
-                        return
-                    item, self._slot = self._slot, None
+                    item = self._take()
+                if item is None:
+                    return
                 yield item
         finally:
             self.release()
@@ -442,8 +461,10 @@ class VideoStream(StreamSource):
     """A video file read once, front to back, or a live network stream (module docstring)."""
 
     def __init__(self, path: str | os.PathLike, calib: str | os.PathLike | None = None, *, open_timeout: float = 10.0,
-                 read_timeout: float = 3.0, reconnect_tries: int = 3, latest_only: bool = True) -> None:
+                 read_timeout: float = 3.0, reconnect_tries: int = 3, latest_only: bool = True,
+                 max_delay: float = 1.0) -> None:
         self.live = is_stream_url(path)
+        self.max_delay = float(max_delay)
         self._live: _Live | None = None
         self._cap: cv2.VideoCapture | None = None
         if self.live:
@@ -455,7 +476,7 @@ class VideoStream(StreamSource):
             self.path = None
             url, name = self.url, _redact(self.url)
             self._live = _Live(self.name, lambda: _open_url(url, name, open_timeout, read_timeout),
-                               reconnect_tries, latest_only)
+                               reconnect_tries, latest_only, max_delay)
             first = self._live.open()
             assert first is not None
             h, w = first[1].shape[:2]
@@ -480,7 +501,7 @@ class VideoStream(StreamSource):
 
     @property
     def n_dropped(self) -> int:
-        """Frames the newest-frame reader replaced before they were taken (live streams)."""
+        """Frames the live reader dropped: waited over ``max_delay`` s, or beyond its queue (live streams)."""
         return 0 if self._live is None else self._live.n_dropped
 
     @property
