@@ -84,9 +84,10 @@ def tiny_config() -> TinyConfig:
 
 
 def _prepared_sequence(name: str, n: int, speed: float = 1.0, yaw: float = 0.0, first: int = 0, poses: bool = True,
-                       seed: int = 0, size: int = 8):
+                       seed: int = 0, size: int = 8, height: float | None = 1.0):
     """A hand-made ``PreparedSequence``: constant forward speed (m/frame) and yaw rate (rad/frame),
-    random ``size`` x ``size`` frames, source frames ``first ..``."""
+    random ``size`` x ``size`` frames, source frames ``first ..``, the camera ``height`` metres above the
+    ground (None: no heights)."""
     from sparsenav.data.base import CameraModel
     from sparsenav.data.preprocess import PreparedSequence
     from sparsenav.geometry import integrate_motions
@@ -98,7 +99,8 @@ def _prepared_sequence(name: str, n: int, speed: float = 1.0, yaw: float = 0.0, 
     imgs = np.random.default_rng(seed).integers(0, 256, (n, size, size), dtype=np.uint8)
     return PreparedSequence(name=name, images=imgs, timestamps=np.arange(n) * 0.1,
                             poses=integrate_motions(m) if poses else None, camera=cam, raw_camera=cam,
-                            source_index=np.arange(first, first + n))
+                            source_index=np.arange(first, first + n),
+                            heights=None if height is None else np.full(n, float(height)))
 
 
 @pytest.fixture(scope="session")

@@ -130,3 +130,18 @@ def test_errors_and_short_copies(tiny_config, prepared_sequence):
     ts = assemble([prepared_sequence("four", 4), prepared_sequence("b", 10)], _cfg(tiny_config))  # its skip-2 copy has 2 frames < K1
     assert "copy four+skip2 is shorter than K1 = 3 frames and was left out" in ts.notes
     assert [c.kind for c in ts.copies if c.origin == 0] == ["original", "mirror"]
+
+
+def test_samples_carry_their_camera_height_and_targets_over_it(tiny_config, prepared_sequence):
+    a, b = prepared_sequence("a", 12, speed=0.8, height=2.0), prepared_sequence("b", 10, speed=0.4, height=0.5)
+    ts = assemble([a, b], _cfg(tiny_config, **{"augment.skip": []}))
+    assert set(np.unique(ts.heights)) == {0.5, 2.0}
+    np.testing.assert_allclose(ts.targets_h[:, 1], ts.targets[:, 1] / ts.heights)  # dz over h
+    np.testing.assert_allclose(ts.targets_h[:, 2], ts.targets[:, 2])  # yaw as it is
+    assert np.allclose(ts.targets_h[ts.origin == 0, 1], 0.4) and np.allclose(ts.targets_h[ts.origin == 1, 1], 0.8)
+    # a sequence without heights is taken at the median height of the others, and the notes say so
+    c = prepared_sequence("c", 10, height=None)
+    ts = assemble([a, c], _cfg(tiny_config))
+    assert np.allclose(ts.heights[ts.origin == 1], 2.0) and any("median height" in n for n in ts.notes)
+    ts = assemble([prepared_sequence("d", 10, height=None)], _cfg(tiny_config))
+    assert np.allclose(ts.heights, 1.0) and any("taken as 1 m" in n for n in ts.notes)
