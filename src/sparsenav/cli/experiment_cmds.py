@@ -105,6 +105,41 @@ def _mean_table(s: dict) -> str:
     return "\n".join(lines)
 
 
+@app.command("flights", help=(
+    "The flight table: a model trained at one camera height flown on synthetic flights at 1.6, 5 and 10 m and "
+    "like a drone (climbs, hover, pitch and roll, a tilted camera, open ground), with and without the height "
+    "input, beside the flow odometry with ground-truth step scale and the constant-motion floor.\n\n"
+    "Without --model it trains the default model on the shared KITTI frames (00[0:200], 03[0:400], 07[0:160]) "
+    "and keeps it in OUT/model.npz.\n\n"
+    "Example: sparsenav flights --kitti ../shared/data/kitti --out runs/flights"))
+@friendly_errors
+def flights_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Results folder: OUT/<flight>/ per flight, OUT/summary.json.")],
+    model: Annotated[Optional[Path], typer.Option("--model", help="Model file to fly (default: train the default model on KITTI).")] = None,
+    kitti: KittiRootOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
+) -> None:
+    from sparsenav.cli.common import check_model_file
+
+    check_outputs(folders=[("--out", out)], files=[("--out", out / "model.npz")] if model is None else [])
+    check_model_file(model, "--model")
+    from sparsenav.experiments.flights import flight_rows_markdown, run_flights, train_kitti_model
+
+    if model is None:
+        cfg = make_config(config, set_)
+        root = _kitti_root(kitti)
+        eprint(f"training the default model on the KITTI frames of {root} ...")
+        nm = train_kitti_model(root, cfg, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        nm.save(out / "model.npz")
+        model = out / "model.npz"
+    s = run_flights(model, out, progress=progress)
+    typer.echo(flight_rows_markdown(s), nl=False)
+    eprint(f"written to {out} (summary.json)")
+
+
 @app.command("protocol", help=(
     "The paper's protocols on KITTI by name (paper, paper-unseen, heldout, heldout-mirror, long; default all), "
     "each in OUT/<name>/ with the learned rows beside ORB-100 and the constant-motion floor, and OUT/results.md.\n\n"

@@ -8,7 +8,7 @@ input** (the flight's exact per-frame heights, as a rangefinder gives them) and 
 Beside them on exactly the same frames: the flow odometry with the ground-truth step length
 ("GT step scale": its rotation and direction, the truth's speed) and the constant-motion floor
 (the mean training motion in metres). Per flight ``OUT/<flight>/<method>/poses_kitti.txt`` and
-``metrics.json``, ``OUT/<flight>/trajectories.png``, and ``OUT/summary.json`` with the rows.
+``metrics.json``, ``OUT/<flight>/trajectories.png`` and ``flight.json``, and ``OUT/summary.json`` with every flight.
 
 Decisions:
 
@@ -33,7 +33,10 @@ import numpy as np
 from sparsenav.errors import DataError
 from sparsenav.io.atomic import atomic_write_json
 
-__all__ = ["FLIGHTS", "run_flights", "flight_rows_markdown", "scale_ratio"]
+__all__ = ["FLIGHTS", "run_flights", "flight_rows_markdown", "scale_ratio", "train_kitti_model", "KITTI_TRAINING"]
+
+#: the shared KITTI frames the flight table's model is trained on (all three sequences)
+KITTI_TRAINING = {"00": (0, 200), "03": (0, 400), "07": (0, 160)}
 
 #: the flights of the table: name -> ``SyntheticFlight`` keyword arguments (seeds unseen in any training)
 FLIGHTS: dict[str, dict[str, Any]] = {
@@ -50,6 +53,19 @@ def scale_ratio(est: np.ndarray, gt: np.ndarray, min_step: float = 0.01) -> floa
     g = np.hypot(gt[1:, 0], gt[1:, 1])
     ok = np.isfinite(e) & (g > min_step)
     return float(np.median(e[ok] / g[ok])) if ok.any() else None
+
+
+def train_kitti_model(kitti_root: str | Path, cfg: Any, progress: bool = True) -> Any:
+    """The model of ``cfg`` trained on ``KITTI_TRAINING`` (every shared KITTI sequence, at its 1.65 m)."""
+    from sparsenav.data.sources import SourceSpec
+    from sparsenav.experiments.protocols import load_training_data
+    from sparsenav.training.model import NavigationModel
+
+    specs = [SourceSpec("kitti", path=str(kitti_root), sequence=s, frames=r) for s, r in KITTI_TRAINING.items()]
+    prepared, geometric = load_training_data(cfg, specs, progress=progress)
+    model = NavigationModel(cfg)
+    model.name = "flights: model"
+    return model.fit(prepared, geometric, progress=progress)
 
 
 def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, Any]] | None = None,
@@ -122,7 +138,7 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
              "height_range_m": [float(np.nanmin(h)), float(np.nanmax(h))],
              "gt_planar": prep.attitudes is not None, "rows": rows, "seconds": time.perf_counter() - t0,
              "mean_true_step_m": float(np.nanmean(np.hypot(*motions_from_poses(gt)[1:, :2].T)))}
-        atomic_write_json(fdir / "summary.json", s)
+        atomic_write_json(fdir / "flight.json", s)  # not summary.json: a flight is not a protocol folder
         summaries.append(s)
     summary = {"protocol": "flights", "model": {"features": nm.feature_set, "mode": nm.mode, "partner": nm.partner,
                                                  "reference_height_m": nm.reference_height_,

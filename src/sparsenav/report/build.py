@@ -191,6 +191,8 @@ def build_report(results_dir: str | Path | Sequence[str | Path], out_dir: str | 
     if not any6:
         doc.p("No cross-sequence protocol was run, so Fig. 6 is not redone here.")
 
+    _flights(doc, runs, figdir)
+
     doc.h(2, "Real-time streaming run")
     streams = [s for r in runs for s in r.streams]
     if not streams:
@@ -207,6 +209,38 @@ def build_report(results_dir: str | Path | Sequence[str | Path], out_dir: str | 
     atomic_write_text(md_path, doc.markdown())
     atomic_write_text(html_path, doc.html("sparsenav report", base=out))
     return md_path, html_path
+
+
+def _flights(doc: Doc, runs: list[Run], figdir: Path) -> None:
+    """The flight table (``experiments.flights``): the model flown at other heights and like a drone."""
+    doc.h(2, "Flights at other heights and like a drone")
+    found = [r for r in runs if r.flights]
+    if not found:
+        doc.p("No flight table (`sparsenav flights`, the main job's `flights/`) was found in the runs read.")
+        return
+    for r in found:
+        s = r.flights
+        m = s.get("model", {})
+        doc.p(f"The {m.get('features', '?')} model ({m.get('mode', '?')}) trained on {', '.join(m.get('sources') or []) or '?'} "
+              f"(reference height {m.get('reference_height_m', float('nan')):.3g} m), flown on synthetic flights it never "
+              "saw: with the height input (the flight's exact heights, as a rangefinder gives them) and without it "
+              "(the training camera's height: the scale error shows), beside the flow odometry with the ground-truth "
+              "step length and the constant-motion floor on the same frames. A tilted camera is judged on its planar "
+              "level-frame trajectory.")
+        rows = []
+        for f in s.get("flights", []):
+            lo, hi = f.get("height_range_m", [float("nan")] * 2)
+            hr = f"{lo:.3g}" if abs(hi - lo) < 1e-9 else f"{lo:.3g}-{hi:.3g}"
+            lens = f.get("lengths_m") or []
+            lr = f"{min(lens):g}-{max(lens):g}" if lens else "none"
+            for row in f.get("rows", []):
+                rows.append([f["flight"], hr, lr, row["method"], fmt(row.get("t_err_pct")), fmt(row.get("r_err_deg_per_100m")),
+                             fmt(row.get("scale"), 3)])
+        doc.table(["flight", "heights m", "lengths m", "method", "t_err %", "r_err deg/100 m", "scale (est / true step)"], rows)
+        for f in s.get("flights", [])[:6]:
+            rel = figures.copy_fig(r.flights_dir / f["flight"] / "trajectories.png", figdir, f"flight_{f['flight']}.png")
+            if rel:
+                doc.img(rel, f"Flight {f['flight']}: the methods against the ground truth (dotted)")
 
 
 def _environment(doc: Doc, runs: list[Run]) -> None:

@@ -132,6 +132,9 @@ class Run:
     streams: list[Stream] = field(default_factory=list)
     histories: list[tuple[str, dict[str, np.ndarray]]] = field(default_factory=list)
     config_text: str | None = None
+    #: the flight table (``experiments.flights``: summary.json with protocol "flights") and its folder
+    flights: dict[str, Any] | None = None
+    flights_dir: Path | None = None
 
     def contents(self) -> str:
         """What was found, in a few words ("nothing the report uses" when empty)."""
@@ -147,11 +150,13 @@ class Run:
             parts.append("a ν × K1 sweep")
         if self.streams:
             parts.append(f"{len(self.streams)} streaming run{'s' if len(self.streams) != 1 else ''}")
+        if self.flights:
+            parts.append(f"the flight table ({len(self.flights.get('flights', []))} flights)")
         return ", ".join(parts) if parts else "nothing the report uses"
 
     @property
     def empty(self) -> bool:
-        return not (self.demo or self.loso or self.protocols or self.sweeps or self.streams)
+        return not (self.demo or self.loso or self.protocols or self.sweeps or self.streams or self.flights)
 
 
 # --- files ---------------------------------------------------------------------------------------
@@ -303,6 +308,8 @@ def load_run(path: str | Path, name: str | None = None, exclude: Path | None = N
         if _is_loso(s) and run.loso is None:
             run.loso = _loso(c, s)
             fold_dirs = {c / f for f in run.loso.folds}
+        elif isinstance(s, dict) and s.get("protocol") == "flights" and run.flights is None:
+            run.flights, run.flights_dir = s, c
         elif isinstance(s, dict) and isinstance(s.get("rows"), list):
             protos.append(_protocol(c, s))
         if (c / "table.csv").is_file():
