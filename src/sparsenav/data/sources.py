@@ -1,7 +1,8 @@
 """Open the data sources named on the command line (``SourceSpec``) as sequences or streams.
 
 ``open_source(spec)`` returns a ``Sequence`` for kitti, asl, tum, images, video,
-synthetic and rosbag, and a ``StreamSource`` for camera (and for video with ``stream=True``). A
+synthetic (``SyntheticFlight`` with the spec's ``flight``, ``scene``, ``altitude`` and
+``camera_tilt_deg``) and rosbag, and a ``StreamSource`` for camera (and for video with ``stream=True``). A
 spec's frame range is applied with ``Sequence.select`` (out of range -> ``UsageError``);
 for a video stream the range skips the frames before A and stops at B.
 
@@ -40,6 +41,12 @@ class SourceSpec:
     topic: str | None = None  # rosbag: the image topic; camera_info_topic, gt_topic: see data/rosbag.py
     camera_info_topic: str | None = None
     gt_topic: str | None = None
+    # synthetic: the flight ("street" | "drone"), the scene (None: the flight's; "street" | "field"), the
+    # altitude in metres (None: the flight's default) and the camera's downward tilt in degrees
+    flight: str = "street"
+    scene: str | None = None
+    altitude: float | None = None
+    camera_tilt_deg: float = 0.0
 
     def __post_init__(self) -> None:
         self.frames = tuple(self.frames)  # a list after a JSON round trip
@@ -57,12 +64,26 @@ class SourceSpec:
         if self.kind == "kitti":
             return f"kitti/{self.sequence}{rng}"
         if self.kind == "synthetic":
-            return f"synthetic(seed={self.seed},n={self.length}){rng}"
+            return f"synthetic(seed={self.seed},n={self.length}{''.join(',' + t for t in self._synthetic_tags())}){rng}"
         if self.kind == "camera":
             return f"camera{self.index}"
         if self.kind == "rosbag":
             return f"rosbag:{self.path}{':' + self.topic if self.topic else ''}{rng}"
         return f"{self.kind}:{self.path}{rng}"
+
+    def _synthetic_tags(self) -> list[str]:
+        """The tags ``SyntheticFlight.name`` carries: a drone, a scene other than the flight's, the
+        altitude, the tilt (none for the classic street flight)."""
+        tags = []
+        if self.flight != "street":
+            tags.append(self.flight)
+        if self.scene is not None and self.scene != {"street": "street", "drone": "field"}.get(self.flight):
+            tags.append(self.scene)
+        if self.altitude is not None:
+            tags.append(f"alt={float(self.altitude):g}")
+        if self.camera_tilt_deg:
+            tags.append(f"tilt={float(self.camera_tilt_deg):g}")
+        return tags
 
 
 class RangeStream(StreamSource):
@@ -152,7 +173,10 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
             if e.name != "sparsenav.data.synthetic":
                 raise
             raise UsageError("The synthetic flight is not available in this installation.") from None
-        seq = SyntheticFlight(length=getattr(spec, "length", 300), seed=getattr(spec, "seed", 0))
+        seq = SyntheticFlight(length=getattr(spec, "length", 300), seed=getattr(spec, "seed", 0),
+                              flight=getattr(spec, "flight", "street") or "street", scene=getattr(spec, "scene", None),
+                              altitude=getattr(spec, "altitude", None),
+                              camera_tilt_deg=float(getattr(spec, "camera_tilt_deg", 0.0) or 0.0))
     else:
         raise UsageError(f"Unknown source kind {kind!r}.")
     return _apply_range(seq, frames)
