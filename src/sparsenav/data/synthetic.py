@@ -22,7 +22,8 @@ renderer is version 1's (no mipmaps, fog on z-depth, sky gradient by image row).
   ``world_poses`` and ``level_poses`` keep the gravity-aligned world.)
 - ``attitudes[i]``: the body's (roll, pitch, yaw) in radians as an autopilot reports it
   (aerospace Z-Y-X, FRD body in the local frame x forward / y right / z down of the start
-  heading; yaw relative to the start heading). Zero for the street flight.
+  heading; yaw relative to the flight's start heading, also in a view). Zero for the street
+  flight.
 - ``camera_tilt``: the camera's downward tilt from body x (radians; ``camera_tilt_deg``). The
   camera sits at the body's centre, so ``poses[i][:3, :3] = C euler_zyx(attitudes[i])
   camera_from_body(tilt)^T`` with ``C = geometry.CAMERA_FROM_FRD`` (local -> world axes).
@@ -33,7 +34,9 @@ renderer is version 1's (no mipmaps, fog on z-depth, sky gradient by image row).
   ``vertical_steps``: their steps along gravity (metres, positive down, row 0 NaN). They equal
   ``geometry.level_motions(poses, level_from_camera(attitudes, camera_tilt))`` to rounding; for
   a level camera ``motions`` is ``motions_from_poses(poses)``.
-- ``turns`` (``TurnSpec``), ``hovers`` (drone: ``(start, stop)`` motion rows of hovers).
+- ``turns`` (``TurnSpec``), ``hovers`` (drone: ``(start, stop)`` motion rows of hovers); frame
+  numbers of the whole flight, also in a view.
+- ``ground_y``: world y of the ground plane (of the whole flight; not re-based in a view).
 
 **Altitude.** ``altitude`` is the street flight's constant camera height (it overrides
 ``camera_height``) and the drone's take-off height (the start of its height profile; the
@@ -55,18 +58,30 @@ hit point wins. A little seeded sensor noise (``noise``, grey levels) is added t
 Except for the classic flight (``mipmap=None`` means: off only there):
 
 - *Mipmaps.* Each texture has a pyramid of 2x2-averaged levels (``cv2.INTER_AREA``, periodic,
-  down to 4x4 pixels). Per pixel the level is ``log2`` of the texture pixels per image pixel
+  down to 4x4 pixels). The level of a pixel is ``log2`` of the texture pixels per image pixel,
   between the footprint's area scale ``ppm d / (f |n.r|^1.5)`` and its longest axis (their
-  geometric mean: ``+ 0.25 log2(|r| / |n.r|)``), ``d`` the plane's distance and ``f`` the focal
-  length; levels are blended trilinearly, each warped only over the pixels that use it. An
-  infinite plane's texture origin is moved by whole tiles next to the camera (same image;
-  keeps warpPerspective's 16-bit coordinates small).
+  geometric mean: ``+ 0.25 log2(|r| / |n.r|)``; ``d`` the plane's distance, ``f`` the focal
+  length): sharper than the longest axis (which blurs the far ground), less aliased than the
+  area. Two levels are blended trilinearly, each warped only over the rows (in chunks of 48
+  rows) and columns that use it. A finite plane whose corners' levels span at most 1.5 takes
+  one level for the whole plane, still blended between its two mip levels, and one under 600
+  pixels the nearer level alone. An infinite plane's texture origin is moved by whole tiles
+  next to the camera (the same image; small coordinates for warpPerspective's fixed point),
+  and every warp samples a copy of its level tiled to fit the warp's source box
+  (``_MipTexture``: warpPerspective is about 7 times slower outside its source array).
 - Layers (``TextureLayer``, the field's detail) are added around their mean; shaped planes
   (gables, trees) are masked in plane coordinates.
-- Fog on the distance along the ray (``fog_start`` to ``fog_end``), towards a sky whose
-  brightness follows the ray's elevation (205 at the zenith, 170 below the horizon), so a tilted
-  or rolled camera sees a level horizon.
+- Fog on the distance along the ray (``fog_start`` to ``fog_end``; pixels entirely in the fog
+  are not textured) towards a sky whose brightness follows the ray's elevation (205 from 24
+  degrees above the horizon, 187.5 at it, 170 below), so a tilted or rolled camera sees a
+  level horizon.
 - Planes are culled by their corners against the view frustum in one vectorised pass.
+- The sensor noise is the standard normal quantile of 12 random bits per pixel (a third of the
+  time of ``standard_normal``; version 1 keeps ``standard_normal``).
+
+Render time, 320 x 240, one thread, on the 2-core development VM (contended; the classic
+flight in the same runs: 6-8 ms a frame): about 1.2 times the classic flight's instructions
+for the drone over the field with a tilted camera, 10-13 ms a frame wall-clock in those runs.
 
 Decisions (not fixed by the paper or DESIGN.md):
 
@@ -82,6 +97,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 
 import cv2
 import numpy as np
@@ -102,10 +118,70 @@ FLIGHTS = ("street", "drone")
 SCENES = ("street", "field")
 _DEFAULT_SCENE = {"street": "street", "drone": "field"}
 _CLASSIC_HEIGHT = 1.6
-#: rows of a strip of the mipmapped sampling
-_STRIP = 40
+#: rows of a chunk of the mipmapped sampling
+_STRIP = 48
+#: pixels of a plane's box below which it is drawn from its nearer mip level alone
+_TINY = 600
 #: standard normal quantiles of 4096 equiprobable bins (the version-2 renderer's sensor noise)
 _NORMAL_LUT = ndtri((np.arange(4096) + 0.5) / 4096).astype(np.float32)
+
+
+class _MipTexture:
+    """Mip levels of a texture (2x2 means, ``cv2.INTER_AREA``, periodic) down to 4x4 pixels, which
+    levels are flat (standard deviation below 0.5 grey levels: drawn as their mean, without a warp),
+    and tiled copies of the levels.
+
+    ``warpPerspective`` with ``BORDER_WRAP`` is about 7 times slower where it samples outside the
+    source array; so ``warp`` shifts the homography by whole tiles to put the source box of the
+    pixels it draws inside a copy of the level tiled to at least its size plus 512 pixels, and wraps
+    only when that box is larger or the pixels reach the plane's horizon. Same image.
+    """
+
+    def __init__(self, tex: np.ndarray) -> None:
+        levels = [tex]
+        while min(levels[-1].shape) >= 8 and all(s % 2 == 0 for s in levels[-1].shape):
+            a = levels[-1]
+            levels.append(cv2.resize(a, (a.shape[1] // 2, a.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        self.levels = levels
+        self.flat = [float(a.mean()) if a.std() < 0.5 else None for a in levels]
+        self._tiled: dict[int, np.ndarray] = {}
+
+    def tiled(self, lev: int) -> np.ndarray:
+        t = self._tiled.get(lev)
+        if t is None:
+            a = self.levels[lev]
+            reps = [max(2, -(-(n + 512) // n)) for n in a.shape]
+            t = self._tiled[lev] = np.tile(a, reps)
+        return t
+
+    def warp(self, lev: int, H: np.ndarray, Hinv: np.ndarray, x0: int, y0: int, ra: int, rb: int, ca: int,
+             cb: int) -> np.ndarray | float:
+        """Level ``lev`` (``H``: the homography of level 0, ``Hinv`` its inverse) on image rows
+        ``y0 + ra..rb``, columns ``x0 + ca..cb``; a flat level is its mean."""
+        if self.flat[lev] is not None:
+            return np.float32(self.flat[lev])
+        k = 2.0**lev
+        c = 0.5 * (k - 1.0)
+        ox, oy = x0 + ca, y0 + ra
+        w, h = int(cb - ca), int(rb - ra)
+        # level texels -> pixels of the box: shift(-ox, -oy) @ H @ S_l, S_l = [[k, 0, c], [0, k, c], [0, 0, 1]]
+        Hl = H.copy()
+        Hl[0] -= ox * H[2]
+        Hl[1] -= oy * H[2]
+        Hl[:, 2] += c * (Hl[:, 0] + Hl[:, 1])
+        Hl[:, :2] *= k
+        # the source box: the box's corners through Hinv (level 0), to level texels
+        q = Hinv @ np.array([[ox, ox + w - 1.0, ox, ox + w - 1.0], [oy, oy, oy + h - 1.0, oy + h - 1.0], [1.0] * 4])
+        level = self.levels[lev]
+        if q[2].min() > 0:
+            cx, cy = (q[0] / q[2] - c) / k, (q[1] / q[2] - c) / k
+            th, tw = level.shape
+            sx, sy = math.floor((cx.min() - 1.0) / tw) * tw, math.floor((cy.min() - 1.0) / th) * th
+            tiled = self.tiled(lev)
+            if cx.max() - sx + 2.0 < tiled.shape[1] and cy.max() - sy + 2.0 < tiled.shape[0]:
+                Hl[:, 2] += sx * Hl[:, 0] + sy * Hl[:, 1]
+                level = tiled
+        return cv2.warpPerspective(level, Hl, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
 
 class SyntheticFlight(Sequence):
@@ -292,7 +368,7 @@ class SyntheticFlight(Sequence):
             self._poses[:, :3, :3] = level[:, :3, :3] @ level_from_camera(self.attitudes, self.camera_tilt)
         self.poses = self._poses.copy()
         self._planes: list[TexturedPlane] | None = None
-        self._mips: dict[int, tuple[np.ndarray, list[np.ndarray], list[float | None]]] = {}
+        self._mips: dict[int, tuple[np.ndarray, _MipTexture]] = {}
         self._cull: tuple[list[TexturedPlane], list[int], np.ndarray] | None = None
         # per-pixel normalised ray coordinates (x/z, y/z) of the camera
         self._xr = ((np.arange(width) - K[0, 2]) / K[0, 0]).astype(np.float32)
@@ -365,7 +441,7 @@ class SyntheticFlight(Sequence):
             rng = np.random.default_rng([self.seed, 3, int(noise_seed)])
             if self._mip:  # normal quantiles of 12 random bits: a third of the time of standard_normal
                 u = np.frombuffer(rng.bytes(2 * img.size), np.uint16).reshape(img.shape) >> 4
-                img += np.float32(self.params["noise"]) * _NORMAL_LUT[u]
+                img += np.float32(self.params["noise"]) * np.take(_NORMAL_LUT, u)
             else:
                 img += np.float32(self.params["noise"]) * rng.standard_normal(img.shape, dtype=np.float32)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8), depth
@@ -427,7 +503,7 @@ class SyntheticFlight(Sequence):
         near = 0.05
         # sky by elevation of the ray: up = -(world y) of the ray direction
         Rw = np.asarray(pose, float)[:3, :3]
-        up = -(Rw[1, 0] * self._xr[None, :] + Rw[1, 1] * self._yr[:, None] + np.float32(Rw[1, 2])) / self._rnorm
+        up = -(float(Rw[1, 0]) * self._xr[None, :] + float(Rw[1, 1]) * self._yr[:, None] + float(Rw[1, 2])) / self._rnorm
         sky = (187.5 + 17.5 * np.clip(up * 2.5, -1.0, 1.0)).astype(np.float32)
         img = sky.copy()
         depth = np.full((Hd, Wd), np.inf, np.float32)
@@ -436,19 +512,23 @@ class SyntheticFlight(Sequence):
         for pl, roi, corners in self._visible(R, t, near):
             x0, x1, y0, y1 = roi
             xr, yr = self._xr[None, x0:x1], self._yr[y0:y1, None]
+            # float32 per pixel: the camera-frame vectors as Python floats (a NumPy float64 scalar would
+            # promote the arrays to float64)
             pc = R @ pl.origin + t
             e1c, e2c = R @ pl.e1, R @ pl.e2
-            nc = np.cross(e1c, e2c)
-            nc /= np.linalg.norm(nc)
+            nc = R @ pl.unit_normal
             dist = float(nc @ pc)
-            den = nc[0] * xr + nc[1] * yr + np.float32(nc[2])
+            n0, n1, n2 = (float(v) for v in nc)
+            den = n0 * xr + n1 * yr + n2
             with np.errstate(divide="ignore", invalid="ignore"):
-                z = np.float32(dist) / den
+                z = dist / den
             dview = depth[y0:y1, x0:x1]
             win = (z > near) & (z < dview)
             if pl.size is not None:
-                s = z * (e1c[0] * xr + e1c[1] * yr + np.float32(e1c[2])) - np.float32(e1c @ pc)
-                tt = z * (e2c[0] * xr + e2c[1] * yr + np.float32(e2c[2])) - np.float32(e2c @ pc)
+                a0, a1, a2 = (float(v) for v in e1c)
+                b0, b1, b2 = (float(v) for v in e2c)
+                s = z * (a0 * xr + a1 * yr + a2) - float(e1c @ pc)
+                tt = z * (b0 * xr + b1 * yr + b2) - float(e2c @ pc)
                 S, Tt = pl.size
                 win &= (s >= 0) & (s <= S) & (tt >= 0) & (tt <= Tt)
                 m = shape_mask(pl.shape, s, tt, S, Tt)
@@ -476,10 +556,9 @@ class SyntheticFlight(Sequence):
                     np.copyto(img[y0:y1, x0:x1], sky[y0:y1, x0:x1], where=win)
                     continue
             if lam_geo is None:
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    lam_geo = np.log2(np.abs(den))
-                    lam_geo *= np.float32(-1.75)
-                    lam_geo += np.float32(np.log2(abs(dist) / f)) + np.float32(0.25) * self._log_rnorm[y0:y1, x0:x1]
+                lam_geo = cv2.log(np.abs(den))  # SIMD natural log (numpy's log2 of float32 is libm's, per element)
+                lam_geo *= np.float32(-1.75 / math.log(2.0))
+                lam_geo += float(np.log2(abs(dist) / f)) + 0.25 * self._log_rnorm[y0:y1, x0:x1]
                 lam_geo[~vis] = np.nan
             val = self._sample(pl.texture, pl.ppm, pl.offset, pl, R, t, cam, lam_geo, roi)
             for layer in pl.overlays:
@@ -495,20 +574,14 @@ class SyntheticFlight(Sequence):
         img += fog * (sky - img)
         return img, depth
 
-    def _pyramid(self, tex: np.ndarray) -> tuple[list[np.ndarray], list[float | None]]:
-        """Mip levels of ``tex`` (2x2 means, periodic) down to 4x4 pixels, and per level its mean
-        when it is flat (standard deviation below 0.5 grey levels, drawn without a warp), else
-        None; cached per array."""
+    def _pyramid(self, tex: np.ndarray) -> _MipTexture:
+        """The mipmapped texture of ``tex`` (``_MipTexture``), cached per array."""
         hit = self._mips.get(id(tex))
         if hit is not None and hit[0] is tex:
-            return hit[1], hit[2]
-        levels = [tex]
-        while min(levels[-1].shape) >= 8 and all(s % 2 == 0 for s in levels[-1].shape):
-            a = levels[-1]
-            levels.append(cv2.resize(a, (a.shape[1] // 2, a.shape[0] // 2), interpolation=cv2.INTER_AREA))
-        flat = [float(a.mean()) if a.std() < 0.5 else None for a in levels]
-        self._mips[id(tex)] = (tex, levels, flat)
-        return levels, flat
+            return hit[1]
+        mip = _MipTexture(tex)
+        self._mips[id(tex)] = (tex, mip)
+        return mip
 
     def _sample(self, tex: np.ndarray, ppm: float, offset: tuple[float, float], pl: TexturedPlane, R: np.ndarray,
                 t: np.ndarray, cam: np.ndarray, lam_geo: np.ndarray | float,
@@ -517,8 +590,8 @@ class SyntheticFlight(Sequence):
         ``lam_geo`` is NaN, i.e. outside the plane's pixels). ``lam_geo``: the level per pixel less
         ``log2(ppm)``, or one level for the whole plane."""
         x0, x1, y0, y1 = roi
-        levels, flat = self._pyramid(tex)
-        top = len(levels) - 1
+        mip = self._pyramid(tex)
+        top = len(mip.levels) - 1
         off = pl.origin - (pl.e1 * offset[0] + pl.e2 * offset[1]) / ppm
         if pl.size is None:  # move the texture origin next to the camera by whole tiles
             th, tw = tex.shape
@@ -526,39 +599,44 @@ class SyntheticFlight(Sequence):
             off = off + pl.e1 * (np.floor(d @ pl.e1 * ppm / tw) * tw / ppm) + pl.e2 * (np.floor(d @ pl.e2 * ppm / th) * th / ppm)
         M = np.stack([R @ pl.e1 / ppm, R @ pl.e2 / ppm, R @ off + t], axis=1)
         H = self.camera.K @ M
+        Hinv = np.linalg.inv(H)
         if not isinstance(lam_geo, np.ndarray):
             # a small or frontal plane: one level for the whole plane, blended between its two levels
             lam_c = min(max(float(lam_geo) + float(np.log2(ppm)), 0.0), float(top))
             lev = min(int(np.floor(lam_c)), top - 1) if top > 0 else 0
             frac = lam_c - lev
             out = np.zeros((y1 - y0, x1 - x0), np.float32)
-            for lv, w in ((lev, 1.0 - frac), (lev + 1, frac)):
+            pairs = ((lev, 1.0 - frac), (lev + 1, frac))
+            if (y1 - y0) * (x1 - x0) < _TINY:  # a few pixels: the nearer level alone
+                pairs = ((lev, 1.0),) if frac < 0.5 else ((lev + 1, 1.0),)
+            for lv, w in pairs:
                 if w > 1e-3 and lv <= top:
-                    out += np.float32(w) * self._warp_level(levels, flat, lv, H, x0, y0, 0, y1 - y0, 0, x1 - x0)
+                    out += np.float32(w) * mip.warp(lv, H, Hinv, x0, y0, 0, y1 - y0, 0, x1 - x0)
             return out
         lam = lam_geo + np.float32(np.log2(ppm))
         np.clip(lam, 0.0, top, out=lam)
         rmin, rmax = np.fmin.reduce(lam, axis=1), np.fmax.reduce(lam, axis=1)
         out = np.zeros(lam.shape, np.float32)
-        # per strip of rows, each level over the columns that use it (a rolled horizon's level bands are
-        # diagonal: one box per level over the whole plane would cover most of it)
-        nrows = lam.shape[0]
-        for r0 in range(0, nrows, _STRIP):
-            r1 = min(r0 + _STRIP, nrows)
-            if np.isnan(rmin[r0:r1]).all():
+        # each level over the rows that use it, in chunks of rows, each over the columns that use it there
+        # (a rolled horizon's level bands are diagonal: one box per level would cover most of the plane)
+        lo, hi = int(np.floor(np.nanmin(rmin))), int(np.ceil(np.nanmax(rmax)))
+        for lev in range(lo, hi + 1):
+            need = (rmin < lev + 1) & (rmax > lev - 1) if lo < hi else ~np.isnan(rmin)
+            rows = np.flatnonzero(need)
+            if len(rows) == 0:
                 continue
-            band = lam[r0:r1]
-            cmin, cmax = np.fmin.reduce(band, axis=0), np.fmax.reduce(band, axis=0)
-            lo, hi = int(np.floor(np.nanmin(rmin[r0:r1]))), int(np.ceil(np.nanmax(rmax[r0:r1])))
-            for lev in range(lo, hi + 1):
-                cols = np.flatnonzero((cmin < lev + 1) & (cmax > lev - 1)) if lo < hi else np.flatnonzero(cmin == cmin)
+            for r0 in range(int(rows[0]), int(rows[-1]) + 1, _STRIP):
+                r1 = min(r0 + _STRIP, int(rows[-1]) + 1)
+                band = lam[r0:r1]
+                cmin, cmax = np.fmin.reduce(band, axis=0), np.fmax.reduce(band, axis=0)
+                cols = np.flatnonzero((cmin < lev + 1) & (cmax > lev - 1) if lo < hi else ~np.isnan(cmin))
                 if len(cols) == 0:
                     continue
-                ca, cb = cols[0], cols[-1] + 1
-                warped = self._warp_level(levels, flat, lev, H, x0, y0, r0, r1, ca, cb)
+                ca, cb = int(cols[0]), int(cols[-1]) + 1
+                warped = mip.warp(lev, H, Hinv, x0, y0, r0, r1, ca, cb)
                 if lo == hi:
                     out[r0:r1, ca:cb] = warped
-                    break
+                    continue
                 w = band[:, ca:cb] - np.float32(lev)
                 np.abs(w, out=w)
                 np.subtract(np.float32(1.0), w, out=w)
@@ -566,19 +644,6 @@ class SyntheticFlight(Sequence):
                 w *= warped
                 out[r0:r1, ca:cb] += w
         return out
-
-    @staticmethod
-    def _warp_level(levels: list[np.ndarray], flat: list[float | None], lev: int, H: np.ndarray, x0: int, y0: int,
-                    ra: int, rb: int, ca: int, cb: int) -> np.ndarray | float:
-        """Mip level ``lev`` of a texture (homography ``H`` of level 0) on image rows ``y0 + ra..rb``,
-        columns ``x0 + ca..cb``; a flat level is its mean."""
-        if flat[lev] is not None:
-            return np.float32(flat[lev])
-        k = 2.0**lev
-        S_l = np.array([[k, 0.0, 0.5 * (k - 1)], [0.0, k, 0.5 * (k - 1)], [0.0, 0.0, 1.0]])
-        shift = np.array([[1.0, 0.0, -(x0 + ca)], [0.0, 1.0, -(y0 + ra)], [0.0, 0.0, 1.0]])
-        return cv2.warpPerspective(levels[lev], shift @ H @ S_l, (int(cb - ca), int(rb - ra)),
-                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
     def _visible(self, R: np.ndarray, t: np.ndarray,
                  near: float) -> list[tuple[TexturedPlane, tuple[int, int, int, int], np.ndarray | None]]:

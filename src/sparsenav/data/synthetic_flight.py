@@ -15,42 +15,49 @@ left/right 45 and 90 degrees once (net heading 0), with a raised-cosine yaw rate
 sines of random periods), slows down in turns (``turn_slowdown``), and a small smooth lateral
 drift (``drift``) is added. The body is level: attitudes are zero.
 
-**Drone flight** (``plan_drone``). A multirotor flown like a survey or inspection pilot flies:
+**Drone flight** (``plan_drone``). A multirotor flown like a survey or inspection pilot flies
+(``SyntheticFlight``'s defaults in brackets):
 
-- *Segments.* The flight starts with a hover (``hover_frames``), then alternates straight
-  cruise legs (``straight_frames``) with turns as the street flight's (same blocks of four turn
-  kinds, same raised-cosine yaw rate; ``TurnSpec`` records them). In every block of four turns
-  one turn is preceded by a hover: forward speed exactly 0 for ``hover_frames`` frames (the
-  frames still render, with sensor noise). The yaw rate is 0 outside turns.
-- *Forward speed.* Each cruise leg has its own target, ``speed * U(0.6, 1.3)`` metres per frame,
-  modulated by ``speed_variation`` (the street flight's two sines). In a turn the target is the
-  speed whose centripetal acceleration at the turn's peak yaw rate is ``lateral_accel``
-  (m/s^2): a multirotor slows down to turn sharply, and the bank angle stays moderate. Near the
-  ground the pilot flies slower: the target is at most ``SPEED_PER_HEIGHT`` (0.15) heights per
-  frame, which bounds the image motion of the ground. The targets are then made an
-  acceleration-limited profile: low targets are widened by the smoothing half-width, a
-  forward/backward pass limits the change to ``max_accel`` (m/s^2, converted with
-  ``rate_hz``), and a Hann window of ``SMOOTH_FRAMES`` frames smooths the corners. The window
-  is compact, so a hover's speed is exactly 0 and the turn speed is kept in the turn.
-- *Lateral drift* as the street flight's, proportional to the forward speed (0 in a hover).
-- *Height profile.* Holds of ``HOLD_FRAMES`` frames alternate with climbs and descents between
-  levels in ``altitude_range`` (metres of the camera above the ground). The start is
-  ``altitude`` (or drawn in the range); the first transition climbs when the start is in the
-  lower half of the range, then climbs and descents alternate, each at least a quarter of the
-  range. A transition is a raised cosine whose peak vertical speed is ``max_climb_rate`` (m/s).
-  Heights are independent of the forward-speed plan, so a climb may happen in a hover
-  (vertical only) or in cruise.
+- *Segments.* The flight starts with a hover of ``hover_frames`` frames (12-30), then
+  alternates straight cruise legs of ``straight_frames`` frames (25-50) with turns as the street
+  flight's (same blocks of four turn kinds, same raised-cosine yaw rate over ``turn45_frames`` /
+  ``turn90_frames``; ``TurnSpec`` records them). In every block of four turns one turn, drawn,
+  is preceded by a hover: forward speed, drift and yaw rate exactly 0 for ``hover_frames``
+  frames (the frames still render, with sensor noise; the height may change meanwhile). The
+  yaw rate is 0 outside turns.
+- *Forward speed* (metres per frame). Each cruise leg has its own target, ``speed * U(0.6,
+  1.3)`` (``speed`` 0.5), modulated by ``speed_variation`` (the street flight's two sines). In a
+  turn the target is the speed whose centripetal acceleration at the turn's peak yaw rate is
+  ``lateral_accel`` (3 m/s^2): a multirotor slows down to turn sharply, and its bank stays
+  moderate. Near the ground the pilot flies slower: the target is at most ``SPEED_PER_HEIGHT``
+  (0.15) heights per frame, which bounds the image motion of the ground. The targets become an
+  acceleration-limited profile: low targets are widened by half the smoothing window, a
+  forward/backward pass limits the change to ``max_accel`` (3 m/s^2, converted with
+  ``rate_hz``), and a Hann window of ``SMOOTH_S`` (1 s) rounds the corners. The window is
+  compact, so a hover's speed is exactly 0 and a turn keeps its speed.
+- *Lateral drift* as the street flight's (``drift``), proportional to the forward speed.
+- *Height profile* (metres of the camera above the ground). Holds of ``HOLD_FRAMES`` (15-50)
+  frames alternate with climbs and descents between levels in ``altitude_range`` (2-15 m). The
+  start is ``altitude`` (None: drawn in the range); the first transition climbs when the start
+  is in the lower half of the range, then climbs and descents alternate, each of at least a
+  quarter of the range (or to its end). A transition is a raised cosine whose peak vertical
+  speed is ``max_climb_rate`` (2 m/s). The height profile is independent of the forward one:
+  a climb may happen in a hover (straight up) or in cruise.
 - *Attitude follows the acceleration.* A multirotor's thrust is along body -z (up); to follow
-  the planned acceleration ``a`` against gravity and a linear air drag ``DRAG * v`` (horizontal
-  velocity, 1/s) the body's down axis points along ``g - (a + DRAG v)``. In the heading frame
-  (forward f, right r, down d): ``pitch = atan2(-A_f, g - A_d)`` (nose down to accelerate
-  forward, and a few degrees nose down in steady cruise against the drag), ``roll =
-  atan2(A_r, hypot(A_f, g - A_d))`` (right wing down into a right turn). ``a`` and ``v`` are the
-  central differences of the planned positions (m/s^2, m/s with ``rate_hz``). Roll and pitch
-  are soft-limited to ``max_tilt_deg`` each: unchanged up to three quarters of the limit, then
-  a tanh knee (continuous slope) that never reaches it. Yaw is the heading, relative to the
-  start. The plan is kinematic: the attitude is what the acceleration implies, not a
-  simulated controller; the poses are built from it, so they are exact whatever it is.
+  the planned acceleration ``a`` against gravity ``g`` and a linear air drag ``DRAG * v`` (0.2/s,
+  horizontal velocity) the body's down axis points along ``g - (a + DRAG v)``. In the heading
+  frame (forward f, right r, down d): ``pitch = atan2(-A_f, g - A_d)`` (nose down to accelerate
+  forward, and a few degrees nose down in steady cruise against the drag, nose up to brake),
+  ``roll = atan2(A_r, hypot(A_f, g - A_d))`` (right wing down into a right turn, whose
+  centripetal acceleration points right). ``a`` and ``v`` are central differences of the
+  planned positions (m/s^2 and m/s with ``rate_hz``). The attitude lags the acceleration by a
+  Hann window of ``ATTITUDE_LAG_S`` (0.4 s), and roll and pitch are each soft-limited to
+  ``max_tilt_deg`` (20 degrees): unchanged up to three quarters of the limit, then a tanh knee
+  (continuous slope) that never reaches it. Yaw is the heading, relative to the start. The plan
+  is kinematic: the attitude is what the planned acceleration implies, not a simulated
+  controller; the poses are built from it, so they are exact whatever it is.
+- *Camera.* At the body's centre (no lever arm), looking along body x, tilted down by the
+  flight's ``camera_tilt``.
 """
 
 from __future__ import annotations

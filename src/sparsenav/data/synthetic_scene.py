@@ -88,6 +88,15 @@ class TexturedPlane:
     def normal(self) -> np.ndarray:
         return np.cross(self.e1, self.e2)
 
+    @property
+    def unit_normal(self) -> np.ndarray:
+        """``normal`` normalised (computed once)."""
+        n = self.__dict__.get("_unit_normal")
+        if n is None:
+            n = self.normal
+            n = self.__dict__["_unit_normal"] = n / np.linalg.norm(n)
+        return n
+
     def corners(self) -> np.ndarray:
         """The 4 world corners ``(4, 3)`` of a finite plane."""
         S, T = self.size  # type: ignore[misc]
