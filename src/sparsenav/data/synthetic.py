@@ -79,9 +79,12 @@ Except for the classic flight (``mipmap=None`` means: off only there):
 - The sensor noise is the standard normal quantile of 12 random bits per pixel (a third of the
   time of ``standard_normal``; version 1 keeps ``standard_normal``).
 
-Render time, 320 x 240, one thread, on the 2-core development VM (contended; the classic
-flight in the same runs: 6-8 ms a frame): about 1.2 times the classic flight's instructions
-for the drone over the field with a tilted camera, 10-13 ms a frame wall-clock in those runs.
+Render time, 320 x 240, one thread, the 2-core development VM (contended by other work; each
+frame timed five times, the fastest kept, mean over 50 frames): the classic flight 7.8 ms a
+frame, the street at 10 m 7.3, the street flight over the field 8.8, the drone over the field
+8.0 (tilted 20 degrees: 9.1), the drone in the street 9.0. Instructions a frame (callgrind):
+45.8 M classic, 37.9 M street at 10 m, 51.9 M street over the field, 52.6 M drone over the
+field tilted, 48.0 M drone in the street.
 
 Decisions (not fixed by the paper or DESIGN.md):
 

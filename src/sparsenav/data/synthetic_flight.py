@@ -58,6 +58,10 @@ drift (``drift``) is added. The body is level: attitudes are zero.
   controller; the poses are built from it, so they are exact whatever it is.
 - *Camera.* At the body's centre (no lever arm), looking along body x, tilted down by the
   flight's ``camera_tilt``.
+- *Frame rate.* Segments, speeds and turns are in frames (the turn classes look 10 frames
+  ahead), the limits and the smoothing in seconds: the defaults are tuned for 10 frames/s. At
+  30 frames/s a cruise leg of 25-50 frames is too short to get going (the drone stays nearly
+  still); scale ``speed`` and the frame counts with the rate.
 """
 
 from __future__ import annotations
