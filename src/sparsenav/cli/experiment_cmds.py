@@ -180,7 +180,7 @@ _SWEEP_HELP = (
 
 @app.command("sweep", help=_SWEEP_HELP)
 @friendly_errors
-@source_options(exclude=("camera", "camera_mode", "rosbag", "topic", "camera_info_topic", "gt_topic"))
+@source_options(exclude=("camera", "camera_mode", "rosbag", "topic", "camera_info_topic", "gt_topic", "height_topic"))
 def sweep_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output folder (table.md, table.csv, cells/<nu>_<k1>/model.npz).")],
     sources: SourceOptions,

@@ -126,27 +126,28 @@ def _run(model, out, spec, cfg, seg, mode, jsonl, realtime, batch, max_frames, p
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
     from sparsenav.training.model import NavigationModel
 
-    nm = NavigationModel.load(model)
-    if mode is not None and nm.mode != mode:
-        raise UsageError(
-            f"The model {model} was trained in {nm.mode} mode, not {mode}; train one with "
-            f"'sparsenav train ... --mode {mode}' or drop --mode."
-        )
-    # a video file is read sequentially as a stream (undecodable frames skipped, not fatal)
+    # the source first (its heights and attitude files are checked there), then the model; a video file is read
+    # sequentially as a stream (undecodable frames skipped, not fatal)
     source = open_source(spec, stream=(spec.kind == "video" and not batch))
     is_stream = hasattr(source, "stream")
-    if batch and (is_stream or realtime):
-        raise UsageError("--batch needs a finite sequence and cannot be combined with --realtime or --camera.")
     try:
+        if batch and (is_stream or realtime):
+            raise UsageError("--batch needs a finite sequence and cannot be combined with --realtime or --camera.")
+        nm = NavigationModel.load(model)
+        if mode is not None and nm.mode != mode:
+            raise UsageError(
+                f"The model {model} was trained in {nm.mode} mode, not {mode}; train one with "
+                f"'sparsenav train ... --mode {mode}' or drop --mode."
+            )
         assumed = intrinsics_notice(source, refuse=(nm.mode == "corrector"), confirmed=assume_intrinsics)
-    except UsageError:
+    except BaseException:
         if is_stream:
             source.close()
         raise
     if assumed:
         eprint(assumed)
     live_height = link is not None and link[2]
-    if not live_height and getattr(source, "heights", None) is None:
+    if not live_height and getattr(source, "heights", None) is None and getattr(source, "heights_constant", None) is None:
         eprint(f"notice: {source.name} gives no camera height (--camera-height, --heights, --height-from mavlink): the "
                f"motion is scaled by the training camera's height, {nm.reference_height_:.3g} m.")
     gt = None if is_stream else getattr(source, "poses", None)

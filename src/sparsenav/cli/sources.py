@@ -58,6 +58,14 @@ class SourceOptions(BaseModel):
     topic: Optional[str] = None
     camera_info_topic: Optional[str] = None
     gt_topic: Optional[str] = None
+    height_topic: Optional[str] = None
+    altitude: Optional[float] = None
+    flight: Optional[str] = None
+    scene: Optional[str] = None
+    camera_height: Optional[float] = None
+    heights: Optional[Path] = None
+    attitude: Optional[Path] = None
+    camera_tilt: Optional[float] = None
 
     def specs(self, *, allow_many: bool = False, allow_stream: bool = False) -> list[SourceSpec]:
         """The sources named, in order; a combination that makes no sense is a ``UsageError``."""
@@ -102,11 +110,32 @@ class SourceOptions(BaseModel):
             specs.append(SourceSpec("synthetic", length=self.length, seed=self.seed, frames=parse_frame_range(frames)))
         if poses is not None and not self.images and not self.rosbag:
             raise UsageError("--poses applies to --images and --rosbag only.")
+        if self.height_topic is not None and not self.rosbag:
+            raise UsageError("--height-topic applies to --rosbag only.")
+        for flag, value in (("--altitude", self.altitude), ("--flight", self.flight), ("--scene", self.scene)):
+            if value is not None and not self.synthetic:
+                raise UsageError(f"{flag} applies to --synthetic only.")
+        if self.flight is not None and self.flight not in ("street", "drone"):
+            raise UsageError(f"--flight must be street or drone, not {self.flight!r}.")
+        if self.scene is not None and self.scene not in ("street", "field"):
+            raise UsageError(f"--scene must be street or field, not {self.scene!r}.")
+        if self.altitude is not None and not (self.altitude > 0):
+            raise UsageError(f"--altitude must be a positive number of metres, got {self.altitude:g}.")
         if not specs:
             raise UsageError(
                 "No data source given: use --kitti ROOT --sequence NN, --asl DIR, --tum DIR, "
                 "--images DIR, --rosbag BAG, --video FILE, --camera INDEX or --synthetic."
             )
+        measured = {"camera_height": self.camera_height, "heights_file": None if self.heights is None else str(self.heights),
+                    "attitude_file": None if self.attitude is None else str(self.attitude), "height_topic": self.height_topic}
+        for sp in specs:
+            for k, v in measured.items():
+                setattr(sp, k, v)
+            if self.camera_tilt is not None:
+                sp.camera_tilt_deg = float(self.camera_tilt)
+            if sp.kind == "synthetic":
+                sp.flight = self.flight or "street"
+                sp.scene, sp.altitude = self.scene, self.altitude
         if len(specs) > 1 and not allow_many:
             raise UsageError("This command takes one data source; several were given.")
         if not allow_stream and any(s.kind == "camera" for s in specs):
@@ -163,6 +192,28 @@ SOURCE_OPTIONS: dict[str, tuple[Any, Any]] = {
     "gt_topic": (Annotated[Optional[str], typer.Option(
         "--gt-topic", help="Ground-truth pose topic of --rosbag (PoseStamped, TransformStamped or Odometry; "
         "taken as the camera's pose).")], None),
+    "height_topic": (Annotated[Optional[str], typer.Option(
+        "--height-topic", help="sensor_msgs/Range topic of --rosbag: a downward rangefinder's camera heights.")], None),
+    "altitude": (Annotated[Optional[float], typer.Option(
+        "--altitude", metavar="METRES", help="--synthetic: the camera's height above the ground (street flight: "
+        "constant; drone flight: its take-off height).")], None),
+    "flight": (Annotated[Optional[str], typer.Option(
+        "--flight", help="--synthetic: street (level, constant height; the default) or drone (climbs, descents, "
+        "hovering, pitch and roll with the acceleration, over open ground).")], None),
+    "scene": (Annotated[Optional[str], typer.Option(
+        "--scene", help="--synthetic: street (walls) or field (open ground with sparse objects); default: the flight's.")], None),
+    "camera_height": (Annotated[Optional[float], typer.Option(
+        "--camera-height", metavar="METRES", help="The camera's height above the ground, every frame (the scale of the "
+        "motion; over the source's own, e.g. KITTI's 1.65 m).")], None),
+    "heights": (Annotated[Optional[Path], typer.Option(
+        "--heights", metavar="FILE", help="Per-frame camera heights: lines 'frame height_m' or 'timestamp height_m' "
+        "(frame numbers of the source; timestamps matched to the frames').")], None),
+    "attitude": (Annotated[Optional[Path], typer.Option(
+        "--attitude", metavar="FILE", help="Per-frame body attitude: lines 'timestamp roll pitch yaw' in radians, "
+        "interpolated at the frame times.")], None),
+    "camera_tilt": (Annotated[Optional[float], typer.Option(
+        "--camera-tilt", metavar="DEG", help="The camera's downward tilt from the body's forward axis (with --attitude; "
+        "--synthetic renders it).")], None),
 }
 assert set(SOURCE_OPTIONS) == set(SourceOptions.model_fields), "every source option is declared once"
 

@@ -32,11 +32,11 @@ import numpy as np
 
 from sparsenav.errors import UsageError
 
-__all__ = ["read_columns", "heights_for", "attitudes_for", "apply_measurements"]
+__all__ = ["read_columns", "heights_for", "attitudes_for", "apply_measurements", "camera_height_value"]
 
 
-def read_columns(path: str | Path, what: str, ncols: int) -> tuple[list[str], np.ndarray]:
-    """The first-column texts and the numeric columns ``(n, ncols)`` of a whitespace- or comma-separated
+def read_columns(path: str | Path, what: str, ncols: int) -> tuple[list[str], np.ndarray, list[int]]:
+    """The first-column texts, the numeric columns ``(n, ncols)`` and the line numbers of a whitespace- or comma-separated
     text file (blank lines and ``#`` comments skipped; ``io.lines``); ``what`` names the file in messages.
     Every problem is a ``UsageError`` (the file is a command-line input) naming the file and the line."""
     from sparsenav.errors import DataError
@@ -47,6 +47,7 @@ def read_columns(path: str | Path, what: str, ncols: int) -> tuple[list[str], np
         raise UsageError(f"The {what} file {p} does not exist.")
     keys: list[str] = []
     rows: list[np.ndarray] = []
+    linenos: list[int] = []
     try:
         lines = read_lines(p, f"The {what} file", check_text=True)
         fmt = {1: "frame-or-timestamp height_m", 3: "timestamp roll pitch yaw"}.get(ncols, f"{ncols + 1} columns")
@@ -54,11 +55,12 @@ def read_columns(path: str | Path, what: str, ncols: int) -> tuple[list[str], np
             vals = lines.numbers(k, text, ncols + 1, fmt)
             keys.append(text.replace(",", " ").split()[0])
             rows.append(vals[1:])
+            linenos.append(k)
     except DataError as e:
         raise UsageError(str(e)) from None
     if not rows:
         raise UsageError(f"The {what} file {p} holds no data lines.")
-    return keys, np.asarray(rows, float)
+    return keys, np.asarray(rows, float), linenos
 
 
 def _is_frame_column(keys: list[str]) -> bool:
@@ -69,6 +71,17 @@ def _frame_period(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) if len(t) > 1 else 0.1
 
 
+def camera_height_value(value: Any) -> float:
+    """A ``--camera-height`` checked: a positive, finite number of metres (else one ``UsageError`` sentence)."""
+    try:
+        h = float(value)
+    except (TypeError, ValueError):
+        h = float("nan")
+    if not (math.isfinite(h) and h > 0):
+        raise UsageError(f"--camera-height must be a positive number of metres, got {value!r}.")
+    return h
+
+
 def heights_for(seq: Any, *, camera_height: float | None = None, heights_file: str | Path | None = None
                 ) -> tuple[np.ndarray, str]:
     """The heights ``(N,)`` of ``seq``'s frames from a constant or a heights file (module docstring), and a
@@ -77,18 +90,16 @@ def heights_for(seq: Any, *, camera_height: float | None = None, heights_file: s
     if camera_height is not None:
         if heights_file is not None:
             raise UsageError("Give the camera height as --camera-height or --heights, not both.")
-        h = float(camera_height)
-        if not (math.isfinite(h) and h > 0):
-            raise UsageError(f"--camera-height must be a positive number of metres, got {camera_height!r}.")
+        h = camera_height_value(camera_height)
         return np.full(n, h), f"--camera-height {h:g} m"
     if heights_file is None:
         raise UsageError("heights_for needs camera_height or heights_file.")
     p = Path(heights_file)
-    keys, vals = read_columns(p, "heights", 1)
+    keys, vals, linenos = read_columns(p, "heights", 1)
     hv = vals[:, 0]
     bad = np.flatnonzero(~(hv > 0))
     if bad.size:
-        raise UsageError(f"Heights file {p}: the height of entry {bad[0] + 1} ({hv[bad[0]]:g} m) must be positive.")
+        raise UsageError(f"{p}:{linenos[bad[0]]}: the height ({hv[bad[0]]:g} m) must be positive.")
     if _is_frame_column(keys):
         frames = np.asarray([int(k) for k in keys])
         if len(np.unique(frames)) != len(frames):
@@ -116,7 +127,7 @@ def heights_for(seq: Any, *, camera_height: float | None = None, heights_file: s
 def attitudes_for(seq: Any, attitude_file: str | Path) -> np.ndarray:
     """The body attitude ``(N,3)`` (roll, pitch, yaw) at ``seq``'s frame times, interpolated from the file."""
     p = Path(attitude_file)
-    keys, vals = read_columns(p, "attitude", 3)
+    keys, vals, _ = read_columns(p, "attitude", 3)
     ts = np.asarray([float(k) for k in keys])
     order = np.argsort(ts)
     ts, vals = ts[order], vals[order]

@@ -30,6 +30,9 @@ Decisions:
   for raw topics; for a rectified topic (last name part starting ``image_rect``) the
   left 3x3 block of ``P`` with no distortion. An all-zero ``K`` (uncalibrated), a size
   other than the frames', binning or a region of interest are ``DataError``.
+- **heights** (optional): ``height_topic``, a ``sensor_msgs/Range`` topic of a downward
+  rangefinder: per frame the valid reading (within its message's min/max range) nearest in time
+  within the tolerance; a frame without one is a ``UsageError``.
 - **ground truth** (optional), one of: ``gt_topic``, a ``geometry_msgs/PoseStamped``,
   ``PoseWithCovarianceStamped``, ``TransformStamped`` or ``nav_msgs/Odometry`` topic
   (times by the same header-stamp rule as the frames); or ``poses``, a TUM file
@@ -65,6 +68,7 @@ from sparsenav.io.posefiles import detect_pose_format, quat_to_rotmat, read_kitt
 __all__ = ["RosbagSequence", "IMAGE_TYPES", "POSE_TYPES", "CAMERA_INFO_TYPE", "bag_topics"]
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+RANGE_TYPES = ("sensor_msgs/msg/Range",)
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
               "geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Odometry")
@@ -244,7 +248,8 @@ class RosbagSequence(ImageListSequence):
 
     def __init__(self, path: str | os.PathLike, topic: str | None = None, *, camera_info_topic: str | None = None,
                  calib: str | os.PathLike | None = None, gt_topic: str | None = None,
-                 poses: str | os.PathLike | None = None, tolerance_s: float | None = None) -> None:
+                 poses: str | os.PathLike | None = None, tolerance_s: float | None = None,
+                 height_topic: str | None = None) -> None:
         super().__init__()
         p = Path(path)
         if gt_topic is not None and poses is not None:
@@ -288,9 +293,11 @@ class RosbagSequence(ImageListSequence):
                 self.ground_truth_note = ("no ground truth given; the bag has pose topics "
                                           f"{', '.join(have)} (use --gt-topic TOPIC)" if have else
                                           "no ground truth given (use --gt-topic TOPIC or --poses FILE)")
+            if height_topic is not None:
+                self._heights_from_topic(reader, p, topics, height_topic)
         finally:
             _close_reader(reader)
-        self.cache_key = self._bag_cache_key(p, [calib, poses], gt_topic, camera_info_topic)
+        self.cache_key = self._bag_cache_key(p, [calib, poses], gt_topic, camera_info_topic)  # heights are not in the images
 
     # -- opening ----------------------------------------------------------------------
     @staticmethod
@@ -418,6 +425,39 @@ class RosbagSequence(ImageListSequence):
         t_ns, _ = _choose_times(np.asarray(head, np.int64), np.asarray(log, np.int64))
         order = np.argsort(t_ns, kind="stable")
         self._associate(t_ns[order] / 1e9, np.asarray(T)[order], f"{p}:{gt_topic}")
+
+    def _heights_from_topic(self, reader: Any, p: Path, topics: dict, height_topic: str) -> None:
+        """The camera height of every frame from a ``sensor_msgs/Range`` topic (a downward rangefinder): the
+        reading nearest each frame within the tolerance, readings outside their own min/max range or not
+        finite ignored; a frame without one is a ``UsageError``."""
+        have = _list(topics, RANGE_TYPES)
+        listing = f"its range topics are {', '.join(have)}" if have else "it holds no sensor_msgs/Range topic"
+        if height_topic not in topics:
+            raise UsageError(f"ROS bag {p} has no topic {height_topic}; {listing}.")
+        if topics[height_topic][0] not in RANGE_TYPES:
+            raise UsageError(f"Topic {height_topic} of {p} holds {_short(topics[height_topic][0] or 'mixed')} messages, "
+                             f"not sensor_msgs/Range; {listing}.")
+        conns = [c for c in reader.connections if c.topic == height_topic]
+        log, head, h = [], [], []
+        for conn, t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            r = float(msg.range)
+            if not (np.isfinite(r) and r > 0 and float(msg.min_range) <= r <= float(msg.max_range)):
+                continue
+            log.append(t)
+            head.append(_stamp_ns(msg))
+            h.append(r)
+        if not h:
+            raise UsageError(f"Topic {height_topic} of ROS bag {p} holds no valid range reading.")
+        t_ns, _ = _choose_times(np.asarray(head, np.int64), np.asarray(log, np.int64))
+        order = np.argsort(t_ns, kind="stable")
+        j, ok = associate_nearest(self.timestamps, t_ns[order] / 1e9, self.tolerance_s)
+        if not np.all(ok):
+            k = int(np.flatnonzero(~ok)[0])
+            raise UsageError(f"Topic {height_topic} of {p} has no range reading within {self.tolerance_s:.3g} s of frame {k} "
+                             f"(t = {self.timestamps[k]:.3f} s); give the height another way (--camera-height, --heights).")
+        self.heights = np.asarray(h, float)[order][j]
+        self.height_source = f"{p.name}:{height_topic} (sensor_msgs/Range)"
 
     def _gt_from_file(self, path: Path, n: int) -> None:
         if detect_pose_format(path) == "kitti":

@@ -6,6 +6,12 @@ synthetic (``SyntheticFlight`` with the spec's ``flight``, ``scene``, ``altitude
 spec's frame range is applied with ``Sequence.select`` (out of range -> ``UsageError``);
 for a video stream the range skips the frames before A and stops at B.
 
+Heights and attitude (``data.measurements``): ``camera_height`` or ``heights_file`` set the
+camera's height above the ground of every frame (over the source's own, e.g. KITTI's 1.65 m),
+``attitude_file`` the body attitude, ``camera_tilt_deg`` the camera's mount (a synthetic flight
+renders with it); a live source takes only a constant ``camera_height``
+(``heights_constant``); ``height_topic`` reads a rosbag's rangefinder.
+
 A video whose path is a network stream URL (``sparsenav.data.video.is_stream_url``: udp://,
 rtsp://, http://, tcp://, ...) is always a live ``VideoStream``; a command that needs a finite
 sequence (``stream=False``, ``open_sequences``) refuses it with a ``UsageError``. A camera's
@@ -55,6 +61,12 @@ class SourceSpec:
     scene: str | None = None
     altitude: float | None = None
     camera_tilt_deg: float = 0.0
+    # any source: its camera height (constant metres, or a per-frame heights file), a per-frame attitude
+    # file (``data.measurements``); rosbag: a sensor_msgs/Range topic of a downward rangefinder
+    camera_height: float | None = None
+    heights_file: str | None = None
+    attitude_file: str | None = None
+    height_topic: str | None = None
 
     def __post_init__(self) -> None:
         self.frames = tuple(self.frames)  # a list after a JSON round trip
@@ -128,7 +140,26 @@ def _apply_range(seq: Sequence, frames: tuple[int | None, int | None]) -> Sequen
 
 
 def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSource:
-    """Open one source; see the module docstring."""
+    """Open one source (see the module docstring), with the heights and attitude the spec gives
+    (``data.measurements.apply_measurements``)."""
+    from sparsenav.data.measurements import apply_measurements
+
+    src = _open(spec, stream)
+    if isinstance(src, StreamSource):
+        if spec.heights_file is not None or spec.attitude_file is not None:
+            src.close()
+            raise UsageError(f"{spec.label} is a live source: a heights or attitude file needs a finite sequence "
+                             "(for a live stream: --camera-height METRES, or --height-from mavlink).")
+        if spec.camera_height is not None:
+            from sparsenav.data.measurements import camera_height_value
+
+            src.heights_constant = camera_height_value(spec.camera_height)
+            src.height_source = f"--camera-height {src.heights_constant:g} m"
+        return src
+    return apply_measurements(src, spec)
+
+
+def _open(spec: SourceSpec, stream: bool) -> Sequence | StreamSource:
     kind = spec.kind
     calib = getattr(spec, "calib", None)
     frames = tuple(getattr(spec, "frames", None) or (None, None))
@@ -177,7 +208,7 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
         from sparsenav.data.rosbag import RosbagSequence
 
         seq = RosbagSequence(_need_path(spec), spec.topic, camera_info_topic=spec.camera_info_topic, calib=calib,
-                             gt_topic=spec.gt_topic, poses=spec.poses)
+                             gt_topic=spec.gt_topic, poses=spec.poses, height_topic=spec.height_topic)
     elif kind == "synthetic":
         try:
             from sparsenav.data.synthetic import SyntheticFlight

@@ -438,8 +438,9 @@ def _iter_source(source: Any) -> Iterator[tuple[int, float, np.ndarray | None, s
     """(index, t, frame or None, reason, height or None, attitude or None) from a StreamSource or a finite
     Sequence (the heights and attitudes a sequence carries, per frame)."""
     if hasattr(source, "stream"):
+        h = getattr(source, "heights_constant", None)  # a live source's --camera-height
         for i, t, frame in source.stream():
-            yield i, t, frame, "could not be read or decoded", None, None
+            yield i, t, frame, "could not be read or decoded", h, None
         return
     if not hasattr(source, "frame"):
         raise UsageError(f"navigate() needs a Sequence or a StreamSource, not {type(source).__name__}.")
@@ -506,7 +507,7 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
     count = 0
     own_drops = 0
     try:
-        if getattr(source, "heights", None) is not None:
+        if getattr(source, "heights", None) is not None or getattr(source, "heights_constant", None) is not None:
             nav.height_source = getattr(source, "height_source", "") or "source"
         for k, (i, t, frame, reason, height, attitude) in enumerate(_iter_source(source)):
             if _is_stop(stop) or (max_frames is not None and count >= max_frames):
