@@ -40,9 +40,12 @@ KITTI_TRAINING = {"00": (0, 200), "03": (0, 400), "07": (0, 160)}
 
 #: the flights of the table: name -> ``SyntheticFlight`` keyword arguments (seeds unseen in any training)
 FLIGHTS: dict[str, dict[str, Any]] = {
-    "street-1.6m": {"length": 300, "seed": 21, "camera_height": 1.6},
-    "street-5m": {"length": 300, "seed": 22, "camera_height": 5.0},
-    "street-10m": {"length": 300, "seed": 23, "camera_height": 10.0},
+    "street-1.6m": {"length": 300, "seed": 21, "altitude": 1.6},
+    "street-5m": {"length": 300, "seed": 22, "altitude": 5.0},
+    "street-10m": {"length": 300, "seed": 23, "altitude": 10.0},
+    "drone-field": {"length": 400, "seed": 24, "flight": "drone"},
+    "drone-field-tilt20": {"length": 400, "seed": 25, "flight": "drone", "camera_tilt_deg": 20.0},
+    "drone-street": {"length": 400, "seed": 26, "flight": "drone", "scene": "street"},
 }
 
 
@@ -75,7 +78,7 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.evaluation.metrics import default_lengths, evaluate_trajectory
-    from sparsenav.geometry import integrate_motions, motions_from_poses, path_length
+    from sparsenav.geometry import integrate_motions, level_motions, motions_from_poses, path_length, step_lengths
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.training.frontends import motion_track
     from sparsenav.training.model import NavigationModel
@@ -122,8 +125,13 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
         add("model_no_height", without_h,
             {"height": f"none: the training camera's {nm.reference_height_:.3g} m (the scale error shows)"})
         tr = motion_track(prep, cfg, with_partner=True)
-        flow = tr.partner.motions(np.hypot(planar[:, 0], planar[:, 1]))
-        add("flow_odometry_gt_scale", flow, {"scale_source": "ground-truth step length"})
+        L = prep.level_rotations()
+        if L is None:
+            flow = tr.partner.motions(np.hypot(planar[:, 0], planar[:, 1]))
+        else:  # the 3-D relative motions at the true 3-D step length, then levelled like the ground truth
+            flow = level_motions(tr.partner.poses_se3(step_lengths(prep.poses)), L)[0]
+        add("flow_odometry_gt_scale", flow, {"scale_source": "ground-truth step length",
+                                             "levelled": "by the flight's exact attitude" if L is not None else "no"})
         fm = np.tile(np.asarray(nm.mean_motion_, float), (n, 1))
         fm[0] = np.nan
         add("floor", fm, {"motion": np.asarray(nm.mean_motion_, float).tolist()})
