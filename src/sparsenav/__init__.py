@@ -5,7 +5,9 @@ Navigation System": a 4-layer convolutional sparse-coding feature extractor whos
 filters are learned by growing sparse-coding neural gas, an orthogonal incremental
 ELM for the displacement (dx, dz, yaw), a boosted information-extreme classifier
 for 5 turn classes, simulated-annealing fine-tuning of the complex criterion J,
-and a geometric ORB odometry as baseline and as partner in corrector mode.
+and a geometric ORB odometry as baseline and as partner in corrector mode. The default
+model reads motion (dense optical flow over the ground, in units of camera height) and
+its default corrector partner is a flow odometry on the same flow.
 """
 
 from sparsenav._jit_cache import drop_stale_caches as _drop_stale_caches

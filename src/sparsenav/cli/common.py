@@ -1,4 +1,4 @@
-"""Shared CLI pieces: the typer apps, source options, config options, error handling.
+"""Shared CLI pieces: the typer apps, config options, error handling (the source options: ``cli.sources``).
 
 Every command module imports ``app`` (or ``bench_app``) from here and registers its
 commands; ``sparsenav.cli.main`` imports the modules and runs the app. Errors derived

@@ -1,4 +1,5 @@
-"""Commands of the application layer (``sparsenav.experiments``): ``loso``, ``protocol``, ``sweep`` and ``demo``.
+"""Commands of the application layer (``sparsenav.experiments``): ``loso``, ``protocol``, ``flights``, ``sweep``
+and ``demo``.
 
 - ``loso``: the headline leave-one-sequence-out protocol on a KITTI root (each of 00[0:200],
   03[0:400], 07[0:160] held out in turn), every row beside ORB-100 and the constant-motion

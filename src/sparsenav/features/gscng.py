@@ -24,7 +24,8 @@ Decisions left open by the paper and DESIGN.md:
   (identical to scanning the whole graph);
 - at ``max_nodes`` no node is inserted any more (``n_capped_`` counts the refused
   insertions); the number of atoms K2 is otherwise the outcome of ν;
-- a node that becomes isolated is removed whether fixed or not (the paper's step 12);
+- a node that becomes isolated is removed when it is not fixed (the paper's step 12); a fixed
+  node stays, an atom already learned;
 - when the graph falls below two nodes, the sample itself is inserted (the paper's
   algorithm needs a winner and a runner-up);
 - zero (or near-zero, norm < 1e-8) input vectors are dropped before training;

@@ -1,8 +1,8 @@
 """Reading runs: only the folders the report is given, and their direct subfolders.
 
 A *run* is one results folder: the main job's (``sparsenav demo --out RUN``), the
-experiments' (``python -m sparsenav.experiments.protocols --out RUN``), a sweep's, a
-``sparsenav run`` output, or one protocol folder. ``load_run(RUN)`` reads, in ``RUN``
+protocols' (``sparsenav loso`` / ``sparsenav protocol --out RUN``), a sweep's, the flight table's
+(``sparsenav flights``), a ``sparsenav run`` output, or one protocol folder. ``load_run(RUN)`` reads, in ``RUN``
 itself and in each direct subfolder (never deeper, never a parent):
 
 - protocol folders: ``summary.json`` with ``rows`` (``experiments.protocols.run_protocol``),
@@ -10,6 +10,7 @@ itself and in each direct subfolder (never deeper, never a parent):
 - the leave-one-sequence-out folder: ``summary.json`` with ``folds`` (``RUN/loso/``), whose
   ``<fold>/summary.json`` are protocol folders of their own;
 - a sweep: ``table.csv`` (Table 1);
+- the flight table: ``summary.json`` with ``protocol`` "flights" (``experiments.flights``);
 - a streaming run: ``run.json`` (+ ``metrics.json``, ``trajectory.png``);
 - the annealing history of each protocol's training (``annealing_history.json`` / ``.csv``,
   an ``annealing`` entry of the summary, or the ``history/*`` arrays of ``model.npz``,

@@ -90,7 +90,8 @@ Output (``MavlinkOutput``), per navigation result (``FrameResult`` or anything w
 - Time: ``usec = round(t * 1e6)`` of the result's ``t`` (override with ``send_frame(..., t=...)``).
   For live sources ``t`` is ``time.monotonic()`` at reception (``sparsenav.data.video``), on Linux
   the time since boot that MAVLink's ``usec`` asks for; ArduPilot and PX4 both correct the
-  offset and jitter of an unsynchronised companion clock themselves (no TIMESYNC here).
+  offset and jitter of an unsynchronised companion clock themselves (the link answers an autopilot's
+  TIMESYNC requests, below, but does not use them to shift the stamps).
   NAMED_VALUE_INT's ``time_boot_ms`` is the same time in ms (mod 2^32).
 - Covariance (VISION_POSITION_ESTIMATE's 21 floats, ODOMETRY's pose and velocity triangles):
   diagonal; x, y, z share ``sigma_p = pos_std + drift * path`` (``path``: metres travelled since

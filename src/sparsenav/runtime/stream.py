@@ -87,8 +87,8 @@ def _f(x: Any) -> float | None:
 class FrameResult:
     """The navigation output for one processed frame.
 
-    ``motion`` = (dx, dz, yaw) from the previous processed frame (NaN while warming
-    up), ``pose`` the integrated 4x4 camera-to-world pose, ``turn`` the class index
+    ``motion`` = (dx, dz, yaw) from the previous processed frame (NaN for the first frame;
+    the warm-up motion until the first full stack, ``ready`` false), ``pose`` the integrated 4x4 camera-to-world pose, ``turn`` the class index
     (None while warming up) with its ``memberships`` (eq. 5), ``latency_ms`` the wall
     time from receiving the frame to this result; ``geometric`` is the corrector's scaled
     geometric input g of the frame (corrector mode only); ``skipped``/``dropped`` are the

@@ -6,7 +6,7 @@ over the samples (original copies first). Stage 2's fine-tuning (``anneal``) per
 dictionaries of ``training.annealing.layers`` by eq. 19 (default: layer 4 only: the maps
 entering the lowest perturbed layer are computed once and cached, every step recomputes
 from that layer up); after each move every atom is re-normalised (the OMP coding assumes
-unit atoms). The criterion J of eq. 6 is evaluated by the caller (``pipeline``): the
+unit atoms). The criterion J of eq. 6 is evaluated by the caller (``training.fit``): the
 classifier's Ē on fixed trees, ε by validation by sequence.
 
 ``freeze`` turns the in-memory extractor into the arrays that are saved and rebuilds it

@@ -11,9 +11,9 @@ something and Table 1 can be redone):
   (``training.criterion.e_max``).
 - **ε** — the regression error: the mean square error of the ELM's *standardised*
   (dx, dz, yaw) prediction (each target divided by its training standard deviation,
-  so ε is unitless and a constant predictor scores about 1) on **held-out training
-  frames** (the last ``elm.holdout_fraction`` of every training sequence, never
-  fitted), not the training fit.
+  so ε is unitless and a constant predictor scores about 1) by **validation by
+  sequence** (leave one training sequence out, or contiguous blocks of a single one;
+  ``models.validation``), not the training fit.
 - **ε_min** — a documented floor, ``training.criterion.eps_min`` (default 0.01, i.e.
   an RMS error of 10 % of the motion's spread): an error below it is not rewarded
   further, so ``ε_min/ε`` is capped at 1.
@@ -23,7 +23,7 @@ something and Table 1 can be redone):
   the ν × K1 sweep it is the minimum C over the grid cells (the smallest cell gets
   ``C_min/C = 1`` as in Table 1); in a single training it is the complexity of the
   same architecture at the smallest K1 of ``training.sweep.k1s`` and the smallest K2
-  the network has (see ``pipeline.reference_complexity``). During annealing C does
+  the network has (``training.codes.reference_complexity``). During annealing C does
   not change (the filters move, their number does not), so C_min only scales J.
 """
 

@@ -2,8 +2,8 @@
 
 A monocular partner (ORB-100, or the flow odometry) measures the direction of the
 translation, not its length. g of frame i is that unit motion with its translation scaled
-by the mean training speed (metres per frame: a constant-speed prior, so no ground truth
-at run time). A frame whose unit motion is unusable — not finite, no translation, or
+by the mean training speed (the caller's unit: the model passes the mean speed over camera
+height, ``mean_speed_h_``; a constant-speed prior, so no ground truth at run time). A frame whose unit motion is unusable — not finite, no translation, or
 (``max_yaw``) a rotation beyond the plausible, an outlier — reuses the previous g; before
 the first usable one g is straight ahead at the mean speed.
 """

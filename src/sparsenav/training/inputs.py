@@ -64,7 +64,7 @@ class ModelInputs:
 class Prediction:
     """The decision of ``n`` samples."""
 
-    motions: np.ndarray  #: (n, 3) dx, dz (m), yaw (rad)
+    motions: np.ndarray  #: (n, 3) dx, dz, yaw (rad): in units of camera height from ``decide``, metres from ``predict``
     turn: np.ndarray  #: (n,) int class index (``models.labels.TURN_CLASSES``)
     memberships: np.ndarray  #: (n, 5) eq. 5 memberships, normalised
 
