@@ -1,10 +1,77 @@
-"""Configuration of the motion front-end (``sparsenav.motion``): dense optical flow and its features."""
+"""Configuration of the motion front-end (``sparsenav.motion``): dense optical flow, its features, the
+ground-plane motion estimate and standstill detection."""
 
 from __future__ import annotations
 
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+
+class GroundConfig(BaseModel):
+    """The ground-plane motion estimate (``sparsenav.motion.ground``) and standstill detection.
+
+    Every threshold was chosen by measurement on the real frames (docs/decisions.md,
+    "Ground-plane motion"); pixels are pixels of the flow's working size.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(True, description="estimate the ground plane's motion every frame (MotionStep.ground); off: ground is None")
+    sample_step: int = Field(4, ge=1, le=64, description="pixel step of the flow samples the ground fit uses (at least; see max_points)")
+    horizon_margin: float = Field(0.04, ge=0.0, le=0.5, description="candidate ground samples: rays that hit the prior ground plane "
+                                  "with n.x > this (normalised units; inverse depth times camera height), i.e. nearer than h / margin")
+    border_px: float = Field(2.0, ge=0.0, description="samples whose current or previous position lies within this many pixels of "
+                             "the frame's edge are not used (DIS is least reliable there)")
+    max_points: int = Field(1000, ge=16, description="the sample step grows beyond sample_step until the grid has at most twice "
+                            "this many samples (about half of them lie on the ground; the cost of a fit is proportional to them): "
+                            "320 x 97 keeps step 4, 320 x 240 gets step 7")
+    min_points: int = Field(60, ge=8, description="fewer candidate ground samples than this: not measured")
+    min_inliers: int = Field(40, ge=8, description="fewer inliers of the fitted plane than this: not measured")
+    min_inlier_share: float = Field(0.2, ge=0.0, le=1.0, description="a smaller share of the candidates fitting the plane: not measured")
+    hypotheses: int = Field(48, ge=0, le=1024, description="random minimal (4-point) homography hypotheses a frame, on top of the "
+                            "previous frame's estimate and the identity")
+    score_points: int = Field(192, ge=16, description="candidates (evenly spread) that score the hypotheses")
+    msac_threshold_px: float = Field(1.0, gt=0.0, description="truncation of the hypotheses' squared transfer error (MSAC), pixels")
+    tukey_px: float = Field(0.6, gt=0.0, description="final Tukey biweight cut-off of the refinement, pixels: residuals beyond it "
+                            "have no weight (the flow's own error on textured ground is 0.2-0.3 px)")
+    irls_iterations: int = Field(4, ge=1, le=50, description="Gauss-Newton iterations of the robust refinement; the cut-off shrinks "
+                                 "from msac_threshold_px to tukey_px over them")
+    erode: int = Field(1, ge=0, le=4, description="after a first refinement, inliers within this many sample cells of an "
+                       "outlier are dropped and the fit refined again: DIS smears the flow of a car or a kerb over the road "
+                       "beside it")
+    prior_sigma_deg: float = Field(0.3, gt=0.0, description="standard deviation of the Gaussian prior on the ground normal, degrees "
+                                   "(the prior normal: the reference, the previous estimate or the autopilot's gravity direction)")
+    climb_sigma: float | None = Field(0.01, gt=0.0, description="standard deviation of the prior on the height change per frame, "
+                                      "as a share of the height (n.v of eq. 1; a car keeps its height, a drone climbs a few "
+                                      "per cent a frame at most); null: no prior")
+    family: list[float] = Field(default_factory=lambda: [0.8, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.2],
+                                description="besides the best hypothesis, the parallel planes at these times its parallax are "
+                                "scored too (a kerb or a pavement is a parallel plane nearer than the road)")
+    below_penalty: float = Field(1.0, ge=0.0, description="a sample that falls short of a hypothesis' parallax by more than "
+                                 "msac_threshold_px (it would lie below the ground) costs this many outliers more: "
+                                 "nothing visible lies below the ground")
+    flow_sigma_px: float = Field(0.3, gt=0.0, description="flow error assumed in weighing the normal prior against the data, pixels")
+    normal_cone_deg: float = Field(15.0, gt=0.0, le=90.0, description="a fitted normal further than this from the prior normal is "
+                                   "not the ground (a wall, a car's side): not measured")
+    max_t_over_h: float = Field(3.0, gt=0.0, description="a translation over height above this per frame is implausible: not measured")
+    reference_normal: tuple[float, float, float] = Field(
+        (0.0, 1.0, 0.0), description="the ground normal in camera axes (pointing to the ground) when nothing else is known: a level camera")
+    track_normal: bool = Field(False, description="use the previous frame's fitted normal as the prior instead of reference_normal "
+                               "(for an unknown mount without attitude; in cluttered streets the normal then drifts, measured)")
+    compensate: Literal["none", "ground", "both"] = Field(
+        "none", description="what the motion compensation of the next frame takes from this estimate: none (the features' "
+        "band speed and upper rotation, as before), ground (its homography below the horizon, the features' rotation "
+        "above), both (its homography below and its rotation above)")
+    confidence_residual_px: float = Field(0.5, gt=0.0, description="residual scale at which the confidence is halved, pixels")
+    standstill_px: float = Field(0.15, gt=0.0, description="standstill: the median length of the flow left after the ground "
+                                 "estimate's rotation is removed below this many pixels ...")
+    standstill_p90_px: float = Field(0.4, gt=0.0, description="... and its 90th percentile below this (a moving camera's near "
+                                     "ground moves even when the far half does not) ...")
+    standstill_t_over_h: float = Field(0.02, gt=0.0, description="... and, when the ground is measured, its translation over "
+                                       "height below this ...")
+    standstill_rotation_deg: float = Field(0.25, gt=0.0, description="... and its rotation below this many degrees a frame (a "
+                                           "camera that turns in place is not standing still)")
 
 
 class MotionConfig(BaseModel):
@@ -33,8 +100,10 @@ class MotionConfig(BaseModel):
     grid: tuple[int, int] = Field((8, 4), description="grid statistics: cells across x down (mean and median of both flow components per cell)")
     horizon_margin: float = Field(0.02, ge=0.0, le=0.5, description="band around the horizon (normalised image units, |y| < margin) used by neither region")
     sample_step: int = Field(3, ge=1, le=16, description="pixel step of the flow samples used by the robust region fits")
-    groups: list[Literal["grid", "geometric"]] = Field(
-        default_factory=lambda: ["grid", "geometric"], description="feature groups: grid statistics and/or the calibrated geometric quantities")
+    groups: list[Literal["grid", "geometric", "ground"]] = Field(
+        default_factory=lambda: ["grid", "geometric"], description="feature groups: grid statistics, the calibrated geometric quantities "
+        "and/or the ground-plane motion estimate (gp_*; opt-in)")
+    ground: GroundConfig = Field(default_factory=GroundConfig, description="the ground-plane motion estimate and standstill detection")
     readout_flows: int = Field(1, ge=1, description="how many of a stack's K1-1 most recent flows feed the displacement read-out")
     classifier_flows: int = Field(1, ge=1, description="how many of a stack's K1-1 most recent flows feed the turn classifier")
     classifier_inputs: Literal["yaw", "all"] = Field(
