@@ -37,6 +37,13 @@ Tz/h come out 1.2-1.5 times too high (the horizontal expansion ones stay within 
 The read-out learns the scale of each feature, so a bias that is the same everywhere
 costs nothing; KITTI's sequences differ in it by about 15 %.
 
+The opt-in group ``ground`` (not in the default ``groups``) holds the ground-plane motion estimate
+of ``sparsenav.motion.ground`` (``GROUND_NAMES``): translation over the previous height, the unit
+normal, the rotation vector, the inlier share, the residual (pixels) and whether it was measured
+(1/0). Where it is not measured the translation, rotation and residual are 0, the normal is the
+prior's. The front-end passes its own estimate; called alone, ``FlowFeatures`` fits one with the
+reference normal as the prior.
+
 Robust fits are iteratively re-weighted least squares with Huber weights (scale from the
 median absolute residual), on flow samples every ``sample_step`` pixels. Grid statistics
 are the mean and median of (a, b) in each cell of a ``grid`` (columns x rows) over the frame.
@@ -53,7 +60,7 @@ from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError
 from sparsenav.geometry import rodrigues
 
-__all__ = ["FlowFeatures", "GEOMETRIC_NAMES", "feature_names"]
+__all__ = ["FlowFeatures", "GEOMETRIC_NAMES", "GROUND_NAMES", "feature_names"]
 
 GEOMETRIC_NAMES = (
     "upper_wx", "upper_wy", "upper_wz",  # rotation fit above the horizon
@@ -62,6 +69,12 @@ GEOMETRIC_NAMES = (
     "band0_tz_h_vertical", "band1_tz_h_vertical", "band2_tz_h_vertical",  # Tz/h per ground band, from b
     "band0_tz_h_expansion", "band1_tz_h_expansion", "band2_tz_h_expansion",  # Tz/h per ground band, from a
     "upper_residual", "ground_residual", "ground_inliers",  # fit quality
+)
+GROUND_NAMES = (
+    "gp_tx_h", "gp_ty_h", "gp_tz_h",  # translation over the previous camera's height
+    "gp_nx", "gp_ny", "gp_nz",  # unit ground normal of the current frame
+    "gp_wx", "gp_wy", "gp_wz",  # rotation vector
+    "gp_inliers", "gp_residual", "gp_measured",  # inlier share, residual (pixels), 1 when measured
 )
 N_BANDS = 3
 _HUBER = 1.345
@@ -113,9 +126,24 @@ def feature_names(cfg: MotionConfig) -> tuple[str, ...]:
                 names += [f"grid_{stat}_{comp}_{r}_{c}" for r in range(gy) for c in range(gx)]
     if "geometric" in cfg.groups:
         names += list(GEOMETRIC_NAMES)
+    if "ground" in cfg.groups:
+        names += list(GROUND_NAMES)
     if not names:
-        raise DataError("motion.groups is empty: choose grid and/or geometric.")
+        raise DataError("motion.groups is empty: choose grid, geometric and/or ground.")
     return tuple(names)
+
+
+def ground_features(g) -> np.ndarray:
+    """The ``GROUND_NAMES`` values of a ``GroundMotion`` (module docstring): finite, zeros where not measured."""
+    out = np.zeros(len(GROUND_NAMES))
+    out[3:6] = g.normal
+    if g.measured and g.t_over_h is not None:
+        out[0:3] = g.t_over_h
+        out[6:9] = g.rotation
+        out[10] = g.residual if np.isfinite(g.residual) else 0.0
+        out[11] = 1.0
+    out[9] = g.inlier_share
+    return out
 
 
 def _median(v: np.ndarray) -> float:
@@ -202,6 +230,7 @@ class FlowFeatures:
                 cells.append((rows[:, None] * self.width + cols[None, :]).ravel())
         self._cells = np.stack(cells).astype(np.intp)  # (gx*gy, nr*nc)
         self.names = feature_names(self.cfg)
+        self._ground = None  # the ground-plane estimator, made when the ground group is called without an estimate
 
     @property
     def n_features(self) -> int:
@@ -215,7 +244,8 @@ class FlowFeatures:
         f = f.reshape(-1, 2)
         return f[:, 0] / self._fx, f[:, 1] / self._fy
 
-    def __call__(self, flow: np.ndarray) -> np.ndarray:
+    def __call__(self, flow: np.ndarray, ground=None) -> np.ndarray:
+        """The feature vector of a flow; ``ground``: its ``GroundMotion`` for the ground group (fitted here when None)."""
         a, b = self.normalised(flow)
         parts = []
         if "grid" in self.cfg.groups:
@@ -223,6 +253,14 @@ class FlowFeatures:
             parts += [ca.mean(axis=1), cb.mean(axis=1), np.median(ca, axis=1), np.median(cb, axis=1)]
         if "geometric" in self.cfg.groups:
             parts.append(self._geometric(a, b))
+        if "ground" in self.cfg.groups:
+            if ground is None:
+                if self._ground is None:
+                    from sparsenav.motion.ground import GroundPlaneEstimator
+
+                    self._ground = GroundPlaneEstimator(self.K, (self.width, self.height), self.cfg.ground)
+                ground = self._ground.estimate(flow)
+            parts.append(ground_features(ground))
         return np.concatenate(parts).astype(np.float32)
 
     def _derotated_previous(self, x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray, Rt: np.ndarray):

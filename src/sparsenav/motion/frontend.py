@@ -17,6 +17,14 @@ between that prediction and the current frame. The flow returned is the full one
 current pixel q came from ``H^-1 (q + r(q))`` of the previous frame, r the residual. The
 prior is the previous estimate (rotation fitted above the horizon, forward speed of the
 middle ground band); the first frame of a stream has none and is measured directly.
+With ``cfg.ground.compensate`` (``ground`` or ``both``) the prior is the previous frame's ground-plane estimate whenever
+it was measured from a compensated flow (an uncompensated one under-reads fast motion, and the
+plane fitted to it more than the band medians: the first flow of a stream, and the one after it,
+use the features' prior): its exact homography ``K H^-1 K^-1`` (eq. 1 of ``sparsenav.motion.ground``)
+below the horizon and (``both``) its rotation above it. DIS reads a residual zoom only partly, so the flow
+near the bottom of the frame leans towards whatever the prior predicts: the features' band speed
+(1.2-1.6 times the truth on KITTI) made the measured ground move too fast, the ground estimate
+itself keeps it unbiased (docs/decisions.md, "Ground-plane motion").
 """
 
 from __future__ import annotations
@@ -31,8 +39,9 @@ import numpy as np
 from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import rodrigues
-from sparsenav.motion.features import GEOMETRIC_NAMES, FlowFeatures
+from sparsenav.motion.features import FlowFeatures
 from sparsenav.motion.flow import DenseFlow
+from sparsenav.motion.ground import GroundMotion, GroundPlaneEstimator, StandstillDetector
 
 __all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "MAX_PRIOR_ROTATION", "MAX_PRIOR_SPEED"]
 
@@ -46,7 +55,10 @@ _GROUND_NORMAL = np.array([0.0, 1.0, 0.0])
 class MotionStep:
     features: np.ndarray  #: (F,) float32 features of the flow from the previous frame
     flow: np.ndarray  #: (h, w, 2) float32: the pixel motion of each current pixel since the previous frame
-    ms: float  #: time of the step (flow, compensation and features) in milliseconds
+    ms: float  #: time of the step (flow, compensation, ground estimate and features) in milliseconds
+    ground: GroundMotion | None = None  #: the ground plane's motion (None when ``cfg.ground.enabled`` is off)
+    standstill: bool = False  #: the camera did not move since the previous frame (``StandstillDetector``)
+    flow_median_px: float = float("nan")  #: the standstill statistic: median flow length without the ground's rotation, pixels
 
 
 class MotionFrontEnd:
@@ -70,9 +82,13 @@ class MotionFrontEnd:
         self._qy = vv.ravel().astype(np.float32)
         # rows 0..n_top-1 lie above the horizon (the principal point's row): compensated by rotation
         self._n_top = int(np.clip(np.ceil(self.K[1, 2]), 0, h))
-        off = self.features.n_features - len(GEOMETRIC_NAMES) if "geometric" in self.cfg.groups else None
-        self._rot_idx = None if off is None else [off + GEOMETRIC_NAMES.index(n) for n in ("upper_wx", "upper_wy", "upper_wz")]
-        self._tz_idx = None if off is None else off + GEOMETRIC_NAMES.index("band1_tz_h_vertical")
+        names = self.features.names
+        geo = "geometric" in self.cfg.groups
+        self._rot_idx = [names.index(n) for n in ("upper_wx", "upper_wy", "upper_wz")] if geo else None
+        self._tz_idx = names.index("band1_tz_h_vertical") if geo else None
+        gcfg = self.cfg.ground
+        self.ground = GroundPlaneEstimator(self.K, self.size, gcfg) if gcfg.enabled else None
+        self.standstill = StandstillDetector(self.K, self.size, gcfg)
         self.reset()
 
     @property
@@ -87,6 +103,8 @@ class MotionFrontEnd:
         """Forget the previous frame and the prior (start of a new stream)."""
         self._prev: np.ndarray | None = None
         self._prior: tuple[np.ndarray, float] | None = None
+        self._ground_prev: GroundMotion | None = None  # the last frame's ground estimate (measured or not)
+        self._ground_prior: np.ndarray | None = None  # its homography, when it is the compensation prior
 
     def _check(self, frame: np.ndarray) -> np.ndarray:
         f = np.ascontiguousarray(frame)
@@ -97,10 +115,18 @@ class MotionFrontEnd:
         return f
 
     def _homographies(self) -> tuple[np.ndarray, np.ndarray]:
-        rot, tz = self._prior
-        Rt = rodrigues(rot[None])[0].T
-        Hg = self.K @ Rt @ (np.eye(3) - np.outer([0.0, 0.0, tz], _GROUND_NORMAL)) @ self._Kinv
-        Hr = self.K @ Rt @ self._Kinv
+        Hg = Hr = None
+        if self._prior is not None:
+            rot, tz = self._prior
+            Rt = rodrigues(rot[None])[0].T
+            Hg = self.K @ Rt @ (np.eye(3) - np.outer([0.0, 0.0, tz], _GROUND_NORMAL)) @ self._Kinv
+            Hr = self.K @ Rt @ self._Kinv
+        if self._ground_prior is not None:
+            # x_prev ~ H x_cur (the ground estimate); the warp maps previous pixels onto current ones
+            Hg = self.K @ np.linalg.inv(self._ground_prior) @ self._Kinv
+            if Hr is None or self.cfg.ground.compensate == "both":
+                R = rodrigues(np.asarray(self._ground_prev.rotation, float)[None])[0]
+                Hr = self.K @ R.T @ self._Kinv
         return Hg, Hr
 
     def _compensated(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
@@ -141,37 +167,70 @@ class MotionFrontEnd:
             return
         self._prior = (np.clip(rot, -MAX_PRIOR_ROTATION, MAX_PRIOR_ROTATION), float(np.clip(tz, 0.0, MAX_PRIOR_SPEED)))
 
-    def step(self, frame: np.ndarray) -> MotionStep | None:
-        """Features and flow of ``frame`` against the previous one (None for the first frame)."""
+    def _prior_normal(self, given: np.ndarray | None) -> np.ndarray | None:
+        if given is not None:
+            return given
+        g = self._ground_prev
+        if self.cfg.ground.track_normal and g is not None and g.measured:
+            return g.normal
+        return None  # the estimator's reference normal
+
+    def step(self, frame: np.ndarray, prior_normal: np.ndarray | None = None) -> MotionStep | None:
+        """Features, flow, ground-plane motion and standstill of ``frame`` against the previous one
+        (None for the first frame).
+
+        ``prior_normal``: this frame's ground normal in camera axes from outside (the gravity
+        direction of the autopilot's attitude, ``geometry.gravity_in_camera``), or None.
+        """
         cur = self._check(frame)
         prev, self._prev = self._prev, cur
         if prev is None:
             return None
         t0 = time.perf_counter()
-        if self.cfg.compensate and self._prior is not None:
-            flow = self._compensated(prev, cur)
-        else:
-            flow = self._flow(prev, cur)
-        feats = self.features(flow)
+        compensated = self.cfg.compensate and (self._prior is not None or self._ground_prior is not None)
+        flow = self._compensated(prev, cur) if compensated else self._flow(prev, cur)
+        ground = None
+        if self.ground is not None:
+            ground = self.ground.estimate(flow, prior_normal=self._prior_normal(prior_normal), prior_motion=self._ground_prev)
+            self._ground_prev = ground
+            # an uncompensated flow under-reads fast motion, and a plane fitted to it even more than the band
+            # medians: the ground estimate becomes the prior only from a compensated flow on
+            use = (compensated and self.cfg.ground.compensate != "none" and ground.measured
+                   and float(np.linalg.norm(ground.t_over_h)) <= MAX_PRIOR_SPEED
+                   and float(np.max(np.abs(ground.rotation))) <= MAX_PRIOR_ROTATION)  # the same plausible range
+            self._ground_prior = ground.homography() if use else None
+        still, med, _ = self.standstill.check(flow, ground)
+        feats = self.features(flow, ground=ground)
         self._update_prior(feats)
-        return MotionStep(features=feats, flow=flow, ms=(time.perf_counter() - t0) * 1e3)
+        return MotionStep(features=feats, flow=flow, ms=(time.perf_counter() - t0) * 1e3, ground=ground, standstill=still,
+                          flow_median_px=med)
 
 
 def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None = None, *, consumers: tuple = (),
-                   progress: bool = False, desc: str = "flow") -> tuple[np.ndarray, np.ndarray]:
+                   progress: bool = False, desc: str = "flow", prior_normals: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Run the front-end over frames ``(N, h, w)`` uint8: frame-aligned features ``(N, F)``
     (row 0 NaN) and the per-frame milliseconds ``(N,)``.
 
-    Each of ``consumers`` (e.g. a flow odometry) gets ``consumer.step_flow(i, flow)`` for every
-    frame i >= 1, so the flow is computed once for all of them.
+    Each of ``consumers`` gets, for every frame i >= 1, ``consumer.step_flow(i, flow)`` if it has
+    that method (e.g. a flow odometry) and ``consumer.step_motion(i, step)`` with the whole
+    :class:`MotionStep` if it has that one (e.g. ``sparsenav.motion.ground.GroundRecorder``), so
+    the flow is computed once for all of them. ``prior_normals``: ``(N, 3)`` ground normals in
+    camera axes, one per frame (from the attitude), for the ground-plane estimate.
     """
     imgs = np.asarray(images)
     if imgs.ndim != 3:
         raise DataError(f"track_sequence needs frames of shape (N, h, w), got {imgs.shape}.")
     n, h, w = imgs.shape
+    if prior_normals is not None:
+        prior_normals = np.asarray(prior_normals, float)
+        if prior_normals.shape != (n, 3):
+            raise DataError(f"track_sequence needs one prior normal per frame, shape ({n}, 3), got {prior_normals.shape}.")
     fe = MotionFrontEnd(cfg, K, (w, h))
     F = np.full((n, fe.n_features), np.nan, np.float32)
     ms = np.zeros(n)
+    flow_users = [c for c in consumers if hasattr(c, "step_flow")]
+    step_users = [c for c in consumers if hasattr(c, "step_motion")]
     it = range(n)
     if progress:
         import sys
@@ -180,13 +239,15 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
 
         it = tqdm(it, desc=desc, unit="frame", leave=False, file=sys.stderr)
     for i in it:
-        st = fe.step(imgs[i])
+        st = fe.step(imgs[i], prior_normal=None if prior_normals is None else prior_normals[i])
         if st is None:
             continue
         F[i] = st.features
         ms[i] = st.ms
-        for c in consumers:
+        for c in flow_users:
             c.step_flow(i, st.flow)
+        for c in step_users:
+            c.step_motion(i, st)
     return F, ms
 
 
