@@ -1,0 +1,94 @@
+"""The ground-plane motion table of docs/results.md ("Ground-plane motion").
+
+    .venv/bin/python scripts/ground_bias.py --kitti ../shared/data/kitti [--synthetic-length 300]
+
+For each sequence, with the front-end as the ground estimate is meant to run
+(``motion.ground.compensate=ground``: its own estimate compensates the next flow below the horizon):
+the median ratio of the estimated |t|/h to the truth, the share of frames within +-15 %, the share
+measured, the milliseconds of the ground estimate per frame (one thread). Beside it, on today's
+front-end (the features' compensation prior, ``motion.ground.compensate=none``, the default): the
+same estimate's median ratio and share within +-15 %, and the medians of the old flow features
+``ground_tz_h`` and ``band1_tz_h_vertical`` over the same truth. The
+synthetic flights are rendered here: the street flight (1.6 m), the same at 5 m, and the same with a
+pitching and rolling camera (``sparsenav.evaluation.ground.attitude_flight``), with the attitude's
+gravity direction as the prior, with the previous frame's normal instead (no attitude) and with the
+level reference normal (no attitude, not tracked). Also the front-end's whole step (DIS included) in
+milliseconds, to place the timing on a machine whose speed swings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kitti", default="../shared/data/kitti", help="KITTI odometry root")
+    ap.add_argument("--synthetic-length", type=int, default=300, help="frames of each synthetic flight")
+    ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--skip-kitti", action="store_true")
+    args = ap.parse_args(argv)
+
+    from sparsenav.bench.machine import one_thread
+    from sparsenav.config.data import PreprocessConfig
+    from sparsenav.config.motion import MotionConfig
+    from sparsenav.data.kitti import KittiSequence
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.data.synthetic import SyntheticFlight
+    from sparsenav.evaluation.ground import attitude_flight, ground_bias_run, truth_t_over_h
+
+    one_thread()
+    new = MotionConfig(ground={"compensate": "ground"})
+    old = MotionConfig(ground={"compensate": "none"})
+    rows = []
+
+    def add(name: str, images, K, truth, cfg=new, prior=None, with_old=True):
+        t0 = time.perf_counter()
+        r = ground_bias_run(images, K, truth, cfg, prior_normals=prior)
+        wall = (time.perf_counter() - t0) / max(1, len(images) - 1) * 1e3
+        o = ground_bias_run(images, K, truth, old, prior_normals=prior) if with_old else None
+        rows.append((name, len(images), r, o, wall))
+        print(f"{name}: median {r['median_ratio']:.3f} within {r['within']:.2f} measured {r['measured']:.2f} "
+              f"ms {r['ms']:.2f} (whole step {wall:.1f})", file=sys.stderr, flush=True)
+
+    if not args.skip_kitti:
+        for sid, n in (("00", 200), ("03", 400), ("07", 160)):
+            seq = KittiSequence(args.kitti, sid).select(0, n)
+            p = prepare(seq, PreprocessConfig(), progress=False, motion=new)
+            add(f"KITTI {sid}[0:{n}]", p.motion.images, p.motion.camera.K, truth_t_over_h(p.poses, seq.heights))
+    if not args.skip_synthetic:
+        L = int(args.synthetic_length)
+        for h in (1.6, 5.0):
+            fl = SyntheticFlight(length=L, camera_height=h)
+            imgs = np.stack([fl.frame(i) for i in range(L)])
+            add(f"synthetic street, h = {h:g} m", imgs, fl.camera.K, truth_t_over_h(fl.poses, h))
+        f = attitude_flight(SyntheticFlight(length=L))
+        truth = truth_t_over_h(f.poses, f.heights)
+        add("synthetic, pitch -6+-2 roll +-3 deg, attitude prior", f.images, f.K, truth, prior=f.gravity)
+        add("the same, no attitude: previous normal (track_normal)", f.images, f.K, truth,
+            MotionConfig(ground={"compensate": "ground", "track_normal": True}), with_old=False)
+        add("the same, no attitude: level reference normal", f.images, f.K, truth, with_old=False)
+
+    print("| sequence | frames | median ratio | within +-15 % | measured | ms/frame (ground) | today's flow: median / within | "
+          "old ground_tz_h | old band1_tz_h_vertical |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name, n, r, o, _ in rows:
+        if o is not None:
+            og, ob = o["old_ground_tz_h"]["median_ratio"], o["old_band1_tz_h_vertical"]["median_ratio"]
+            olds = f"{o['median_ratio']:.3f} / {o['within']:.2f} | {og:.3f} | {ob:.3f}"
+        else:
+            olds = "- | - | -"
+        print(f"| {name} | {n} | {r['median_ratio']:.3f} | {r['within']:.2f} | {r['measured']:.2f} | {r['ms']:.2f} | {olds} |")
+    ms = [r["ms"] for _, _, r, _, _ in rows]
+    steps = [w for *_, w in rows]
+    print(f"\nground estimate: {np.mean(ms):.2f} ms a frame on average; the front-end's whole step (DIS, compensation, "
+          f"features, ground, standstill): {np.mean(steps):.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
