@@ -35,7 +35,7 @@ class GroundConfig(BaseModel):
     msac_threshold_px: float = Field(1.0, gt=0.0, description="truncation of the hypotheses' squared transfer error (MSAC), pixels")
     tukey_px: float = Field(0.6, gt=0.0, description="final Tukey biweight cut-off of the refinement, pixels: residuals beyond it "
                             "have no weight (the flow's own error on textured ground is 0.2-0.3 px)")
-    irls_iterations: int = Field(4, ge=1, le=50, description="Gauss-Newton iterations of the robust refinement; the cut-off shrinks "
+    irls_iterations: int = Field(3, ge=1, le=50, description="Gauss-Newton iterations of the robust refinement; the cut-off shrinks "
                                  "from msac_threshold_px to tukey_px over them")
     erode: int = Field(1, ge=0, le=4, description="after a first refinement, inliers within this many sample cells of an "
                        "outlier are dropped and the fit refined again: DIS smears the flow of a car or a kerb over the road "

@@ -36,22 +36,34 @@ a sample is its transfer error in pixels, ``(fx, fy) * (p - pi(H x))``, pi the p
    vectors orthogonal to it and ``u = (H - R) n``). A hypothesis whose normal is further than
    ``normal_cone_deg`` from n0 is not the ground and is skipped: a wall or a car's side loses against
    the ground however many samples it explains.
-3. *Refinement*: Gauss-Newton with Tukey biweights (iteratively re-weighted least squares) on all
+3. *Parallel planes*: the planes ``R (I + k v n^T)`` for the factors ``family`` (0.8-1.2) are scored
+   too, and a sample that falls short of a plane's parallax (along the parallax direction) by more
+   than ``msac_threshold_px`` costs ``below_penalty`` outliers more: nothing visible lies below the
+   ground, so the road wins against a pavement or a kerb, parallel planes nearer than the road.
+4. *Refinement*: Gauss-Newton with Tukey biweights (iteratively re-weighted least squares) on all
    candidates, the cut-off shrinking from ``msac_threshold_px`` to ``tukey_px``, plus a Gaussian
    prior on the normal (standard deviation ``prior_sigma_deg``; weight ``(flow_sigma_px /
-   sigma_n)^2`` against the data's squared pixels). The cut-off is absolute, not a multiple of a
-   residual scale: parked cars and kerbs are a large share of the ground region and would inflate
-   any scale estimated from the residuals.
+   sigma_n)^2`` against the data's squared pixels) and one on the height change ``n^T v``
+   (``climb_sigma``). The cut-off is absolute, not a multiple of a residual scale: parked cars and
+   kerbs are a large share of the ground region and would inflate any scale estimated from the
+   residuals. Then the inliers are eroded by ``erode`` cells of the sample grid (DIS smears a car's
+   or a kerb's flow over the road beside it) and the fit is refined again on the rest.
 
 **Why the normal prior.** One frame of flow over a street determines the normal poorly: cars parked
 along the kerb are nearer than the road at the same pixels, and a plane tilted up towards them
 (measured on KITTI 07: 4-8 degrees of pitch and roll) explains road and cars together within the
 flow's error, and reads the speed 20-35 % low. The prior keeps the plane on the road; the data still
-moves it when it is informative (a pitched synthetic flight, tests/test_ground.py). Chaining the
-previous frame's normal as the prior (``track_normal``) lets that bias accumulate (KITTI 07: a
-median ratio of 0.55-0.65), so by default the prior is ``reference_normal`` (a level camera, as
-the flow features assume) or, when an autopilot reports the attitude, the gravity direction
-(``geometry.gravity_in_camera``).
+moves it when it is informative (a prior 1.5 degrees off, tests/test_ground.py). Chaining the
+previous frame's normal as the prior (``track_normal``) lets that bias accumulate (median ratio
+0.69 / 0.78 / 0.84 on KITTI 07 / 00 / 03), so by default the prior is ``reference_normal`` (a level
+camera, as the flow features assume) or, when an autopilot reports the attitude, the gravity
+direction (``geometry.gravity_in_camera``).
+
+**Which flow.** DIS reads a residual zoom only partly, so the ground's flow leans towards whatever the
+front-end's motion compensation predicted. With the features' prior (the default, ``MotionConfig.ground.
+compensate: none``) this estimate reads 6-23 % high on KITTI; with its own previous estimate as the
+prior below the horizon (``compensate: ground``) it is within a few per cent (docs/results.md,
+"Ground-plane motion"; docs/decisions.md for why that is not the default).
 
 **Not measured** (``GroundMotion.measured`` False, ``t_over_h`` None, ``reason`` says why): fewer
 than ``min_points`` candidates (no ground in view, e.g. a camera looking up), no hypothesis within
@@ -71,9 +83,8 @@ translation over height below ``standstill_t_over_h`` and the rotation itself be
 Without a ground estimate the raw flow must be that small (a rotation then counts as motion).
 Margins on real frames: docs/decisions.md, "Ground-plane motion".
 
-Everything is vectorised numpy; one estimate costs about 1-1.5 ms at KITTI's 320 x 97 on one core
-(docs/results.md, "Ground-plane motion").
-"""
+Everything is vectorised numpy; one estimate costs about 1.5-1.8 ms at KITTI's 320 x 97 on one core
+of the development VM (``scripts/ground_speed.py``; docs/results.md, "Ground-plane motion")."""
 
 from __future__ import annotations
 
@@ -152,6 +163,22 @@ def _tangent_basis(n: np.ndarray) -> np.ndarray:
     B[1, 1] = n[2] * b1[0] - n[0] * b1[2]
     B[2, 1] = n[0] * b1[1] - n[1] * b1[0]
     return B
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The cross product of two 3-vectors (``np.cross`` without its axis handling)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """The rotation vector of one rotation matrix (``geometry.log_so3`` for one matrix away from pi, cheaper)."""
+    c = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    sn = math.sin(th)
+    if sn < 1e-6:
+        return 0.5 * w if c > 0 else log_so3(R[None])[0]
+    return (th / (2.0 * sn)) * w
 
 
 def _exp_so3(w: np.ndarray) -> np.ndarray:
@@ -240,8 +267,10 @@ def _rotation_and_v(Hn: np.ndarray, n: np.ndarray, x: np.ndarray, y: np.ndarray)
     e1 = h1 / math.sqrt(h1 @ h1)
     e2 = h2 - (h2 @ e1) * e1
     e2 /= math.sqrt(e2 @ e2)
-    W = np.stack([w1, w2, np.cross(w1, w2)], axis=1)
-    E = np.stack([e1, e2, np.cross(e1, e2)], axis=1)
+    W = np.empty((3, 3))
+    E = np.empty((3, 3))
+    W[:, 0], W[:, 1], W[:, 2] = w1, w2, _cross3(w1, w2)
+    E[:, 0], E[:, 1], E[:, 2] = e1, e2, _cross3(e1, e2)
     R = E @ W.T
     u = (Hn - R) @ n
     return R, R.T @ u
@@ -332,7 +361,7 @@ class GroundPlaneEstimator:
         return s, iz, p0, p1, self._fx * (px - p0), self._fy * (py - p1)
 
     def _refine(self, R, v, n, n0, x, y, px, py, start_lo: bool = False):
-        """Tukey-IRLS Gauss-Newton on (rotation, v, normal) with the normal prior (module docstring, 3)."""
+        """Tukey-IRLS Gauss-Newton on (rotation, v, normal) with the priors (module docstring, 4)."""
         cfg = self.cfg
         fx, fy = self._fx, self._fy
         m = len(x)
@@ -449,12 +478,10 @@ class GroundPlaneEstimator:
             known_v.append(Rp.T @ (Hp - Rp) @ n_p)
             known_n.append(n_p)
         Hk = np.stack([Ri @ (np.eye(3) + np.outer(vi, ni)) for Ri, vi, ni in zip(known_R, known_v, known_n)])
-        cost_k = self._transfer_cost(Hk, xs, ys, pxs, pys)
-        best = (float(cost_k.min()), int(np.argmin(cost_k)))
-        R, v, n = known_R[best[1]], known_v[best[1]], known_n[best[1]]
-        best_cost = best[0]
+        nk = len(Hk)
 
         # random minimal hypotheses, one sample from each quadrant of the candidates
+        H = Hk
         if len(self._draws):
             xm, sm = _middle(x), _middle(sc)
             quads = [np.flatnonzero((x < xm) & (sc < sm)), np.flatnonzero((x >= xm) & (sc < sm)),
@@ -462,19 +489,23 @@ class GroundPlaneEstimator:
             if min(len(q) for q in quads) > 0:
                 idx = np.stack([q[np.minimum((self._draws[:, j] * len(q)).astype(np.intp), len(q) - 1)]
                                 for j, q in enumerate(quads)], axis=1)
-                H, ok = _dlt4(x[idx], y[idx], px[idx], py[idx])
-                if ok.any():
-                    H = H[ok]
-                    cost = self._transfer_cost(H, xs, ys, pxs, pys)
-                    top = np.flatnonzero(cost < best_cost)
-                    if len(top):
-                        top = top[np.argsort(cost[top])]
-                        nd, Hn = _plane_normals(H[top], n0)
-                        valid = np.flatnonzero(nd @ n0 >= self._cos_cone)  # a wall or a car's side is not the ground
-                        if len(valid):
-                            j0 = valid[0]  # the lowest cost among the valid ones (top is sorted)
-                            R, v = _rotation_and_v(Hn[j0], nd[j0], xs[:16], ys[:16])
-                            n = nd[j0]
+                Hr, ok = _dlt4(x[idx], y[idx], px[idx], py[idx])
+                H = np.concatenate([Hk, Hr[ok]])
+        cost = self._transfer_cost(H, xs, ys, pxs, pys)  # all hypotheses scored at once
+        jk = int(np.argmin(cost[:nk]))
+        R, v, n = known_R[jk], known_v[jk], known_n[jk]
+        top = nk + np.flatnonzero(cost[nk:] < cost[jk])
+        top = top[np.argsort(cost[top])]
+        for part in (top[:8], top[8:]):  # the 8 best first: usually one of them is the ground
+            if not len(part):
+                continue
+            nd, Hn = _plane_normals(H[part], n0)
+            valid = np.flatnonzero(nd @ n0 >= self._cos_cone)  # a wall or a car's side is not the ground
+            if len(valid):
+                j0 = valid[0]  # the lowest cost among the valid ones (sorted)
+                R, v = _rotation_and_v(Hn[j0], nd[j0], xs[:16], ys[:16])
+                n = nd[j0]
+                break
 
         # the parallel planes: the road below a kerb or a pavement that the best hypothesis found
         if len(cfg.family) and float(v @ v) > 0:
@@ -523,7 +554,7 @@ class GroundPlaneEstimator:
                                 ms=(time.perf_counter() - t0) * 1e3)
         share_term = float(np.clip((share - cfg.min_inlier_share) / max(1e-9, 1.0 - cfg.min_inlier_share), 0.0, 1.0))
         conf = share_term / (1.0 + (resid / cfg.confidence_residual_px) ** 2)
-        return GroundMotion(measured=True, t_over_h=t, normal=n, rotation=log_so3(R[None])[0], inlier_share=share,
+        return GroundMotion(measured=True, t_over_h=t, normal=n, rotation=_log_so3(R), inlier_share=share,
                             residual=resid, n_points=m, n_inliers=n_in, confidence=float(conf), reason="",
                             ms=(time.perf_counter() - t0) * 1e3)
 
@@ -595,7 +626,7 @@ class GroundTrack:
     residual: np.ndarray  #: (N,) pixels
     confidence: np.ndarray  #: (N,)
     standstill: np.ndarray  #: (N,) bool
-    flow_median_px: np.ndarray  #: (N,) the standstill statistic: median flow length
+    flow_median_px: np.ndarray  #: (N,) the standstill statistic: median flow length without the ground's rotation
     ms: np.ndarray  #: (N,) milliseconds of each ground estimate
 
     def __len__(self) -> int:
