@@ -51,8 +51,23 @@ def truth_t_over_h(poses: np.ndarray, heights: float | np.ndarray) -> np.ndarray
 def ground_bias(estimates: np.ndarray, truth: np.ndarray, *, tolerance: float = 0.15, min_truth: float = 0.02) -> dict:
     """Median ratio, share within ``1 +- tolerance`` and share measured (module docstring).
 
-    ``estimates``: ``(N,)`` estimated |t|/h or ``(N, 3)`` translations over height, NaN where not
-    measured; ``truth``: ``(N,)`` frame-aligned truth (``truth_t_over_h``)."""
+    Parameters
+    ----------
+    estimates : ndarray, shape (N,) or (N, 3)
+        Estimated |t|/h, or translations over height (their length is taken); NaN where not measured.
+    truth : ndarray, shape (N,)
+        Frame-aligned truth (``truth_t_over_h``).
+    tolerance : float
+        Half-width of the band around a ratio of 1 that counts as within.
+    min_truth : float
+        Frames that move less than this (in camera heights) do not count.
+
+    Returns
+    -------
+    dict
+        ``median_ratio``, ``within``, ``measured`` (shares of the moving frames), ``frames`` (how many
+        moved), ``tolerance``.
+    """
     e = np.asarray(estimates, float)
     if e.ndim == 2:
         if e.shape[1] != 3:

@@ -17,14 +17,15 @@ between that prediction and the current frame. The flow returned is the full one
 current pixel q came from ``H^-1 (q + r(q))`` of the previous frame, r the residual. The
 prior is the previous estimate (rotation fitted above the horizon, forward speed of the
 middle ground band); the first frame of a stream has none and is measured directly.
-With ``cfg.ground.compensate`` (``ground`` or ``both``) the prior is the previous frame's ground-plane estimate whenever
-it was measured from a compensated flow (an uncompensated one under-reads fast motion, and the
-plane fitted to it more than the band medians: the first flow of a stream, and the one after it,
-use the features' prior): its exact homography ``K H^-1 K^-1`` (eq. 1 of ``sparsenav.motion.ground``)
-below the horizon and (``both``) its rotation above it. DIS reads a residual zoom only partly, so the flow
-near the bottom of the frame leans towards whatever the prior predicts: the features' band speed
-(1.2-1.6 times the truth on KITTI) made the measured ground move too fast, the ground estimate
-itself keeps it unbiased (docs/decisions.md, "Ground-plane motion").
+With ``cfg.ground.compensate`` ``ground`` or ``both`` (not the default) the prior is the previous
+frame's ground-plane estimate whenever it was measured from a compensated flow (an uncompensated
+one under-reads fast motion, and the plane fitted to it more than the band medians: the second
+flow of a stream still uses the features' prior): its exact homography ``K H^-1 K^-1`` (eq. 1 of
+``sparsenav.motion.ground``) below the horizon and, with ``both``, its rotation above it. DIS reads
+a residual zoom only partly, so the flow near the bottom of the frame leans towards whatever the
+prior predicts: the features' band speed (1.7-2 times the truth on KITTI) makes the measured ground
+move too fast, the ground estimate keeps it unbiased; the learned read-out on today's features
+does worse with it (docs/decisions.md, "Ground-plane motion").
 """
 
 from __future__ import annotations

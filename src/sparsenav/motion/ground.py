@@ -238,9 +238,9 @@ def _dlt4(x: np.ndarray, y: np.ndarray, px: np.ndarray, py: np.ndarray) -> tuple
 def _plane_normals(H: np.ndarray, n0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plane normal of homographies ``(k, 3, 3)`` nearest ``n0`` (Ma et al. 5.3.3) and each one's
     scaled ``H / sigma_2``. A homography without parallax (a pure rotation) gets ``n0``."""
-    sv = np.linalg.svd(H, compute_uv=False)
-    Hn = H / sv[:, 1, None, None]
-    lam, V = np.linalg.eigh(np.swapaxes(Hn, 1, 2) @ Hn)  # ascending: lam[0] = s3^2, lam[1] = 1, lam[2] = s1^2
+    lam, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)  # ascending: the squared singular values of H
+    Hn = H / np.sqrt(np.maximum(lam[:, 1], 1e-300))[:, None, None]  # scaled to a unit middle singular value
+    lam = lam / np.maximum(lam[:, 1:2], 1e-300)  # lam[0] = s3^2, lam[1] = 1, lam[2] = s1^2
     v1, v3 = V[:, :, 2], V[:, :, 0]
     a = np.sqrt(np.clip(1.0 - lam[:, 0], 0.0, None))[:, None]
     b = np.sqrt(np.clip(lam[:, 2] - 1.0, 0.0, None))[:, None]
@@ -416,15 +416,17 @@ class GroundPlaneEstimator:
             A[7, 7] += lam
             gr[6:] += lam * (B.T @ n0)
             if lam_h:
-                jh = np.concatenate([np.zeros(3), n, B.T @ v])  # d(n.v): the prior on the height change
+                jh = np.zeros(8)  # d(n.v): the prior on the height change
+                jh[3:6] = n
+                jh[6:] = B.T @ v
                 A += lam_h * np.outer(jh, jh)
-                gr -= lam_h * jh * float(n @ v)
-            A[np.diag_indices(8)] += 1e-9
+                gr -= lam_h * float(n @ v) * jh
+            A.flat[::9] += 1e-9
             try:
                 d = np.linalg.solve(A, gr)
             except np.linalg.LinAlgError:
                 return None
-            if not np.all(np.isfinite(d)):
+            if not math.isfinite(float(d.sum())):
                 return None
             R = _exp_so3(d[:3]) @ R
             v = v + d[3:6]
@@ -435,11 +437,28 @@ class GroundPlaneEstimator:
     # -- the estimate -------------------------------------------------------------------------
     def estimate(self, flow: np.ndarray, prior_normal: np.ndarray | None = None,
                  prior_motion: GroundMotion | None = None) -> GroundMotion:
-        """The ground plane's motion from a backward flow ``(h, w, 2)`` (pixels of the working size).
+        """The ground plane's motion from one backward flow (module docstring, eq. 1-2).
 
-        ``prior_normal``: the prior ground normal in the current camera frame (the previous frame's,
-        or the gravity direction from the attitude); None: ``cfg.reference_normal``.
-        ``prior_motion``: the previous frame's estimate, tried as a hypothesis (motion is smooth).
+        Parameters
+        ----------
+        flow : ndarray, shape (h, w, 2)
+            Backward flow in pixels of the working size: the current pixel q was at ``q - flow(q)``.
+        prior_normal : array_like, shape (3,), optional
+            The prior ground normal in the current camera frame, towards the ground (the gravity
+            direction from the attitude, or the previous frame's normal); None: ``cfg.reference_normal``.
+            It sets the horizon that selects the candidates and the Gaussian prior of the fit.
+        prior_motion : GroundMotion, optional
+            The previous frame's estimate, tried as a hypothesis (motion is smooth).
+
+        Returns
+        -------
+        GroundMotion
+            ``measured`` False (with ``reason``) when there is too little ground or no valid plane.
+
+        Raises
+        ------
+        DataError
+            A flow of another size, or a prior normal that is not a finite nonzero 3-vector.
         """
         t0 = time.perf_counter()
         cfg = self.cfg
@@ -602,7 +621,22 @@ class StandstillDetector:
         return float(part[k50]), float(part[k90])
 
     def check(self, flow: np.ndarray, ground: GroundMotion | None = None) -> tuple[bool, float, float]:
-        """Whether the camera stood still, and the (median, 90th percentile) translation flow it was decided on."""
+        """Whether the camera stood still (module docstring, "Standstill").
+
+        Parameters
+        ----------
+        flow : ndarray, shape (h, w, 2)
+            The frame's backward flow, pixels of the working size.
+        ground : GroundMotion, optional
+            The frame's ground estimate: its rotation is removed from the flow and its translation and
+            rotation must be small; without one (or not measured) the raw flow decides.
+
+        Returns
+        -------
+        still : bool
+        median_px, p90_px : float
+            The median and 90th percentile of the flow's length it was decided on, pixels.
+        """
         cfg = self.cfg
         measured = ground is not None and ground.measured and ground.t_over_h is not None
         rot = np.asarray(ground.rotation, float) if measured else None
