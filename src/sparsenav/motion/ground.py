@@ -83,8 +83,9 @@ translation over height below ``standstill_t_over_h`` and the rotation itself be
 Without a ground estimate the raw flow must be that small (a rotation then counts as motion).
 Margins on real frames: docs/decisions.md, "Ground-plane motion".
 
-Everything is vectorised numpy; one estimate costs about 1.5-1.8 ms at KITTI's 320 x 97 on one core
-of the development VM (``scripts/ground_speed.py``; docs/results.md, "Ground-plane motion")."""
+Everything is vectorised numpy; one estimate costs about half of the DIS flow it reads, 1.7-2.1 ms at
+KITTI's 320 x 97 on one core of the development VM at its nominal speed (``scripts/ground_speed.py``;
+docs/results.md, "Ground-plane motion")."""
 
 from __future__ import annotations
 
