@@ -45,7 +45,8 @@ def models(flight, tiny_config):
             "corrector": _train(tiny_config, "corrector", flight, geo, ["training.partner=orb"]),
             "corrector_flow": _train(tiny_config, "corrector", flight, None, ["training.partner=flow"]),
             "codes": _train(tiny_config, "standalone", flight, None, ["training.features=codes"]),
-            "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"])}
+            "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"]),
+            "prior_ground": _train(tiny_config, "standalone", flight, None, ["training.prior=ground"])}
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +61,7 @@ def video(flight, tmp_path_factory) -> Path:
     return p
 
 
-@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector"])
+@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "prior_ground"])
 def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     model = models[mode]
     spec = SourceSpec("video", path=str(video))
@@ -83,7 +84,7 @@ def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     # has no motion, frames 1..K1-2 the warm-up motion (the mean training motion; a corrector's g)
     assert np.all(np.isnan(traj.motions[0])) and np.all(np.isfinite(traj.motions[1:]))
     np.testing.assert_allclose(traj.motions[1 : k1 - 1], batch.motions[1 : k1 - 1], atol=1e-9)
-    if model.mode == "standalone":
+    if model.mode == "standalone" and model.prior is None:
         np.testing.assert_allclose(traj.motions[1 : k1 - 1], np.tile(model.mean_motion_, (k1 - 2, 1)), atol=1e-12)
     prep = prepare(open_source(spec), model.config.preprocess, progress=False, motion=model.config.motion)
     geo = None

@@ -291,3 +291,16 @@ def level_motions(poses: np.ndarray, level: np.ndarray | None = None) -> tuple[n
         dy[1:] = rel[:, 1, 3]
     return out, dy
 
+
+def level_from_normal(normal: np.ndarray) -> np.ndarray:
+    """Rotations ``(...,3,3)`` that take measured ground normals ``(...,3)`` (camera axes, towards the ground)
+    onto the level frame's down axis (0, 1, 0) by the smallest rotation (about ``n x (0,1,0)``): the level
+    frame of a camera whose attitude is not given, from the ground it sees (it keeps the heading)."""
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    axis = np.cross(n, np.array([0.0, 1.0, 0.0]))
+    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.arctan2(s[..., 0], n[..., 1])
+    k = np.where(s > 1e-12, axis / np.where(s > 1e-12, s, 1.0), 0.0)
+    return rodrigues(k * angle[..., None])
+

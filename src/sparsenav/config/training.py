@@ -67,6 +67,11 @@ class TrainingConfig(BaseModel):
         "motion", description="what the decision rules read: 'motion' (dense optical flow features, sparsenav.motion; "
         "the default, it generalises to unseen sequences), 'codes' (the paper's sparse codes of the 4-layer network) "
         "or both, with the block weights chosen by validation (docs/decisions.md, 'Feature sets')")
+    prior: Literal["none", "ground"] = Field(
+        "none", description="standalone mode's geometric prior, the motion the read-out corrects: 'ground' (the ground "
+        "plane's own motion over camera height from the motion front-end, training.geometric: the read-out learns "
+        "its correction, shrunk by validation by sequence as a corrector's) or 'none' (the read-out predicts the "
+        "motion from the features alone)")
     partner: Literal["orb", "flow"] = Field(
         "flow", description="corrector mode's geometric odometry: 'flow' (from the motion front-end's flow, OpenCV USAC) "
         "or 'orb' (the paper's ORB-100 on the full-resolution frame)")

@@ -25,6 +25,7 @@ is covered).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -150,6 +151,8 @@ def open_source(spec: SourceSpec, stream: bool = False) -> Sequence | StreamSour
             src.close()
             raise UsageError(f"{spec.label} is a live source: a heights or attitude file needs a finite sequence "
                              "(for a live stream: --camera-height METRES, or --height-from mavlink).")
+        if spec.camera_tilt_deg:
+            src.camera_tilt = math.radians(float(spec.camera_tilt_deg))
         if spec.camera_height is not None:
             from sparsenav.data.measurements import camera_height_value
 

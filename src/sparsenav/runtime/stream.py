@@ -65,8 +65,9 @@ from sparsenav.config.runtime import RuntimeConfig
 from sparsenav.data.base import CameraModel
 from sparsenav.data.preprocess import Preprocessor, to_gray_uint8
 from sparsenav.errors import DataError, UsageError
-from sparsenav.geometry import integrate_motions, se3_from_planar
+from sparsenav.geometry import gravity_in_camera, integrate_motions, level_from_camera, se3_from_planar
 from sparsenav.models.labels import N_CLASSES, TURN_CLASSES
+from sparsenav.training.geometric import ground_motion_h
 from sparsenav.training.inputs import InputSpec, ModelInputs
 from sparsenav.training.model import NavigationModel
 
@@ -111,6 +112,9 @@ class FrameResult:
     height_m: float | None = None
     height_source: str | None = None
     attitude: np.ndarray | None = None
+    ground: Any = None  #: the motion front-end's ``motion.ground.GroundMotion`` of this frame, or None
+    standstill: bool = False
+    vz: float | None = None  #: climb rate, m/s (positive up), from the ground estimate's vertical step
 
     @property
     def dx(self) -> float:
@@ -148,6 +152,13 @@ class FrameResult:
             d["geometric"] = [_f(v) for v in self.geometric]
         d["height_m"] = None if self.height_m is None else _f(self.height_m)
         d["height_source"] = self.height_source
+        g = self.ground
+        measured = g is not None and g.measured
+        d["t_over_h"] = [_f(v) for v in g.t_over_h] if measured else None
+        d["ground_normal"] = None if g is None else [_f(v) for v in g.normal]
+        d["ground_confidence"] = None if g is None else _f(g.confidence)
+        d["standstill"] = bool(self.standstill)
+        d["vz"] = None if self.vz is None else _f(self.vz)
         if self.attitude is not None:
             d["attitude"] = [_f(v) for v in self.attitude]
         return d
@@ -177,6 +188,29 @@ class Trajectory:
         return len(self.frames)
 
 
+_NO_GROUND = np.full((1, 3), np.nan)
+
+
+@dataclass
+class _GroundRows:
+    """One frame's ground estimate as the one-row arrays of a ``GroundTrack`` (``NavigationModel.ground_input``)."""
+
+    t_over_h: np.ndarray
+    rotation: np.ndarray
+    normal: np.ndarray
+    standstill: np.ndarray
+
+
+def _one_ground(st: Any) -> _GroundRows:
+    """The ground rows of a front-end step (not measured: NaN translation, as ``GroundRecorder`` keeps it)."""
+    g = None if st is None else st.ground
+    if g is None or not g.measured:
+        normal = _NO_GROUND if g is None else np.asarray(g.normal, float)[None]
+        return _GroundRows(_NO_GROUND, np.zeros((1, 3)), normal, np.array([bool(st is not None and st.standstill)]))
+    return _GroundRows(np.asarray(g.t_over_h, float)[None], np.asarray(g.rotation, float)[None],
+                       np.asarray(g.normal, float)[None], np.array([bool(st.standstill)]))
+
+
 class Navigator:
     """The one owner of a stream: everything a stream has, around a stateless trained model.
 
@@ -203,6 +237,8 @@ class Navigator:
         self.mode = model.mode
         #: what the heights given to ``process`` are (for the per-frame output), e.g. "source", "rangefinder"
         self.height_source = "given"
+        #: the camera's downward tilt from the body's forward axis, radians (levels an attitude given to ``process``)
+        self.camera_tilt = 0.0
         self.partner = self.spec.partner
         pre_cfg = preprocess_cfg or model.config.preprocess
         self.preprocessor = Preprocessor(pre_cfg, camera) if self.spec.codes else None
@@ -270,6 +306,8 @@ class Navigator:
         self._stack: deque[np.ndarray] = deque(maxlen=max(1, self.spec.k1))
         self._count = 0  # frames given to the model since the reset
         self._last_g: np.ndarray | None = None
+        self._last_level: np.ndarray | None = None  # the previous frame's camera-to-level rotation (attitude)
+        self._vertical = float("nan")  # this frame's vertical step over height from the ground estimate
         self._last_height: tuple[float, str] | None = None  # the last valid height given, and its source
         self._step_height: tuple[float, str] | None = None  # the height of the previous frame
         for part in (self.frontend, self.history, self.flow_partner):
@@ -316,15 +354,22 @@ class Navigator:
     def drop(self) -> None:
         self.n_dropped += 1
 
-    def _inputs(self, gray: np.ndarray, geometric: np.ndarray | None) -> tuple[ModelInputs | None, np.ndarray | None]:
-        """This frame's model inputs (None before the first full stack) and the corrector's g."""
+    def _inputs(self, gray: np.ndarray, geometric: np.ndarray | None, attitude: np.ndarray | None
+                ) -> tuple[ModelInputs | None, np.ndarray | None, Any]:
+        """This frame's model inputs (None before the first full stack), the geometric input g (units of
+        camera height) and the motion front-end's step (None for a stream's first frame or a codes model)."""
         spec = self.spec
         orb_job = None
         if self.orb is not None and geometric is None and self._pool is not None:
             orb_job = self._pool.submit(self.orb.step, gray)  # beside the preprocessing and the features
         flow_unit = None
+        st = None
+        level = None
+        if attitude is not None:
+            level = level_from_camera(np.asarray(attitude, float), self.camera_tilt)
         if self.frontend is not None:
-            st = self.frontend.step(self.motion_preprocessor(gray))
+            st = self.frontend.step(self.motion_preprocessor(gray),
+                                    prior_normal=None if level is None else gravity_in_camera(level))
             if st is not None:
                 self.history.push(st.features)
                 if self.flow_partner is not None:
@@ -347,14 +392,22 @@ class Navigator:
                 unit = geometric
             unit = np.full(3, np.nan) if unit is None else np.asarray(unit, float).reshape(3)
             g = self.model.geometric_input(unit[None], self._last_g)
+        one = _one_ground(st)
+        lv, lv_prev = (None, None) if level is None else (level[None], (level if self._last_level is None else self._last_level)[None])
+        if spec.prior == "ground" and self.mode != "corrector":
+            g = self.model.ground_input(one, lv, self._last_g, lv_prev)
+        # the ground's vertical step over height (positive down), for the climb rate
+        self._vertical = float(ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)[1][0])
+        if g is not None:
             self._last_g = g[0]
             x.g = g
+        self._last_level = level
         if not ready:
-            return None, g
+            return None, g, st
         if spec.motion:
             x.motion = self.history.stacked(spec.readout_flows)[None]
             x.motion_classifier = self.history.stacked(spec.classifier_flows)[list(spec.classifier_columns)][None]
-        return x, g
+        return x, g, st
 
     def _height(self, height: float | None) -> tuple[float, str]:
         """This frame's camera height and where it comes from: the one given (finite and positive), else the
@@ -387,7 +440,7 @@ class Navigator:
         self._step_height = self._height(height)
         if h_start is None:
             h_start = self._step_height
-        x, g = self._inputs(gray, geometric)
+        x, g, st = self._inputs(gray, geometric, attitude)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)
             warm = self.model.warmup_motion_h if g is None else g[0]
@@ -399,8 +452,17 @@ class Navigator:
             motion = np.asarray(p.motions[0], float).reshape(3).copy()
             turn = int(p.turn[0])
             memb = np.asarray(p.memberships[0], float).ravel()
+        ground = None if st is None else st.ground
+        standstill = bool(st is not None and st.standstill)
+        if standstill and self._frames:
+            motion[:] = 0.0  # a camera that does not move does not move the trajectory
         motion[:2] *= h_start[0]  # units of height -> metres
         g_metric = None if g is None else g[0] * np.array([h_start[0], h_start[0], 1.0])
+        vz = None
+        if self._times and math.isfinite(self._vertical):
+            dt = float(t) - self._times[-1]
+            if dt > 0:
+                vz = 0.0 if standstill else -self._vertical * h_start[0] / dt  # climb rate, m/s: y is down
         if self._poses and np.all(np.isfinite(motion)):
             self.pose = self.pose @ se3_from_planar(motion)
         latency = (time.perf_counter() - t0) * 1000.0
@@ -415,7 +477,8 @@ class Navigator:
                            memberships=memb, latency_ms=latency, ready=x is not None,
                            geometric=g_metric, skipped=self.n_skipped, dropped=self.n_dropped,
                            height_m=h_start[0], height_source=h_start[1],
-                           attitude=None if attitude is None else np.asarray(attitude, float).reshape(3))
+                           attitude=None if attitude is None else np.asarray(attitude, float).reshape(3),
+                           ground=ground, standstill=standstill, vz=vz)
 
     def trajectory(self) -> Trajectory:
         """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""
@@ -509,6 +572,7 @@ def navigate(source: Any, model: Any, *, cfg: RuntimeConfig | None = None, realt
     try:
         if getattr(source, "heights", None) is not None or getattr(source, "heights_constant", None) is not None:
             nav.height_source = getattr(source, "height_source", "") or "source"
+        nav.camera_tilt = float(getattr(source, "camera_tilt", 0.0) or 0.0)
         for k, (i, t, frame, reason, height, attitude) in enumerate(_iter_source(source)):
             if _is_stop(stop) or (max_frames is not None and count >= max_frames):
                 break

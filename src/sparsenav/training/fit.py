@@ -186,6 +186,7 @@ def front_ends(st: FitState) -> None:
     model, cfg, ts = st.model, st.cfg, st.ts
     partner = model.partner
     t = time.perf_counter()
+    tracks: list = []
     if model.inputs.motion_frames:
         _log(st.progress, f"{st.tag} motion front-end: dense flow of {len(ts.copies)} copies")
         tracks = [motion_track(c.seq, cfg, with_partner=partner == "flow", progress=st.progress) for c in ts.copies]
@@ -202,6 +203,9 @@ def front_ends(st: FitState) -> None:
     if partner is not None:
         st.G = np.concatenate([fill_geometric(c.g_unit, model.mean_speed_h_, model.max_geometric_yaw)[c.indices]
                                for c in ts.copies])
+    elif model.prior == "ground":  # the ground estimate's own motion over height, levelled, the read-out corrects it
+        st.G = np.concatenate([model.ground_input(tr.ground, c.seq.motion.level_rotations())[c.indices]
+                               for c, tr in zip(ts.copies, tracks)])
     st.timings["motion_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -39,6 +39,7 @@ class MotionTrack:
     features: np.ndarray  #: (N, F) float32 per-flow features, frame-aligned (row 0 NaN)
     partner: Any  #: ``OrbResult`` of the flow odometry on the same flows, or None
     ms: np.ndarray  #: (N,) front-end milliseconds per frame
+    ground: Any = None  #: ``motion.ground.GroundTrack`` of the same flows (None when ``motion.ground.enabled`` is off)
 
 
 def clear_track_memo() -> None:
@@ -64,6 +65,9 @@ def _key(m: Any, cfg: Any, with_partner: bool) -> str:
     h.update(np.ascontiguousarray(imgs[:: max(1, len(imgs) // 8), ::7, ::7]).tobytes())
     h.update(np.asarray(m.camera.K, float).round(9).tobytes())
     h.update(cfg.motion.model_dump_json().encode())
+    if getattr(m, "attitudes", None) is not None:  # the ground estimate's prior normals
+        h.update(np.ascontiguousarray(np.asarray(m.attitudes, float)).tobytes())
+        h.update(repr(float(m.camera_tilt)).encode())
     if with_partner:
         h.update(cfg.baseline.flow.model_dump_json().encode())
     return h.hexdigest()
@@ -72,7 +76,9 @@ def _key(m: Any, cfg: Any, with_partner: bool) -> str:
 def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: bool = False) -> MotionTrack:
     """The motion front-end over ``prepared.motion`` (see module docstring); ``cfg`` is a ``RootConfig``."""
     from sparsenav.baseline.flow_odometry import FlowOdometryRecorder
+    from sparsenav.geometry import gravity_in_camera
     from sparsenav.motion.frontend import track_sequence
+    from sparsenav.motion.ground import GroundRecorder
 
     m = require_motion(prepared)
     key = _key(m, cfg, with_partner)
@@ -87,9 +93,14 @@ def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: 
     K = np.asarray(m.camera.K, float)
     size = (imgs.shape[2], imgs.shape[1])
     rec = FlowOdometryRecorder(len(imgs), K, size, cfg.baseline.flow, name=m.name) if with_partner else None
-    F, ms = track_sequence(imgs, K, cfg.motion, consumers=(rec,) if rec is not None else (), progress=progress,
-                           desc=f"flow {prepared.name}")
-    out = MotionTrack(features=F, partner=None if rec is None else rec.result(), ms=ms)
+    grec = GroundRecorder(len(imgs)) if cfg.motion.ground.enabled else None
+    normals = None
+    if getattr(m, "attitudes", None) is not None:  # the autopilot's gravity as the ground's prior normal
+        normals = gravity_in_camera(m.level_rotations())
+    F, ms = track_sequence(imgs, K, cfg.motion, consumers=tuple(c for c in (rec, grec) if c is not None), progress=progress,
+                           desc=f"flow {prepared.name}", prior_normals=normals)
+    out = MotionTrack(features=F, partner=None if rec is None else rec.result(), ms=ms,
+                      ground=None if grec is None else grec.result())
     with _LOCK:
         _MEMO[key] = out
         while len(_MEMO) > _MEMO_SIZE:

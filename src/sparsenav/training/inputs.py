@@ -38,11 +38,18 @@ class InputSpec:
     classifier_flows: int  #: newest flows whose features feed the turn classifier
     classifier_columns: tuple[int, ...]  #: columns of the stacked classifier flows that feed the classifier
     partner: str | None  #: the corrector's geometric odometry: "orb", "flow" or None (standalone)
+    prior: str | None = None  #: standalone's geometric prior: "ground" (the ground estimate's motion over height) or None
 
     @property
     def motion_frames(self) -> bool:
-        """Whether the working-size frames of the motion front-end are needed (features or the flow partner)."""
-        return self.motion or self.partner == "flow"
+        """Whether the working-size frames of the motion front-end are needed (features, the flow partner, the
+        ground prior)."""
+        return self.motion or self.partner == "flow" or self.prior == "ground"
+
+    @property
+    def geometric(self) -> bool:
+        """Whether the model reads a geometric input g (a corrector's partner, or the ground prior)."""
+        return self.partner is not None or self.prior is not None
 
     @property
     def flows_kept(self) -> int:
@@ -57,7 +64,7 @@ class ModelInputs:
     motion: np.ndarray | None = None  #: (n, F * readout_flows) newest flow first
     motion_classifier: np.ndarray | None = None  #: (n, len(classifier_columns))
     codes: np.ndarray | None = None  #: (n, C) sparse-code features of the K1-frame stacks
-    g: np.ndarray | None = None  #: (n, 3) the corrector's scaled geometric motion
+    g: np.ndarray | None = None  #: (n, 3) the geometric input in units of camera height (a partner's scaled motion, the ground prior)
 
 
 @dataclass

@@ -60,6 +60,11 @@ def prepared_for(seq: Any, cfg: RootConfig, progress: bool) -> Any:
     return prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
 
 
+def _motion_level(prepared: Any) -> np.ndarray | None:
+    """The camera-to-level rotations of a prepared sequence's frames (None: no attitude)."""
+    return prepared.level_rotations() if hasattr(prepared, "level_rotations") else None
+
+
 def _memberships5(clf: Any, X: np.ndarray) -> np.ndarray:
     """Normalised memberships over the 5 classes (absent training classes get 0)."""
     p = np.asarray(clf.predict_proba(X), float)
@@ -112,6 +117,12 @@ class NavigationModel:
         return self.config.training.partner if self.mode == "corrector" else None
 
     @property
+    def prior(self) -> str | None:
+        """Standalone mode's geometric prior (``ground``: the ground estimate's motion over height), or None."""
+        p = self.config.training.prior
+        return p if (self.mode == "standalone" and p != "none") else None
+
+    @property
     def max_geometric_yaw(self) -> float | None:
         """A partner's frame turning by more than this (rad) is an outlier (``training.geometric_max_yaw_deg``)."""
         return max_yaw_rad(self.config.training.geometric_max_yaw_deg)
@@ -127,7 +138,8 @@ class NavigationModel:
 
             cols = tuple(int(c) for c in classifier_columns(list(feature_names(m)), m.classifier_inputs, m.classifier_flows))
         return InputSpec(k1=self.k1, codes=self.uses_codes, motion=self.uses_motion, readout_flows=m.readout_flows,
-                         classifier_flows=m.classifier_flows, classifier_columns=cols, partner=self.partner)
+                         classifier_flows=m.classifier_flows, classifier_columns=cols, partner=self.partner,
+                         prior=self.prior)
 
     def motion_size(self, camera: Any) -> tuple[int, int]:
         """The ``(width, height)`` of the motion front-end's frames for a raw camera."""
@@ -208,6 +220,18 @@ class NavigationModel:
             raise UsageError("geometric_input needs a fitted model (its mean training speed).")
         return fill_geometric(np.asarray(unit_motions, float), float(speed), self.max_geometric_yaw, prev)
 
+    def ground_input(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
+                     level_prev: np.ndarray | None = None) -> np.ndarray:
+        """The ground prior g ``(n,3)`` in units of camera height of frame-aligned ground estimates (a
+        ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal`` and
+        ``standstill``; ``training.geometric.ground_motion_h``): standstill frames are zero motion, frames not
+        measured hold the previous g (``prev`` before the first; the mean training motion when None)."""
+        from sparsenav.training.geometric import ground_motion_h, hold
+
+        m, _ = ground_motion_h(ground.t_over_h, ground.rotation, ground.normal, level, level_prev)
+        m[np.asarray(ground.standstill, bool)] = 0.0
+        return hold(m, start=self.mean_motion_h_ if prev is None else prev)
+
     def step_heights(self, prepared: Any, heights: np.ndarray | None = None) -> np.ndarray:
         """``(N,)`` the height each frame's motion is scaled by: ``heights`` (per frame, metres) or the
         sequence's own, taken at the start of the motion (row i: frame i-1), else the reference height."""
@@ -283,14 +307,19 @@ class NavigationModel:
             raise DataError(f"Sequence {prepared.name} has {N} frames; the model needs at least K1 = {self.k1}.")
         x = ModelInputs()
         g_all = None
+        tr = None
+        if spec.motion_frames:
+            tr = motion_track(prepared, self.config, with_partner=spec.partner == "flow", progress=progress)
         if self.mode == "corrector":
             unit = self.geometric_unit_motions(prepared, geometric)
             if len(unit) != N:
                 raise DataError(f"The geometric motions have {len(unit)} rows for {N} frames of {prepared.name}.")
             g_all = self.geometric_input(unit)
+        elif spec.prior == "ground":
+            g_all = self.ground_input(tr.ground, _motion_level(prepared))
+        if g_all is not None:
             x.g = g_all[v]
         if spec.motion:
-            tr = motion_track(prepared, self.config, with_partner=spec.partner == "flow", progress=progress)
             x.motion = stacked_flows(tr.features, v, spec.readout_flows)
             x.motion_classifier = stacked_flows(tr.features, v, spec.classifier_flows)[:, list(spec.classifier_columns)]
         if spec.codes:
@@ -304,6 +333,8 @@ class NavigationModel:
         turns[v] = pred.turn
         mem[v] = pred.memberships
         motions[1 : v[0]] = self.warmup_motion_h if g_all is None else g_all[1 : v[0]]
+        if tr is not None and tr.ground is not None:  # a camera that does not move does not move the trajectory
+            motions[np.asarray(tr.ground.standstill, bool)] = 0.0
         return metric(motions, self.step_heights(prepared, heights)), turns, mem
 
     # -- persistence --------------------------------------------------------------------------------------
