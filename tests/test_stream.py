@@ -46,7 +46,8 @@ def models(flight, tiny_config):
             "corrector_flow": _train(tiny_config, "corrector", flight, None, ["training.partner=flow"]),
             "codes": _train(tiny_config, "standalone", flight, None, ["training.features=codes"]),
             "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"]),
-            "prior_ground": _train(tiny_config, "standalone", flight, None, ["training.prior=ground"])}
+            "prior_ground": _train(tiny_config, "standalone", flight, None, ["training.prior=ground"]),
+            "flow_ground": _train(tiny_config, "corrector", flight, None, ["training.partner=flow", "training.partner_scale=ground"])}
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +62,8 @@ def video(flight, tmp_path_factory) -> Path:
     return p
 
 
-@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "prior_ground"])
+@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "prior_ground",
+                                  "flow_ground"])
 def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     model = models[mode]
     spec = SourceSpec("video", path=str(video))

@@ -72,6 +72,10 @@ class TrainingConfig(BaseModel):
         "plane's own motion over camera height from the motion front-end, training.geometric: the read-out learns "
         "its correction, shrunk by validation by sequence as a corrector's) or 'none' (the read-out predicts the "
         "motion from the features alone)")
+    partner_scale: Literal["mean_speed", "ground"] = Field(
+        "mean_speed", description="corrector mode: the scale of the partner's unit motion in g: 'mean_speed' (the mean "
+        "training speed, the paper's constant-speed prior) or 'ground' (the ground-plane estimate's own speed over "
+        "camera height, frame by frame)")
     partner: Literal["orb", "flow"] = Field(
         "flow", description="corrector mode's geometric odometry: 'flow' (from the motion front-end's flow, OpenCV USAC) "
         "or 'orb' (the paper's ORB-100 on the full-resolution frame)")

@@ -307,6 +307,8 @@ class Navigator:
         self._count = 0  # frames given to the model since the reset
         self._last_g: np.ndarray | None = None
         self._last_level: np.ndarray | None = None  # the previous frame's camera-to-level rotation (attitude)
+        self._last_ground: np.ndarray | None = None  # the last held ground motion (a ground-scaled corrector)
+        self._last_unit: np.ndarray | None = None  # the last held partner unit motion (a ground-scaled corrector)
         self._vertical = float("nan")  # this frame's vertical step over height from the ground estimate
         self._last_height: tuple[float, str] | None = None  # the last valid height given, and its source
         self._step_height: tuple[float, str] | None = None  # the height of the previous frame
@@ -391,10 +393,16 @@ class Navigator:
                     geometric = step.unit_motion()
                 unit = geometric
             unit = np.full(3, np.nan) if unit is None else np.asarray(unit, float).reshape(3)
-            g = self.model.geometric_input(unit[None], self._last_g)
         one = _one_ground(st)
         lv, lv_prev = (None, None) if level is None else (level[None], (level if self._last_level is None else self._last_level)[None])
-        if spec.prior == "ground" and self.mode != "corrector":
+        if self.mode == "corrector" and spec.ground_scaled:  # the partner's direction, the ground's speed
+            speed, gm = self.model.ground_speed_h(one, lv, self._last_ground, lv_prev)
+            self._last_ground = gm[0]
+            g, u = self.model.partner_input(unit[None], speed, self._last_unit)
+            self._last_unit = u[0]
+        elif self.mode == "corrector":
+            g = self.model.geometric_input(unit[None], self._last_g)
+        elif spec.prior == "ground":
             g = self.model.ground_input(one, lv, self._last_g, lv_prev)
         # the ground's vertical step over height (positive down), for the climb rate
         self._vertical = float(ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)[1][0])

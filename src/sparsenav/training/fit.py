@@ -200,7 +200,10 @@ def front_ends(st: FitState) -> None:
                                      for c, tr in zip(ts.copies, tracks)])
             st.M_c = np.concatenate([stacked_flows(tr.features, c.indices, mc.classifier_flows)[:, ccols]
                                      for c, tr in zip(ts.copies, tracks)])
-    if partner is not None:
+    if partner is not None and model.inputs.ground_scaled:  # the partner's direction, the ground's speed
+        st.G = np.concatenate([model.partner_input(c.g_unit, model.ground_speed_h(tr.ground, c.seq.motion.level_rotations())[0])[0]
+                               [c.indices] for c, tr in zip(ts.copies, tracks)])
+    elif partner is not None:
         st.G = np.concatenate([fill_geometric(c.g_unit, model.mean_speed_h_, model.max_geometric_yaw)[c.indices]
                                for c in ts.copies])
     elif model.prior == "ground":  # the ground estimate's own motion over height, levelled, the read-out corrects it

@@ -39,12 +39,18 @@ class InputSpec:
     classifier_columns: tuple[int, ...]  #: columns of the stacked classifier flows that feed the classifier
     partner: str | None  #: the corrector's geometric odometry: "orb", "flow" or None (standalone)
     prior: str | None = None  #: standalone's geometric prior: "ground" (the ground estimate's motion over height) or None
+    partner_scale: str = "mean_speed"  #: a corrector's g scale: "mean_speed" or "ground" (the ground estimate's speed)
 
     @property
     def motion_frames(self) -> bool:
         """Whether the working-size frames of the motion front-end are needed (features, the flow partner, the
         ground prior)."""
-        return self.motion or self.partner == "flow" or self.prior == "ground"
+        return self.motion or self.partner == "flow" or self.prior == "ground" or self.ground_scaled
+
+    @property
+    def ground_scaled(self) -> bool:
+        """Whether a corrector's g takes its speed from the ground estimate."""
+        return self.partner is not None and self.partner_scale == "ground"
 
     @property
     def geometric(self) -> bool:

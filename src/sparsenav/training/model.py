@@ -139,7 +139,7 @@ class NavigationModel:
             cols = tuple(int(c) for c in classifier_columns(list(feature_names(m)), m.classifier_inputs, m.classifier_flows))
         return InputSpec(k1=self.k1, codes=self.uses_codes, motion=self.uses_motion, readout_flows=m.readout_flows,
                          classifier_flows=m.classifier_flows, classifier_columns=cols, partner=self.partner,
-                         prior=self.prior)
+                         prior=self.prior, partner_scale=self.config.training.partner_scale)
 
     def motion_size(self, camera: Any) -> tuple[int, int]:
         """The ``(width, height)`` of the motion front-end's frames for a raw camera."""
@@ -232,6 +232,24 @@ class NavigationModel:
         m[np.asarray(ground.standstill, bool)] = 0.0
         return hold(m, start=self.mean_motion_h_ if prev is None else prev)
 
+    def partner_input(self, unit_motions: np.ndarray, speed_h: np.ndarray, prev_unit: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """A corrector's g ``(n,3)`` with the ground estimate's speed (``training.partner_scale: ground``): the
+        partner's unit motions, held over failures and rotation outliers as ``geometric_input`` holds them
+        (``prev_unit`` before the first), times ``speed_h`` ``(n,)`` (the ground's speed over height, per frame).
+        Returns ``(g, held unit motions)``."""
+        u = fill_geometric(np.asarray(unit_motions, float), 1.0, self.max_geometric_yaw, prev_unit)
+        g = u.copy()
+        g[:, :2] *= np.asarray(speed_h, float).reshape(-1, 1)
+        return g, u
+
+    def ground_speed_h(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
+                       level_prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The ground estimate's planar speed over height ``(n,)`` (held over unmeasured frames, 0 at standstill)
+        and the held ground motions ``(n,3)`` it comes from (``ground_input``)."""
+        gm = self.ground_input(ground, level, prev, level_prev)
+        return np.hypot(gm[:, 0], gm[:, 1]), gm
+
     def step_heights(self, prepared: Any, heights: np.ndarray | None = None) -> np.ndarray:
         """``(N,)`` the height each frame's motion is scaled by: ``heights`` (per frame, metres) or the
         sequence's own, taken at the start of the motion (row i: frame i-1), else the reference height."""
@@ -314,7 +332,10 @@ class NavigationModel:
             unit = self.geometric_unit_motions(prepared, geometric)
             if len(unit) != N:
                 raise DataError(f"The geometric motions have {len(unit)} rows for {N} frames of {prepared.name}.")
-            g_all = self.geometric_input(unit)
+            if spec.ground_scaled:
+                g_all = self.partner_input(unit, self.ground_speed_h(tr.ground, _motion_level(prepared))[0])[0]
+            else:
+                g_all = self.geometric_input(unit)
         elif spec.prior == "ground":
             g_all = self.ground_input(tr.ground, _motion_level(prepared))
         if g_all is not None:
