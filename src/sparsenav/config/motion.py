@@ -72,6 +72,10 @@ class GroundConfig(BaseModel):
                                        "height below this ...")
     standstill_rotation_deg: float = Field(0.25, gt=0.0, description="... and its rotation below this many degrees a frame (a "
                                            "camera that turns in place is not standing still)")
+    standstill_min_gradient: float = Field(6.0, ge=0.0, description="standstill: the flow statistics use the samples where the "
+                                           "current frame's central-difference gradient reaches this many grey levels "
+                                           "(untextured sky, fog or snow gives DIS no flow to measure; all samples when "
+                                           "fewer than a fifth are textured)")
 
 
 class MotionConfig(BaseModel):

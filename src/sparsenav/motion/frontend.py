@@ -200,7 +200,7 @@ class MotionFrontEnd:
                    and float(np.linalg.norm(ground.t_over_h)) <= MAX_PRIOR_SPEED
                    and float(np.max(np.abs(ground.rotation))) <= MAX_PRIOR_ROTATION)  # the same plausible range
             self._ground_prior = ground.homography() if use else None
-        still, med, _ = self.standstill.check(flow, ground)
+        still, med, _ = self.standstill.check(flow, ground, cur)
         feats = self.features(flow, ground=ground)
         self._update_prior(feats)
         return MotionStep(features=feats, flow=flow, ms=(time.perf_counter() - t0) * 1e3, ground=ground, standstill=still,

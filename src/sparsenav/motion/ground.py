@@ -81,6 +81,9 @@ slow translation the far half of the image hardly moves, the near ground does), 
 translation over height below ``standstill_t_over_h`` and the rotation itself below
 ``standstill_rotation_deg`` (a camera that turns in place is moving: its turn must not be dropped).
 Without a ground estimate the raw flow must be that small (a rotation then counts as motion).
+The statistics use the samples where the current frame is textured (a central-difference gradient
+of ``standstill_min_gradient`` grey levels): DIS measures nothing in sky, fog or an untextured
+field, and its flow there is arbitrary (a hovering drone's view at 10 m is a third sky and fog).
 Margins on real frames: docs/decisions.md, "Ground-plane motion".
 
 Everything is vectorised numpy; one estimate costs about half of the DIS flow it reads, 1.7-2.1 ms at
@@ -599,9 +602,25 @@ class StandstillDetector:
         self._q = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]).astype(float)
         self._cos_rot = float(np.cos(np.deg2rad(self.cfg.standstill_rotation_deg)))
 
-    def lengths(self, flow: np.ndarray, rotation: np.ndarray | None = None) -> tuple[float, float]:
+    def textured(self, frame: np.ndarray) -> np.ndarray | None:
+        """The samples where ``frame`` (the current frame, gray, working size) has texture: a central-difference
+        gradient of at least ``standstill_min_gradient`` grey levels; None (every sample) when under a fifth has."""
+        w, h = self.size
+        img = np.asarray(frame, np.int16)
+        if img.shape != (h, w) or self.cfg.standstill_min_gradient <= 0:
+            return None
+        u = np.clip(self._q[0].astype(np.intp), 1, w - 2)
+        v = np.clip(self._q[1].astype(np.intp), 1, h - 2)
+        gx = img[v, u + 1] - img[v, u - 1]
+        gy = img[v + 1, u] - img[v - 1, u]
+        ok = np.maximum(np.abs(gx), np.abs(gy)) >= self.cfg.standstill_min_gradient
+        return ok if ok.sum() >= 0.2 * ok.size else None
+
+    def lengths(self, flow: np.ndarray, rotation: np.ndarray | None = None, frame: np.ndarray | None = None
+                ) -> tuple[float, float]:
         """(median, 90th percentile) of the flow's length, pixels, with the flow of ``rotation`` (a rotation
-        vector, the camera's R) removed first when given."""
+        vector, the camera's R) removed first when given, over the textured samples of ``frame`` when given
+        (``textured``)."""
         w, h = self.size
         f = np.asarray(flow)
         if f.shape != (h, w, 2):
@@ -614,6 +633,9 @@ class StandstillDetector:
             du = du - (self._q[0] - p[0] / p[2])
             dv = dv - (self._q[1] - p[1] / p[2])
         ln = np.hypot(du, dv)
+        keep = None if frame is None else self.textured(frame)
+        if keep is not None:
+            ln = ln[keep]
         ln = ln[np.isfinite(ln)]
         if not len(ln):
             return float("inf"), float("inf")
@@ -621,7 +643,8 @@ class StandstillDetector:
         part = np.partition(ln, [k50, k90])
         return float(part[k50]), float(part[k90])
 
-    def check(self, flow: np.ndarray, ground: GroundMotion | None = None) -> tuple[bool, float, float]:
+    def check(self, flow: np.ndarray, ground: GroundMotion | None = None, frame: np.ndarray | None = None
+              ) -> tuple[bool, float, float]:
         """Whether the camera stood still (module docstring, "Standstill").
 
         Parameters
@@ -631,6 +654,8 @@ class StandstillDetector:
         ground : GroundMotion, optional
             The frame's ground estimate: its rotation is removed from the flow and its translation and
             rotation must be small; without one (or not measured) the raw flow decides.
+        frame : ndarray, optional
+            The current frame (gray uint8, working size): the statistics use its textured samples only.
 
         Returns
         -------
@@ -641,7 +666,7 @@ class StandstillDetector:
         cfg = self.cfg
         measured = ground is not None and ground.measured and ground.t_over_h is not None
         rot = np.asarray(ground.rotation, float) if measured else None
-        med, p90 = self.lengths(flow, rot)
+        med, p90 = self.lengths(flow, rot, frame)
         still = med < cfg.standstill_px and p90 < cfg.standstill_p90_px
         if still and measured:
             still = (float(np.linalg.norm(ground.t_over_h)) < cfg.standstill_t_over_h
