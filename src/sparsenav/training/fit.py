@@ -94,11 +94,16 @@ class FitState:
         return self.model.config
 
     @property
+    def g_block(self) -> np.ndarray | None:
+        """The g columns of the read-out's input: a corrector's g; a prior's g gates the read-out instead."""
+        return self.G if self.model.prior is None else None
+
+    @property
     def target(self) -> np.ndarray:
         """What the read-out learns: the motion in units of camera height, or in corrector mode its
         correction of g."""
         Y = self.ts.targets_h
-        return Y if self.G is None else Y - self.G
+        return Y if (self.G is None or self.model.prior is not None) else Y - self.G
 
 
 def column_weights(cfg: Any, sizes: dict[str, int], code_share: float) -> tuple[np.ndarray, dict[str, float]]:
@@ -256,7 +261,7 @@ def readout_weights(st: FitState) -> None:
     from sparsenav.training import codes as codes_stage
 
     st.sizes = {"motion": 0 if st.M_r is None else st.M_r.shape[1], "codes": 0 if st.C is None else st.C.shape[1],
-                "g": 0 if st.G is None else 3}
+                "g": 0 if st.G is None or st.model.prior is not None else 3}  # a prior's g gates the read-out, not its input
     code_share = _choose_code_share(st) if (st.M_r is not None and st.C is not None) else 1.0
     st.cw, st.model.block_shares_ = column_weights(st.cfg, st.sizes, code_share)
     st.c_now = float(st.ext.complexity()) if st.ext is not None else 1.0
@@ -268,7 +273,7 @@ def _choose_code_share(st: FitState) -> float:
     ``training.code_shares`` by the read-out's own validation by sequence."""
     from sparsenav.training.readout import new_elm, validation_error
 
-    X = readout_matrix(st.M_r, st.C, st.G)
+    X = readout_matrix(st.M_r, st.C, st.g_block)
     target = st.target
     scores = {}
     for s in st.cfg.training.code_shares:
@@ -295,11 +300,11 @@ def anneal_filters(st: FitState, checkpoint: str | Path | None = None, resume: s
     t = time.perf_counter()
     st.ann_info = {"enabled": bool(st.anneal)}
     if st.anneal:
-        eps_of = _annealing_epsilon(st, readout_matrix(st.M_r, st.C, st.G))
+        eps_of = _annealing_epsilon(st, readout_matrix(st.M_r, st.C, st.g_block))
 
         def evaluate(F: np.ndarray) -> tuple[float, dict]:
             e_bar = float(st.trees.refit_rules(classifier_matrix(st.M_c, F)[st.sel], ts.labels[st.sel]).mean_criterion_)
-            eps = eps_of(readout_matrix(st.M_r, F, st.G))
+            eps = eps_of(readout_matrix(st.M_r, F, st.g_block))
             v = complex_criterion(e_bar, eps, st.c_now, crit.e_max, crit.eps_min, st.c_min)
             return v.j, {**v.as_dict(), "e_bar": e_bar, "eps": eps}
 
@@ -356,12 +361,17 @@ def _annealing_epsilon(st: FitState, X0: np.ndarray):
 # ---- 6. read-out -----------------------------------------------------------------------------------------------
 def fit_readout_step(st: FitState) -> None:
     """Step 6: the OI-ELM read-out (and the corrector's shrinkage, by MSE then by drift)."""
-    from sparsenav.training.readout import drift_shrinkage, fit_readout
+    from sparsenav.training.readout import drift_shrinkage, fit_gated_readout, fit_readout
 
     cfg, ts = st.cfg, st.ts
     _log(st.progress, f"{st.tag} stage 3/3: ELM read-out (penalty and nodes by validation over {ts.n_groups} groups)")
     t = time.perf_counter()
-    X = readout_matrix(st.M_r, st.C, st.G)
+    if st.model.prior is not None:  # the motion from the features, moving the prior within a validated gate
+        X = readout_matrix(st.M_r, st.C, None)
+        st.model.readout_ = fit_gated_readout(X, ts.targets_h, ts.groups, cfg.elm, st.G, ts, column_weights=st.cw,
+                                              step=cfg.evaluation.step, heights=ts.heights)
+        return
+    X = readout_matrix(st.M_r, st.C, st.g_block)
     st.model.readout_ = fit_readout(X, ts.targets_h, ts.groups, cfg.elm, g=st.G, column_weights=st.cw)
     if st.G is not None:
         drift_shrinkage(st.model.readout_, ts, st.G, step=cfg.evaluation.step, heights=ts.heights)

@@ -200,7 +200,7 @@ class NavigationModel:
     def decide(self, x: ModelInputs) -> Prediction:
         """Motion (in units of camera height: dx/h, dz/h, yaw) and turn of the samples of ``x`` (the read-out
         of eq. 16-18 and the memberships of eq. 5)."""
-        X = readout_matrix(x.motion, x.codes, x.g)
+        X = readout_matrix(x.motion, x.codes, None if self.prior is not None else x.g)  # a prior gates, it is no input
         y = self.readout_.predict(X, x.g)
         mem = _memberships5(self.classifier_, classifier_matrix(x.motion_classifier, x.codes))
         return Prediction(motions=np.asarray(y, float), turn=np.argmax(mem, axis=1).astype(int), memberships=mem)

@@ -137,6 +137,8 @@ def save_model(model: Any, path: str | Path) -> None:
     meta["readout_info"] = model.readout_.info
     if model.readout_.shrink is not None:
         arrays["readout/shrink"] = np.asarray(model.readout_.shrink, float)
+    if model.readout_.gate is not None:
+        arrays["readout/gate"] = np.asarray(model.readout_.gate, float)
     arrays.update({f"classifier/{k}": v for k, v in model.classifier_.to_arrays().items()})
     meta["classifier"] = model.classifier_.metadata()
     arrays["mean_motion"] = np.asarray(model.mean_motion_)
@@ -178,8 +180,11 @@ def load_model(path: str | Path, cls: type | None = None) -> Any:
         shrink = arrays.get("readout/shrink")
         if m.mode == "corrector" and shrink is None:
             raise KeyError("readout/shrink")
+        gate = arrays.get("readout/gate")
+        if m.prior is not None and (shrink is None or gate is None):
+            raise KeyError("readout/gate")
         m.readout_ = ReadOut(elm=elm, shrink=None if shrink is None else np.asarray(shrink, float),
-                             info=meta.get("readout_info", {}))
+                             info=meta.get("readout_info", {}), gate=None if gate is None else np.asarray(gate, float))
         m.classifier_ = BoostedInformationExtremeClassifier.from_arrays(sub("classifier"), meta["classifier"])
         m.mean_speed_ = float(meta["mean_speed"])
         m.mean_motion_ = np.asarray(arrays["mean_motion"], float)

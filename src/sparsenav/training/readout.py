@@ -35,10 +35,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ReadOut", "fit_readout", "new_elm", "validation_error", "shrinkage", "drift_shrinkage", "SHRINK_GRID"]
+__all__ = ["ReadOut", "fit_readout", "fit_gated_readout", "gated_correction", "new_elm", "validation_error", "shrinkage",
+           "drift_shrinkage", "SHRINK_GRID", "GATE_TRANSLATION", "GATE_YAW"]
 
 #: the shrinkages tried per output by ``drift_shrinkage``
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: the gates tried by ``fit_gated_readout``: relative translation limits and yaw limits (rad a frame)
+GATE_TRANSLATION = (0.05, 0.1, 0.15, 0.25, 0.4, np.inf)
+GATE_YAW = (0.002, 0.005, 0.01, 0.02, np.inf)
+#: the translation over height below which a gate is relative to this speed instead (a hover)
+MIN_GATE_SPEED = 0.02
 
 
 def new_elm(cfg: Any, **over: Any):
@@ -80,11 +86,14 @@ def shrinkage(c: np.ndarray, r: np.ndarray, folds: list[np.ndarray]) -> np.ndarr
 
 @dataclass
 class ReadOut:
-    """The fitted read-out (``elm``) and, in corrector mode, the shrinkage ``shrink`` (3,)."""
+    """The fitted read-out (``elm``) and, in corrector mode, the shrinkage ``shrink`` (3,); a gated read-out
+    (``gate``: the translation and yaw limits of ``gated_correction``) predicts the motion itself and moves
+    the geometric prior g towards it within the gate."""
 
     elm: Any
     shrink: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    gate: np.ndarray | None = None  #: (2,) relative translation and absolute yaw (rad) limits, or None
 
     def predict(self, X: np.ndarray, g: np.ndarray | None = None) -> np.ndarray:
         y = np.asarray(self.elm.predict(X), float).reshape(len(X), -1)
@@ -94,7 +103,27 @@ class ReadOut:
             from sparsenav.errors import UsageError
 
             raise UsageError("A corrector read-out needs the geometric motion g of every sample.")
-        return np.asarray(g, float) + self.shrink * y
+        g = np.asarray(g, float)
+        if self.gate is not None:
+            return g + self.shrink * gated_correction(y - g, g, self.gate)
+        return g + self.shrink * y
+
+
+def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray) -> np.ndarray:
+    """The corrections ``c`` ``(n,3)`` of a prior ``g`` that lie within ``gate`` = (relative translation limit,
+    yaw limit in rad): a sample whose translation correction exceeds ``gate[0]`` times the prior's translation
+    (at least ``MIN_GATE_SPEED``) gets no translation correction, one whose yaw correction exceeds
+    ``gate[1]`` no yaw correction. The learned read-out corrects the geometry where it agrees with it, and
+    leaves it alone where it disagrees grossly: on scenes unlike its training ones (another height, open
+    ground, a tilted camera) a read-out of appearance-dependent flow statistics reads the speed 1.2-3 times
+    the truth, while the ground estimate does not depend on the scene."""
+    c = np.array(c, float, copy=True)
+    g = np.asarray(g, float)
+    speed = np.maximum(np.hypot(g[:, 0], g[:, 1]), MIN_GATE_SPEED)
+    far_t = np.hypot(c[:, 0], c[:, 1]) > gate[0] * speed
+    c[far_t, :2] = 0.0
+    c[np.abs(c[:, 2]) > gate[1], 2] = 0.0
+    return c
 
 
 def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: np.ndarray | None = None,
@@ -113,13 +142,7 @@ def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: n
     if not folds:
         info["shrink_note"] = "too few samples to validate the correction: it is not applied"
         return ReadOut(elm=elm, shrink=np.zeros(target.shape[1]), info=info)
-    oof = np.zeros_like(target)  # a row no fold validates keeps a zero correction and adds nothing below
-    rows = []
-    for tr, va in folds:
-        sub = new_elm(cfg, alpha=0.0, n_nodes=None).fit(X[tr], target[tr], column_weights=column_weights)
-        sub.set_choices(elm.n_nodes_, elm.alpha_)
-        oof[va] = np.asarray(sub.predict(X[va]), float).reshape(len(va), -1)
-        rows.append(va)
+    oof, rows = _out_of_fold(X, target, folds, elm, cfg, column_weights)
     s = shrinkage(oof, target, rows)
     mse_g = [float(np.mean(target[va] ** 2)) for va in rows]
     mse_c = [float(np.mean((target[va] - s * oof[va]) ** 2)) for va in rows]
@@ -130,20 +153,70 @@ def fit_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: n
     return ro
 
 
-def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10, heights: np.ndarray | None = None) -> None:
-    """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``.
+def _out_of_fold(X: np.ndarray, target: np.ndarray, folds: list, elm: Any, cfg: Any, column_weights: np.ndarray | None
+                 ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Out-of-fold predictions of ``target`` (each fold's ELM trained without it, with ``elm``'s node counts and
+    penalties) and the rows of each fold; a row no fold validates is zero."""
+    oof = np.zeros_like(target)
+    rows = []
+    for tr, va in folds:
+        sub = new_elm(cfg, alpha=0.0, n_nodes=None).fit(X[tr], target[tr], column_weights=column_weights)
+        sub.set_choices(elm.n_nodes_, elm.alpha_)
+        oof[va] = np.asarray(sub.predict(X[va]), float).reshape(len(va), -1)
+        rows.append(va)
+    return oof, rows
 
-    ``G`` and the corrections are in units of camera height when ``heights`` ``(n,)`` is given (each
-    sample's height): the trajectories are integrated in metres, against the metric ground truth."""
-    from sparsenav.errors import DataError
-    from sparsenav.evaluation.metrics import default_lengths, kitti_errors
-    from sparsenav.geometry import integrate_motions, inv_se3, path_length
-    from sparsenav.training.samples import metric
 
-    oof = getattr(ro, "oof_", None)
-    if oof is None or ro.shrink is None:
-        return
-    cap = np.asarray(ro.shrink, float)
+def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: np.ndarray, ts: Any,
+                      column_weights: np.ndarray | None = None, step: int = 10, heights: np.ndarray | None = None,
+                      progress: bool = False) -> ReadOut:
+    """The read-out of a model with a geometric prior (``training.prior: ground``): the ELM predicts the motion
+    from the features alone (as a standalone read-out), and moves the prior g towards its prediction only
+    within a gate (``gated_correction``), by a shrinkage; both chosen by validation by sequence on the drift
+    of the folds' trajectories (``drift_shrinkage``'s rule: no fold worse than g): the yaw gate by the folds'
+    mean r_err, the translation gate by their mean t_err, each against g's own (relative), then the
+    shrinkage within the chosen gate."""
+    from sparsenav.models.validation import validation_folds
+
+    elm = new_elm(cfg, progress=progress).fit(X, Y, groups=groups, column_weights=column_weights)
+    info: dict[str, Any] = {"n_hidden": int(elm.n_hidden_), "nodes_per_output": [int(k) for k in elm.n_nodes_],
+                            "alpha_per_output": [float(a) for a in elm.alpha_], "validation_mse_std": validation_error(elm),
+                            "n_folds": (elm.validation_ or {}).get("n_folds", 0), "readout": "gated correction of the prior"}
+    g = np.asarray(g, float)
+    folds = validation_folds(len(X), groups, cfg.cv)
+    dfolds = _drift_folds(ts)
+    if not folds or not dfolds:
+        info["shrink_note"] = "too few samples or folds to validate the correction: it is not applied"
+        return ReadOut(elm=elm, shrink=np.zeros(Y.shape[1]), info=info, gate=np.array([0.0, 0.0]))
+    pred, _ = _out_of_fold(X, Y, folds, elm, cfg, column_weights)
+    raw = pred - g
+    base = _fold_drift(dfolds, g, raw, np.zeros(3), heights, step)
+
+    def score(gate: tuple[float, float], k: int) -> float:
+        d = _fold_drift(dfolds, g, gated_correction(raw, g, np.asarray(gate)), np.ones(3), heights, step)
+        if not d or not base:
+            return np.inf
+        return float(np.mean([x[k] / max(x0[k], 1e-9) for x, x0 in zip(d, base)]))
+
+    tau_y = min(GATE_YAW, key=lambda v: score((0.0, v), 1))
+    tau_t = min(GATE_TRANSLATION, key=lambda v: score((v, tau_y), 0))
+    gate = np.array([tau_t, tau_y])
+    c = gated_correction(raw, g, gate)
+    ro = ReadOut(elm=elm, shrink=shrinkage(c, Y - g, [va for _, va in folds]), info=info, gate=gate)
+    ro.info.update(gate_translation=float(tau_t), gate_yaw_rad=float(tau_y),
+                   gate_share_translation=float(np.mean(np.hypot(c[:, 0], c[:, 1]) > 0)),
+                   gate_share_yaw=float(np.mean(c[:, 2] != 0)))
+    ro.oof_ = c
+    drift_shrinkage(ro, ts, g, step=step, heights=heights)
+    return ro
+
+
+def _drift_folds(ts: Any) -> list[tuple[np.ndarray, np.ndarray, list[float]]]:
+    """The validation folds whose drift can be measured: per original copy and group, the sample rows, the
+    re-based ground truth of their frames and the segment lengths that fit it."""
+    from sparsenav.evaluation.metrics import default_lengths
+    from sparsenav.geometry import inv_se3, path_length
+
     folds = []
     for c, sl in zip(ts.copies, ts.slices()):
         if c.kind != "original":
@@ -161,21 +234,46 @@ def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10, heights
             if not lens:
                 continue
             folds.append((r, gt, lens))
+    return folds
+
+
+def _fold_drift(folds: list, G: np.ndarray, corr: np.ndarray, s: np.ndarray, heights: np.ndarray | None,
+                step: int) -> list[tuple[float, float]]:
+    """Per fold (t_err, r_err) of the trajectory of ``G + s * corr`` (in metres with ``heights``); [] when a
+    fold's metric cannot be computed."""
+    from sparsenav.errors import DataError
+    from sparsenav.evaluation.metrics import kitti_errors
+    from sparsenav.geometry import integrate_motions
+    from sparsenav.training.samples import metric
+
+    out = []
+    for r, gt, lens in folds:
+        m = np.full((len(r) + 1, 3), np.nan)
+        m[1:] = metric(G[r] + s * corr[r], None if heights is None else heights[r])
+        try:
+            e = kitti_errors(gt, integrate_motions(m), lengths=lens, step=step)
+        except DataError:
+            return []
+        out.append((e.t_err_pct, e.r_err_deg_per_100m))
+    return out
+
+
+def drift_shrinkage(ro: ReadOut, ts: Any, G: np.ndarray, step: int = 10, heights: np.ndarray | None = None) -> None:
+    """Re-choose ``ro.shrink`` on the folds' drift (module docstring); updates ``ro.info``.
+
+    ``G`` and the corrections are in units of camera height when ``heights`` ``(n,)`` is given (each
+    sample's height): the trajectories are integrated in metres, against the metric ground truth."""
+    oof = getattr(ro, "oof_", None)
+    if oof is None or ro.shrink is None:
+        return
+    cap = np.asarray(ro.shrink, float)
+    folds = _drift_folds(ts)
     if not folds:
         ro.info["shrink_note"] = "no validation fold long enough for a drift metric: the MSE rule's shrinkage is kept"
         return
 
     def drift(s: np.ndarray) -> list[tuple[float, float]]:
-        out = []
-        for r, gt, lens in folds:
-            m = np.full((len(r) + 1, 3), np.nan)
-            m[1:] = metric(G[r] + s * oof[r], None if heights is None else heights[r])
-            try:
-                e = kitti_errors(gt, integrate_motions(m), lengths=lens, step=step)
-            except DataError:
-                return []
-            out.append((e.t_err_pct, e.r_err_deg_per_100m))
-        return out
+        return _fold_drift(folds, G, oof, s, heights, step)
 
     base = drift(np.zeros(3))
     if not base:
