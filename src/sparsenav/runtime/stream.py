@@ -403,7 +403,10 @@ class Navigator:
         elif self.mode == "corrector":
             g = self.model.geometric_input(unit[None], self._last_g)
         elif spec.prior == "ground":
-            g = self.model.ground_input(one, lv, self._last_g, lv_prev)
+            g = self.model.ground_input(one, lv, self._last_g, lv_prev,
+                                        yaw_fallback=None if st is None else self.model.yaw_fallback(st.features[None]))
+            x.tilt = self.model.camera_tilt(one, lv)
+            x.heights = np.array([self._decide_height])
         # the ground's vertical step over height (positive down), for the climb rate
         self._vertical = float(ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)[1][0])
         if g is not None:
@@ -448,6 +451,7 @@ class Navigator:
         self._step_height = self._height(height)
         if h_start is None:
             h_start = self._step_height
+        self._decide_height = h_start[0]
         x, g, st = self._inputs(gray, geometric, attitude)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)

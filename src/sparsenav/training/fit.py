@@ -69,6 +69,7 @@ class FitState:
     M_r: np.ndarray | None = None  #: motion block of the read-out
     M_c: np.ndarray | None = None  #: motion block of the classifier
     G: np.ndarray | None = None  #: the corrector's geometric input g
+    tilt: np.ndarray | None = None  #: the camera's tilt from level per sample (a ground prior's gate)
     C: np.ndarray | None = None  #: code features
     ext: Any = None  #: the extractor being trained (codes)
     cache: Any = None  #: lower-layer maps kept for the annealing
@@ -212,8 +213,11 @@ def front_ends(st: FitState) -> None:
         st.G = np.concatenate([fill_geometric(c.g_unit, model.mean_speed_h_, model.max_geometric_yaw)[c.indices]
                                for c in ts.copies])
     elif model.prior == "ground":  # the ground estimate's own motion over height, levelled, the read-out corrects it
-        st.G = np.concatenate([model.ground_input(tr.ground, c.seq.motion.level_rotations())[c.indices]
+        st.G = np.concatenate([model.ground_input(tr.ground, c.seq.motion.level_rotations(),
+                                                  yaw_fallback=model.yaw_fallback(tr.features))[c.indices]
                                for c, tr in zip(ts.copies, tracks)])
+        st.tilt = np.concatenate([model.camera_tilt(tr.ground, c.seq.motion.level_rotations())[c.indices]
+                                  for c, tr in zip(ts.copies, tracks)])
     st.timings["motion_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -369,7 +373,7 @@ def fit_readout_step(st: FitState) -> None:
     if st.model.prior is not None:  # the motion from the features, moving the prior within a validated gate
         X = readout_matrix(st.M_r, st.C, None)
         st.model.readout_ = fit_gated_readout(X, ts.targets_h, ts.groups, cfg.elm, st.G, ts, column_weights=st.cw,
-                                              step=cfg.evaluation.step, heights=ts.heights)
+                                              step=cfg.evaluation.step, heights=ts.heights, tilt=st.tilt)
         return
     X = readout_matrix(st.M_r, st.C, st.g_block)
     st.model.readout_ = fit_readout(X, ts.targets_h, ts.groups, cfg.elm, g=st.G, column_weights=st.cw)

@@ -71,6 +71,8 @@ class ModelInputs:
     motion_classifier: np.ndarray | None = None  #: (n, len(classifier_columns))
     codes: np.ndarray | None = None  #: (n, C) sparse-code features of the K1-frame stacks
     g: np.ndarray | None = None  #: (n, 3) the geometric input in units of camera height (a partner's scaled motion, the ground prior)
+    tilt: np.ndarray | None = None  #: (n, 2) the camera's tilt from level and off-axis rate, radians (the prior's gate)
+    heights: np.ndarray | None = None  #: (n,) the camera height at the start of each motion, metres (the prior's gate)
 
 
 @dataclass

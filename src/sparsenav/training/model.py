@@ -201,7 +201,7 @@ class NavigationModel:
         """Motion (in units of camera height: dx/h, dz/h, yaw) and turn of the samples of ``x`` (the read-out
         of eq. 16-18 and the memberships of eq. 5)."""
         X = readout_matrix(x.motion, x.codes, None if self.prior is not None else x.g)  # a prior gates, it is no input
-        y = self.readout_.predict(X, x.g)
+        y = self.readout_.predict(X, x.g, x.tilt, x.heights)
         mem = _memberships5(self.classifier_, classifier_matrix(x.motion_classifier, x.codes))
         return Prediction(motions=np.asarray(y, float), turn=np.argmax(mem, axis=1).astype(int), memberships=mem)
 
@@ -221,16 +221,48 @@ class NavigationModel:
         return fill_geometric(np.asarray(unit_motions, float), float(speed), self.max_geometric_yaw, prev)
 
     def ground_input(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
-                     level_prev: np.ndarray | None = None) -> np.ndarray:
+                     level_prev: np.ndarray | None = None, yaw_fallback: np.ndarray | None = None) -> np.ndarray:
         """The ground prior g ``(n,3)`` in units of camera height of frame-aligned ground estimates (a
         ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal`` and
         ``standstill``; ``training.geometric.ground_motion_h``): standstill frames are zero motion, frames not
-        measured hold the previous g (``prev`` before the first; the mean training motion when None)."""
+        measured hold the previous g (``prev`` before the first; the mean training motion when None), but for
+        their yaw, which is ``yaw_fallback`` ``(n,)`` where it is finite (the flow features' rotation fitted
+        above the horizon: a drone that turns where it sees little ground still measures the turn)."""
         from sparsenav.training.geometric import ground_motion_h, hold
 
         m, _ = ground_motion_h(ground.t_over_h, ground.rotation, ground.normal, level, level_prev)
+        missing = ~np.all(np.isfinite(m), axis=1)
         m[np.asarray(ground.standstill, bool)] = 0.0
-        return hold(m, start=self.mean_motion_h_ if prev is None else prev)
+        out = hold(m, start=self.mean_motion_h_ if prev is None else prev)
+        if yaw_fallback is not None:
+            fb = np.asarray(yaw_fallback, float).reshape(-1)
+            use = missing & np.isfinite(fb) & ~np.asarray(ground.standstill, bool)
+            out[use, 2] = fb[use]
+        return out
+
+    def yaw_fallback(self, features: np.ndarray) -> np.ndarray | None:
+        """The rotation about the camera's y axis fitted above the horizon, per frame (``upper_wy`` of the flow
+        features ``(n, F)``), or None when the features have no geometric group."""
+        from sparsenav.motion.features import feature_names
+
+        names = feature_names(self.config.motion)
+        if "upper_wy" not in names:
+            return None
+        return np.asarray(features, float).reshape(-1, len(names))[:, names.index("upper_wy")]
+
+    @staticmethod
+    def camera_tilt(ground: Any, level: np.ndarray | None = None) -> np.ndarray:
+        """Per frame how far the camera is from a level car's ``(n, 2)``, radians: its tilt from level (from the
+        attitude's gravity, ``level``, when given, else from the ground normal the estimate measured) and its
+        rotation about the camera's own x and z axes a frame (pitch and roll rates, from the ground estimate);
+        0 where there is no estimate. The domain gate of the learned correction (``gated_correction``)."""
+        from sparsenav.geometry import gravity_in_camera
+
+        n = gravity_in_camera(np.asarray(level, float)) if level is not None else np.asarray(ground.normal, float)
+        ny = np.nan_to_num(np.asarray(n, float).reshape(-1, 3)[:, 1], nan=1.0)
+        tilt = np.arccos(np.clip(ny, -1.0, 1.0))
+        w = np.nan_to_num(np.asarray(ground.rotation, float).reshape(-1, 3))
+        return np.stack([tilt, np.hypot(w[:, 0], w[:, 2])], axis=1)
 
     def partner_input(self, unit_motions: np.ndarray, speed_h: np.ndarray, prev_unit: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
@@ -337,7 +369,9 @@ class NavigationModel:
             else:
                 g_all = self.geometric_input(unit)
         elif spec.prior == "ground":
-            g_all = self.ground_input(tr.ground, _motion_level(prepared))
+            g_all = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features))
+            x.tilt = self.camera_tilt(tr.ground, _motion_level(prepared))[v]
+            x.heights = self.step_heights(prepared, heights)[v]
         if g_all is not None:
             x.g = g_all[v]
         if spec.motion:

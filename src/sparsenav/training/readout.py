@@ -41,8 +41,14 @@ __all__ = ["ReadOut", "fit_readout", "fit_gated_readout", "gated_correction", "n
 #: the shrinkages tried per output by ``drift_shrinkage``
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: the gates tried by ``fit_gated_readout``: relative translation limits and yaw limits (rad a frame)
-GATE_TRANSLATION = (0.05, 0.1, 0.15, 0.25, 0.4, np.inf)
-GATE_YAW = (0.002, 0.005, 0.01, 0.02, np.inf)
+GATE_TRANSLATION = (0.1, 0.2, 0.3, 0.5)
+GATE_YAW = (0.005, 0.01, 0.02, 0.04)
+#: the camera tilts beyond the training ones the read-out is still trusted with (radians), and the factor over
+#: the training cameras' largest pitch and roll rates
+TILT_MARGIN = np.deg2rad(2.0)
+OFF_AXIS_FACTOR = 1.5
+#: the camera heights the read-out is trusted at: the training heights' range widened by this factor each way
+HEIGHT_FACTOR = 1.25
 #: the translation over height below which a gate is relative to this speed instead (a hover)
 MIN_GATE_SPEED = 0.02
 
@@ -93,9 +99,10 @@ class ReadOut:
     elm: Any
     shrink: np.ndarray | None = None
     info: dict = field(default_factory=dict)
-    gate: np.ndarray | None = None  #: (2,) relative translation and absolute yaw (rad) limits, or None
+    gate: np.ndarray | None = None  #: (6,) relative translation, yaw, tilt and off-axis rate limits (rad), height range (m)
 
-    def predict(self, X: np.ndarray, g: np.ndarray | None = None) -> np.ndarray:
+    def predict(self, X: np.ndarray, g: np.ndarray | None = None, tilt: np.ndarray | None = None,
+                heights: np.ndarray | None = None) -> np.ndarray:
         y = np.asarray(self.elm.predict(X), float).reshape(len(X), -1)
         if self.shrink is None:
             return y
@@ -105,15 +112,21 @@ class ReadOut:
             raise UsageError("A corrector read-out needs the geometric motion g of every sample.")
         g = np.asarray(g, float)
         if self.gate is not None:
-            return g + self.shrink * gated_correction(y - g, g, self.gate)
+            return g + self.shrink * gated_correction(y - g, g, self.gate, tilt, heights)
         return g + self.shrink * y
 
 
-def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray) -> np.ndarray:
+def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray, tilt: np.ndarray | None = None,
+                     heights: np.ndarray | None = None) -> np.ndarray:
     """The corrections ``c`` ``(n,3)`` of a prior ``g`` that lie within ``gate`` = (relative translation limit,
-    yaw limit in rad): a sample whose translation correction exceeds ``gate[0]`` times the prior's translation
-    (at least ``MIN_GATE_SPEED``) gets no translation correction, one whose yaw correction exceeds
-    ``gate[1]`` no yaw correction. The learned read-out corrects the geometry where it agrees with it, and
+    yaw limit in rad[, camera tilt limit, off-axis rotation rate limit, rad]): a sample whose translation
+    correction exceeds ``gate[0]`` times the prior's translation (at least ``MIN_GATE_SPEED``) gets no
+    translation correction, one whose yaw correction exceeds ``gate[1]`` no yaw correction, one whose camera
+    is tilted from level by more than ``gate[2]`` or pitches and rolls by more than ``gate[3]`` a frame
+    (``tilt`` ``(n, 2)``, ``NavigationModel.camera_tilt``), or flies outside the heights ``gate[4]..gate[5]``
+    (``heights`` ``(n,)``, metres) none at all: a read-out of flow statistics trained on
+    level cameras reads rotation about the camera's own axes, which a pitched, rolled or rolling camera's are
+    not (the domain the read-out was trained on; the ground estimate holds everywhere). The learned read-out corrects the geometry where it agrees with it, and
     leaves it alone where it disagrees grossly: on scenes unlike its training ones (another height, open
     ground, a tilted camera) a read-out of appearance-dependent flow statistics reads the speed 1.2-3 times
     the truth, while the ground estimate does not depend on the scene."""
@@ -123,6 +136,12 @@ def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray) -> np.ndarr
     far_t = np.hypot(c[:, 0], c[:, 1]) > gate[0] * speed
     c[far_t, :2] = 0.0
     c[np.abs(c[:, 2]) > gate[1], 2] = 0.0
+    if tilt is not None and len(gate) > 3:
+        t = np.asarray(tilt, float).reshape(-1, 2)
+        c[(t[:, 0] > gate[2]) | (t[:, 1] > gate[3])] = 0.0
+    if heights is not None and len(gate) > 5:
+        h = np.asarray(heights, float).reshape(-1)
+        c[(h < gate[4]) | (h > gate[5])] = 0.0
     return c
 
 
@@ -169,13 +188,18 @@ def _out_of_fold(X: np.ndarray, target: np.ndarray, folds: list, elm: Any, cfg: 
 
 def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: np.ndarray, ts: Any,
                       column_weights: np.ndarray | None = None, step: int = 10, heights: np.ndarray | None = None,
-                      progress: bool = False) -> ReadOut:
+                      tilt: np.ndarray | None = None, progress: bool = False) -> ReadOut:
     """The read-out of a model with a geometric prior (``training.prior: ground``): the ELM predicts the motion
-    from the features alone (as a standalone read-out), and moves the prior g towards its prediction only
-    within a gate (``gated_correction``), by a shrinkage; both chosen by validation by sequence on the drift
-    of the folds' trajectories (``drift_shrinkage``'s rule: no fold worse than g): the yaw gate by the folds'
-    mean r_err, the translation gate by their mean t_err, each against g's own (relative), then the
-    shrinkage within the chosen gate."""
+    from the features alone (as a standalone read-out), and the output is the prior g moved to that prediction
+    wherever the two agree within a gate (``gated_correction``); elsewhere it is g. The gate is how far the
+    read-out may move the geometry: the yaw limit and the translation limit (each from a finite grid: the
+    read-out never moves the geometry by more than half its speed) are chosen by validation by sequence, on
+    the drift of the folds' trajectories with the out-of-fold predictions (the yaw by the folds' mean r_err,
+    the translation by their mean t_err, each relative to g's own); the domain limits are the training cameras'
+    largest tilt from level plus ``TILT_MARGIN``, their largest pitch and roll rate times ``OFF_AXIS_FACTOR``
+    (``tilt`` ``(n, 2)``, 99.5th percentiles) and their heights' range widened by ``HEIGHT_FACTOR`` each way. Within the gate the prediction
+    is taken whole (no shrinkage: the out-of-fold models see one training sequence fewer, and their weaker
+    predictions would shrink a correction the gate already bounds)."""
     from sparsenav.models.validation import validation_folds
 
     elm = new_elm(cfg, progress=progress).fit(X, Y, groups=groups, column_weights=column_weights)
@@ -200,14 +224,19 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
 
     tau_y = min(GATE_YAW, key=lambda v: score((0.0, v), 1))
     tau_t = min(GATE_TRANSLATION, key=lambda v: score((v, tau_y), 0))
-    gate = np.array([tau_t, tau_y])
-    c = gated_correction(raw, g, gate)
-    ro = ReadOut(elm=elm, shrink=shrinkage(c, Y - g, [va for _, va in folds]), info=info, gate=gate)
-    ro.info.update(gate_translation=float(tau_t), gate_yaw_rad=float(tau_y),
+    t = np.zeros((0, 2)) if tilt is None else np.asarray(tilt, float).reshape(-1, 2)
+    tau_tilt = (float(np.percentile(t[:, 0], 99.5)) if len(t) else 0.0) + TILT_MARGIN
+    tau_off = (float(np.percentile(t[:, 1], 99.5)) if len(t) else 0.0) * OFF_AXIS_FACTOR
+    hs = np.asarray(heights, float) if heights is not None else np.ones(1)
+    gate = np.array([tau_t, tau_y, tau_tilt, tau_off, float(hs.min()) / HEIGHT_FACTOR, float(hs.max()) * HEIGHT_FACTOR])
+    c = gated_correction(raw, g, gate, tilt)
+    ro = ReadOut(elm=elm, shrink=np.ones(Y.shape[1]), info=info, gate=gate)
+    ro.info.update(gate_translation=float(tau_t), gate_yaw_rad=float(tau_y), gate_tilt_rad=float(tau_tilt),
+                   gate_off_axis_rad=float(tau_off),
                    gate_share_translation=float(np.mean(np.hypot(c[:, 0], c[:, 1]) > 0)),
-                   gate_share_yaw=float(np.mean(c[:, 2] != 0)))
-    ro.oof_ = c
-    drift_shrinkage(ro, ts, g, step=step, heights=heights)
+                   gate_share_yaw=float(np.mean(c[:, 2] != 0)),
+                   fold_drift_geometric=[list(x) for x in base],
+                   fold_drift_corrected=[list(x) for x in _fold_drift(dfolds, g, c, np.ones(3), heights, step)])
     return ro
 
 
