@@ -33,6 +33,11 @@ def fake_stages(monkeypatch):
     monkeypatch.setattr(experiments, "run_loso", run_loso)
     monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: None)
     monkeypatch.setattr(demo, "_stream_stage", lambda *a, **k: {})
+
+    def flights(out, cfg, root, quick, progress, stage):
+        stage("flights: (faked)")
+
+    monkeypatch.setattr(demo, "_flights_stage", flights)
     return calls
 
 
@@ -42,7 +47,7 @@ def test_main_job_prints_step_i_of_n_and_one_final_line(fake_stages, tmp_path: P
     run_main_job(tmp_path / "out", synthetic=True, quick=True, progress=True)
     err = capsys.readouterr().err
     steps = re.findall(r"^\[main job\] step (\d+) of (\d+) \(\d+ s\): (.*)$", err, flags=re.M)
-    n = len(fake_stages) + 3  # loso, protocols, sweep, streaming, report
+    n = len(fake_stages) + 4  # loso, protocols, sweep, flights, streaming, report
     assert [int(i) for i, _, _ in steps] == list(range(1, n + 1)) and {int(t) for _, t, _ in steps} == {n}
     assert fake_stages[0] == "loso" and steps[0][2].startswith("leave one sequence out (the headline)")
     protos = [what for _, _, what in steps if what.startswith("protocol ")]

@@ -74,11 +74,11 @@ def describe_source(src: Sequence | StreamSource) -> list[tuple[str, str]]:
         rows.append(("ground truth", "no" + (f" ({note})" if note else "")))
     h = getattr(src, "heights", None)
     if h is None:
-        rows.append(("camera height", "none given (the scale is the training camera's; --camera-height, --heights)"))
+        rows.append(("height", "none given (the scale is the training camera's; --camera-height, --heights)"))
     else:
         h = np.asarray(h, float)
         span = f"{h.min():.3g} m" if np.ptp(h) < 1e-9 else f"{h.min():.3g} .. {h.max():.3g} m"
-        rows.append(("camera height", f"{span} ({getattr(src, 'height_source', '') or 'source'})"))
+        rows.append(("height", f"{span} ({getattr(src, 'height_source', '') or 'source'})"))
     att = getattr(src, "attitudes", None)
     if att is not None:
         a = np.rad2deg(np.abs(np.asarray(att, float)[:, :2])).max(axis=0)

@@ -38,7 +38,7 @@ __all__ = [
 #: sequence as everywhere (docs/decisions.md, "Presets").
 PRESETS: dict[str, list[str]] = {
     "paper": ["training.features=codes", "training.partner=orb", "augment.mirror=false", "augment.skip=[]",
-              "elm.alpha=0", "elm.direct_link=false", "labels.selection=balanced"],
+              "elm.alpha=0", "elm.direct_link=false", "labels.selection=balanced", "training.prior=none"],
 }
 
 

@@ -68,10 +68,10 @@ class TrainingConfig(BaseModel):
         "the default, it generalises to unseen sequences), 'codes' (the paper's sparse codes of the 4-layer network) "
         "or both, with the block weights chosen by validation (docs/decisions.md, 'Feature sets')")
     prior: Literal["none", "ground"] = Field(
-        "none", description="standalone mode's geometric prior, the motion the read-out corrects: 'ground' (the ground "
-        "plane's own motion over camera height from the motion front-end, training.geometric: the read-out learns "
-        "its correction, shrunk by validation by sequence as a corrector's) or 'none' (the read-out predicts the "
-        "motion from the features alone)")
+        "ground", description="standalone mode's geometric prior: 'ground' (the ground plane's own motion over camera "
+        "height from the motion front-end, training.geometric; the read-out's motion replaces it where the two agree "
+        "within a gate chosen by validation by sequence, and where the camera is like the training cameras: tilt, "
+        "pitch and roll rates, height; training.readout.fit_gated_readout) or 'none' (the read-out's motion alone)")
     partner_scale: Literal["mean_speed", "ground"] = Field(
         "mean_speed", description="corrector mode: the scale of the partner's unit motion in g: 'mean_speed' (the mean "
         "training speed, the paper's constant-speed prior) or 'ground' (the ground-plane estimate's own speed over "

@@ -21,6 +21,9 @@
    - ``retrain``: re-trained on 00[0:100], evaluated on 00[100:200] (Fig. 6b);
 
 4. a small ν × K1 sweep (Table 1) on 07[0:80] with reduced annealing (paper preset);
+   then the flight table (``experiments.flights``): the default model trained on every shared
+   KITTI sequence, flown on the synthetic flights at 1.6, 5 and 10 m and like a drone, with and
+   without the height input;
 5. streams a held-out sequence through loso's flow corrector with the real-time loop
    (``runtime.stream``; latency, same files as ``sparsenav run``);
 6. writes ``demo.json`` and the report (``out_dir/report/report.md`` and ``.html``).
@@ -182,6 +185,32 @@ def _log(progress: bool, msg: str) -> None:
         print(f"[main job] {msg}", file=sys.stderr, flush=True)
 
 
+def _flights_stage(out: Path, cfg: RootConfig, root: Path | None, quick: bool, progress: bool, stage: Any) -> None:
+    """The flight table (``experiments.flights``): the default model trained on every shared KITTI sequence
+    (without KITTI: on a synthetic street flight at 1.6 m), flown at other heights and like a drone."""
+    from sparsenav.experiments.flights import FLIGHTS, run_flights, train_kitti_model
+    from sparsenav.experiments.protocols import DataSpec, load_training_data
+    from sparsenav.training.model import NavigationModel
+
+    fdir = out / "flights"
+    flights = FLIGHTS
+    if quick:  # a smoke test: two short flights
+        flights = {"street-5m": {**FLIGHTS["street-5m"], "length": 40}, "drone-field": {**FLIGHTS["drone-field"], "length": 60}}
+    if root is not None:
+        stage(f"flights: the default model trained on every shared KITTI sequence, flown on {len(flights)} synthetic flights")
+        model = train_kitti_model(root, cfg, progress=progress)
+    else:
+        stage(f"flights: the default model trained on a synthetic street flight at 1.6 m, flown on {len(flights)} flights")
+        prepared, geometric = load_training_data(cfg, [DataSpec("synthetic", length=70 if quick else 300, seed=7)],
+                                                 progress=progress)
+        model = NavigationModel(cfg)
+        model.name = "flights: model"
+        model.fit(prepared, geometric, progress=progress)
+    fdir.mkdir(parents=True, exist_ok=True)
+    model.save(fdir / "model.npz")
+    run_flights(model, fdir, flights=flights, progress=progress)
+
+
 def _stream_stage(out: Path, proto_dir: Path, eval_spec: Any, lengths: list[float] | None,
                   progress: bool) -> dict[str, Any]:
     """Stream the evaluation frames through the corrector (or the model) with the real-time loop."""
@@ -267,7 +296,7 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
         demo["timings_s"]["total"] = time.perf_counter() - t_job
         atomic_write_json(out / "demo.json", demo)
 
-    n_steps = 1 + len(protos) + (1 if sweep and sweep_plan else 0) + 2  # loso + protocols + sweep + streaming + report
+    n_steps = 1 + len(protos) + (1 if sweep and sweep_plan else 0) + 3  # loso, protocols, sweep, flights, stream, report
     step = 0
 
     def stage(msg: str) -> None:  # the overall progress line: step i of n, time so far
@@ -317,6 +346,11 @@ def run_main_job(out_dir: str | Path, kitti_root: str | Path | None = None, quic
             f"iterations per cell (paper: 3x3 grid, 3000 iterations)")
         demo["timings_s"]["sweep"] = time.perf_counter() - t
         save_demo()
+
+    t = time.perf_counter()
+    _flights_stage(out, cfg, root, quick, progress, stage)
+    demo["timings_s"]["flights"] = time.perf_counter() - t
+    save_demo()
 
     held = list(loso_folds)[-1]
     t = time.perf_counter()
