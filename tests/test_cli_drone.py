@@ -38,6 +38,18 @@ def kitti_model(kitti_root, tmp_path_factory, tiny_config) -> Path:
     return p
 
 
+@pytest.fixture(scope="module")
+def kitti_readout_model(kitti_root, tmp_path_factory, tiny_config) -> Path:
+    """The same model without the ground prior (``training.prior=none``): its motion is the read-out's alone, in
+    units of camera height, so twice the height is exactly twice dx and dz (with the default prior the read-out
+    is gated off outside the training heights and the ground estimate, which the attitude moves, takes over)."""
+    p = tmp_path_factory.mktemp("model") / "m.npz"
+    r = runner.invoke(app, ["train", "--kitti", str(kitti_root), "--sequence", "00[0:80]", "--out", str(p), "--no-progress",
+                            *tiny_config.cli_sets(**{"augment.skip": [], "motion.width": 160, "training.prior": "none"})])
+    assert r.exit_code == 0, r.output
+    return p
+
+
 class _Peer:
     """A pymavlink peer on 127.0.0.1 (udpin) that collects what it hears in a thread and, as an autopilot,
     can send DISTANCE_SENSOR and ATTITUDE back to whoever talks to it, at ``rate`` Hz."""
@@ -115,7 +127,8 @@ def test_a_receiver_reads_every_estimate_of_a_run_on_kitti_frames(kitti_model, k
 
 
 @pytest.mark.realdata
-def test_heights_and_attitude_from_the_autopilot_set_the_scale(kitti_model, kitti_root, tmp_path):
+def test_heights_and_attitude_from_the_autopilot_set_the_scale(kitti_readout_model, kitti_root, tmp_path):
+    kitti_model = kitti_readout_model
     base = _run(kitti_model, kitti_root, tmp_path / "base")  # KITTI's own 1.65 m
     att = (0.02, -0.03, 0.5)
     peer = _Peer(height_cm=330, attitude=att)  # twice KITTI's camera height
