@@ -71,3 +71,40 @@ def test_shape_errors(shape):
 def test_max_yaw_rad():
     assert max_yaw_rad(None) is None
     assert max_yaw_rad(180.0) == pytest.approx(math.pi)
+
+
+def test_the_ground_prior_holds_weak_and_lost_translations_and_takes_the_yaw_it_can():
+    """``NavigationModel.ground_input``: a frame not measured holds the previous g with the heading's yaw (the
+    autopilot's) or else the flow's; with ``hold_weak`` (the prior outside the read-out's domain) a weak fit
+    (confidence below ``training.prior_min_confidence``) holds the translation and keeps its own yaw unless
+    the heading is given; standstill is zero motion."""
+    from types import SimpleNamespace
+
+    from sparsenav.config import load_config
+    from sparsenav.training.model import NavigationModel
+
+    t = np.array([[NAN] * 3, [0.0, 0.0, 0.30], [0.01, 0.0, 0.40], [NAN] * 3, [0.0, 0.0, 0.50], [0.0, 0.0, 0.0]])
+    rot = np.array([[0.0] * 3, [0.0, 0.01, 0.0], [0.0, 0.02, 0.0], [0.0] * 3, [0.0, -0.03, 0.0], [0.0] * 3])
+    track = SimpleNamespace(t_over_h=t, rotation=rot, normal=np.tile([0.0, 1.0, 0.0], (6, 1)),
+                            standstill=np.array([False, False, False, False, False, True]),
+                            confidence=np.array([0.0, 0.9, 0.1, 0.0, 0.8, 0.9]))
+
+    def model(thr):
+        m = NavigationModel(load_config(None, [f"training.prior_min_confidence={thr}"]))
+        m.mean_motion_h_ = np.array([0.0, 0.2, 0.0])
+        return m
+
+    ref = model(0.0).ground_input(track)
+    assert ref[0].tolist() == [0.0, 0.2, 0.0] and np.all(ref[5] == 0.0)  # before any estimate; standstill
+    np.testing.assert_allclose(ref[3], ref[2])  # not measured, no fallback: the previous g whole
+    np.testing.assert_allclose(model(0.25).ground_input(track), ref)  # without hold_weak the weak fit counts
+    out = model(0.25).ground_input(track, hold_weak=True)
+    np.testing.assert_allclose(out[2, :2], ref[1, :2])  # weak: the translation of the last good fit
+    assert out[2, 2] == ref[2, 2] != ref[1, 2]  # ... and its own yaw
+    np.testing.assert_allclose(out[[1, 4, 5]], ref[[1, 4, 5]])
+    fb = np.array([9.0, 9.0, 9.0, 0.07, 9.0, 9.0])
+    hd = np.array([NAN, 1.0, 0.05, NAN, 2.0, 3.0])
+    np.testing.assert_allclose(model(0.25).ground_input(track, yaw_fallback=fb, hold_weak=True)[3], [*ref[1, :2], 0.07])
+    both = model(0.25).ground_input(track, yaw_fallback=fb, heading=hd, hold_weak=True)
+    assert both[2, 2] == 0.05 and both[3, 2] == 0.07 and both[1, 2] == ref[1, 2] and both[4, 2] == ref[4, 2]
+    assert np.all(both[5] == 0.0)

@@ -133,6 +133,40 @@ def test_climbing_camera_without_the_height_prior():
     assert np.allclose(H, plane_homography(R, t / h, n), atol=2e-4)
 
 
+def test_a_measured_climb_centres_the_height_prior():
+    """A rendered drone climbing at 0.2 m a frame (3-6 % of its height, pitching as it accelerates): with the
+    rangefinder's heights (``climbs_from_heights``: h_{i-1}/h_i - 1) the vertical step over height is within
+    0.002 of the truth on every frame; with the prior centred on no climb it reads level flight on some."""
+    from sparsenav.config import load_config
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.data.synthetic import SyntheticFlight
+    from sparsenav.motion.frontend import climbs_from_heights, track_sequence
+    from sparsenav.motion.ground import GroundRecorder
+
+    cfg = load_config()
+    prep = prepare(SyntheticFlight(130, seed=26, flight="drone", scene="street").select(46, 58), cfg.preprocess,
+                   progress=False, motion=cfg.motion)
+    mo = prep.motion
+    normals = gravity_in_camera(mo.level_rotations())
+    P, h = np.asarray(prep.poses), np.asarray(prep.heights)
+    truth = np.array([normals[i] @ (np.linalg.inv(P[i - 1]) @ P[i])[:3, 3] / h[i - 1] for i in range(1, len(P))])
+    assert truth.max() < -0.025  # climbing on every frame (y is down)
+
+    def vertical(climbs):
+        rec = GroundRecorder(len(P))
+        track_sequence(np.asarray(mo.images), mo.camera.K, cfg.motion, consumers=(rec,), prior_normals=normals,
+                       climbs=climbs)
+        g = rec.result()
+        assert g.measured[1:].all()
+        return np.array([normals[i] @ g.t_over_h[i] for i in range(1, len(P))])
+
+    c = climbs_from_heights(h)
+    np.testing.assert_allclose(c[1:], h[:-1] / h[1:] - 1.0)
+    assert np.isnan(c[0]) and climbs_from_heights(None) is None
+    assert np.abs(vertical(c) - truth).max() < 0.002
+    assert np.abs(vertical(None) - truth).max() > 0.02
+
+
 def test_no_ground_is_not_measured():
     """Sky or untextured flow only, a far wall ahead, a camera looking up: not measured, with a reason."""
     est = GroundPlaneEstimator(K, (W, H))

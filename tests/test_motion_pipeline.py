@@ -130,21 +130,27 @@ def test_trained_on_two_sequences_beats_the_floor_on_the_third(kitti_root):
 @pytest.mark.realdata
 def test_frame_skip_augmentation_works_at_twice_the_training_speed(kitti_root):
     """Trained on 00[0:100] (frame skipping on by default), run on the same sequence's other frames with
-    every second frame dropped (twice the training speed): far better than the floor, which moves at the
-    training speed; without the augmentation the model under-reads the speed."""
+    every second frame dropped (twice the training speed): the default model (the ground prior) is far
+    better than the floor, which moves at the training speed; and a read-out alone (``training.prior=none``)
+    under-reads the speed without the augmentation. (The default's own read-out is gated: on this one
+    sequence the augmented model's gate is tighter, 21 % against 13 % without it; docs/results.md, section 3.)"""
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.evaluation.metrics import evaluate_trajectory
     from sparsenav.geometry import integrate_motions
 
-    cfg = load_config(None, ["elm.max_hidden=300"])
-    train = _prep(KittiSequence(kitti_root, "00").select(0, 100), cfg)
-    fast = _prep(KittiSequence(kitti_root, "00").select(100, 200), cfg).skipped(2)
     lengths = [10, 20, 30, 40]
-    m = NavigationModel(cfg).fit([train], progress=False)
-    e = evaluate_trajectory(fast.poses, integrate_motions(m.predict_sequence(fast)[0]), lengths=lengths)
+
+    def fit_and_run(*sets):
+        cfg = load_config(None, ["elm.max_hidden=300", *sets])
+        train = _prep(KittiSequence(kitti_root, "00").select(0, 100), cfg)
+        fast = _prep(KittiSequence(kitti_root, "00").select(100, 200), cfg).skipped(2)
+        m = NavigationModel(cfg).fit([train], progress=False)
+        return m, fast, evaluate_trajectory(fast.poses, integrate_motions(m.predict_sequence(fast)[0]), lengths=lengths)
+
+    m, fast, e = fit_and_run()
     floor = np.tile(m.mean_motion_, (len(fast), 1))
     f = evaluate_trajectory(fast.poses, integrate_motions(floor), lengths=lengths)
     assert e["t_err_pct"] < 0.4 * f["t_err_pct"] and e["r_err_deg_per_100m"] < 0.5 * f["r_err_deg_per_100m"], (e, f)
-    plain = NavigationModel(load_config(None, ["elm.max_hidden=300", "augment.skip=[]"])).fit([train], progress=False)
-    p = evaluate_trajectory(fast.poses, integrate_motions(plain.predict_sequence(fast)[0]), lengths=lengths)
-    assert e["t_err_pct"] < p["t_err_pct"], (e, p)
+    _, _, a = fit_and_run("training.prior=none")
+    _, _, p = fit_and_run("training.prior=none", "augment.skip=[]")
+    assert a["t_err_pct"] < p["t_err_pct"], (a, p)

@@ -140,3 +140,29 @@ def test_drift_shrinkage_judges_the_yaw_first_and_keeps_a_good_translation(tiny_
     ro.oof_[:, 2] = np.random.default_rng(1).normal(0, 0.02, ts.n)  # ... and a yaw correction that is noise
     drift_shrinkage(ro, ts, G)
     np.testing.assert_array_equal(ro.shrink, [1.0, 1.0, 0.0])
+
+
+def test_the_gate_passes_what_agrees_and_outside_the_domain_the_prior_is_the_motion():
+    """``gated_correction``: a correction beyond the translation limit (relative to g's speed) or the yaw
+    limit is dropped; outside the domain (tilt, off-axis rate, heights) nothing passes. ``ReadOut.predict``
+    with ``g_out``: outside the domain the motion is ``g_out`` (the prior with its own rule there)."""
+    from sparsenav.training.readout import gated_correction, in_domain
+
+    g = np.array([[0.0, 0.4, 0.0]] * 4)
+    c = np.array([[0.0, 0.1, 0.005],   # within 0.5 x 0.4 and 0.01 rad: passes
+                  [0.0, 0.3, 0.005],   # translation beyond: the translation is dropped, the yaw passes
+                  [0.0, 0.1, 0.05],    # yaw beyond: dropped
+                  [0.0, 0.1, 0.005]])  # out of the domain (too high): nothing
+    gate = np.array([0.5, 0.01, 0.1, 0.05, 1.0, 2.0])
+    tilt = np.zeros((4, 2))
+    h = np.array([1.6, 1.6, 1.6, 3.0])
+    out = gated_correction(c, g, gate, tilt, h)
+    np.testing.assert_allclose(out, [[0.0, 0.1, 0.005], [0.0, 0.0, 0.005], [0.0, 0.1, 0.0], [0.0, 0.0, 0.0]])
+    assert in_domain(gate, 4, tilt, h).tolist() == [True, True, True, False]
+    assert in_domain(gate, 2, np.array([[0.2, 0.0], [0.0, 0.06]])).tolist() == [False, False]
+    assert np.all(gated_correction(c, g, gate, np.array([[0.2, 0.0]] * 4), None) == 0.0)
+    elm = types.SimpleNamespace(predict=lambda X: g + c)
+    ro = ReadOut(elm=elm, shrink=np.ones(3), gate=gate)
+    g_out = np.full((4, 3), 7.0)
+    np.testing.assert_allclose(ro.predict(np.zeros((4, 1)), g, tilt, h), g + out)
+    np.testing.assert_allclose(ro.predict(np.zeros((4, 1)), g, tilt, h, g_out), np.vstack([(g + out)[:3], g_out[3:]]))

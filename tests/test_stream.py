@@ -41,12 +41,12 @@ def models(flight, tiny_config):
 
     cfg = tiny_config(STREAM)
     geo = [run_orb(flight, cfg.baseline, progress=False).unit_motions()]
-    return {"standalone": _train(tiny_config, "standalone", flight),  # the default: motion features
+    return {"standalone": _train(tiny_config, "standalone", flight),  # the default: motion features, the ground prior
             "corrector": _train(tiny_config, "corrector", flight, geo, ["training.partner=orb"]),
             "corrector_flow": _train(tiny_config, "corrector", flight, None, ["training.partner=flow"]),
             "codes": _train(tiny_config, "standalone", flight, None, ["training.features=codes"]),
             "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"]),
-            "prior_ground": _train(tiny_config, "standalone", flight, None, ["training.prior=ground"]),
+            "readout_only": _train(tiny_config, "standalone", flight, None, ["training.prior=none"]),
             "flow_ground": _train(tiny_config, "corrector", flight, None, ["training.partner=flow", "training.partner_scale=ground"])}
 
 
@@ -62,7 +62,7 @@ def video(flight, tmp_path_factory) -> Path:
     return p
 
 
-@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "prior_ground",
+@pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "readout_only",
                                   "flow_ground"])
 def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     model = models[mode]
@@ -233,10 +233,11 @@ def test_corrector_removes_a_known_geometric_bias(tiny_config):
     assert end_cor < 0.5 * end_geo, (end_cor, end_geo)
 
 
-@pytest.mark.parametrize("mode", ["standalone", "corrector_flow"])
+@pytest.mark.parametrize("mode", ["readout_only", "corrector_flow"])
 def test_the_motion_scales_with_the_camera_height(models, flight, mode):
-    """The model decides in units of camera height: twice the height, twice dx and dz, the same yaw;
-    the motion into a frame is scaled by the previous frame's height."""
+    """A read-out decides in units of camera height: twice the height, twice dx and dz, the same yaw; the motion
+    into a frame is scaled by the previous frame's height. (Constant heights: a change of height is a climb, which
+    the ground estimate reads, tests/test_ground.py.)"""
     model = models[mode]
     assert model.reference_height_ == pytest.approx(1.6)  # the synthetic flight's exact heights
 
@@ -245,22 +246,69 @@ def test_the_motion_scales_with_the_camera_height(models, flight, mode):
             return [nav.process(flight.frame(i), float(flight.timestamps[i]), i, height=heights[i]) for i in range(12)]
 
     base = run(np.full(12, 1.6))
-    high = np.full(12, 1.6)
-    high[6:] = 3.2
-    up = run(high)
+    up = run(np.full(12, 3.2))
     for i in range(1, 12):
-        k = 2.0 if i >= 7 else 1.0  # frame 6's motion starts at frame 5, still 1.6 m
-        np.testing.assert_allclose(up[i].motion[:2], k * base[i].motion[:2], rtol=1e-12)
+        np.testing.assert_allclose(up[i].motion[:2], 2.0 * base[i].motion[:2], rtol=1e-12)
         assert up[i].motion[2] == base[i].motion[2]
-        assert up[i].height_m == pytest.approx(1.6 * k) and up[i].height_source == "given"
+        assert up[i].height_m == pytest.approx(3.2) and up[i].height_source == "given"
+    step = np.full(12, 1.6)
+    step[6:] = 3.2
+    r = run(step)
+    assert [x.height_m for x in r[5:9]] == pytest.approx([1.6, 1.6, 3.2, 3.2])  # frame 6's motion starts at frame 5
     # the batch path scales by the same rule
     prep = prepare(flight, model.config.preprocess, progress=False, motion=model.config.motion)
     m1 = model.predict_sequence(prep.select(0, 12))[0]
-    m2 = model.predict_sequence(prep.select(0, 12), heights=high)[0]
-    np.testing.assert_allclose(m2[7:, :2], 2.0 * m1[7:, :2], rtol=1e-12)
-    np.testing.assert_allclose(m1[1:], np.array([r.motion for r in base[1:]]), rtol=1e-6, atol=1e-9)
+    m2 = model.predict_sequence(prep.select(0, 12), heights=np.full(12, 3.2))[0]
+    np.testing.assert_allclose(m2[1:, :2], 2.0 * m1[1:, :2], rtol=1e-12)
+    np.testing.assert_allclose(m1[1:], np.array([x.motion for x in base[1:]]), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(m2[1:], np.array([x.motion for x in up[1:]]), rtol=1e-6, atol=1e-9)
     # without a height: the training camera's (the reference height), said so per frame
     with Navigator(model, flight.camera) as nav:
         r = [nav.process(flight.frame(i), 0.1 * i, i) for i in range(4)]
     assert r[3].height_m == pytest.approx(model.reference_height_) and r[3].height_source == "training camera"
     assert r[3].to_dict()["height_m"] == pytest.approx(1.6)
+
+
+def test_the_default_model_reads_the_ground_in_units_of_height_and_its_read_out_only_where_it_was_trained(models, flight):
+    """The default model (the ground prior, its read-out gated): within the training heights (1.6 m, widened by
+    ``HEIGHT_FACTOR``) the whole decision is in units of height, so 1.8 m gives 1.125 times 1.6 m's motion; outside
+    them the read-out is off and the motion is the ground estimate's, again in units of height: 3.2 m gives
+    exactly four times 0.8 m's (both outside), and not twice 1.6 m's where the read-out moved the estimate."""
+    from sparsenav.training.readout import HEIGHT_FACTOR
+
+    model = models["standalone"]
+    assert model.prior == "ground"
+    lo, hi = model.readout_.gate[4:6]
+    assert (lo, hi) == pytest.approx((1.6 / HEIGHT_FACTOR, 1.6 * HEIGHT_FACTOR))
+
+    def run(h):
+        with Navigator(model, flight.camera) as nav:
+            return np.array([nav.process(flight.frame(i), float(flight.timestamps[i]), i, height=h).motion for i in range(12)])
+
+    m16, m18, m08, m32 = run(1.6), run(1.8), run(0.8), run(3.2)
+    np.testing.assert_allclose(m18[1:, :2], 1.125 * m16[1:, :2], rtol=1e-12)
+    np.testing.assert_allclose(m32[1:, :2], 4.0 * m08[1:, :2], rtol=1e-12)
+    np.testing.assert_array_equal(m32[1:, 2], m08[1:, 2])
+    ready = slice(model.k1 - 1, 12)  # the read-out decides from the first full stack on
+    assert np.any(np.abs(m32[ready, :2] - 2.0 * m16[ready, :2]) > 1e-6), "the read-out moved nothing at 1.6 m"
+
+
+def test_a_drone_flight_streamed_with_its_heights_and_attitude_gives_the_batch_motion(models):
+    """The default model on a climbing, pitching and turning drone flight: the stream given each frame's height
+    (a rangefinder) and attitude (the autopilot) gives the batch motion of the same flight, whose heights and
+    attitudes come with the sequence: the climb prior, the levelling and the yaw fallback agree on both paths.
+    The yaw fallback is the autopilot's heading change, wrapped."""
+    from sparsenav.data.synthetic import SyntheticFlight
+
+    model = models["standalone"]
+    seq = SyntheticFlight(70, seed=26, flight="drone", width=160, height=120).select(40, 64)
+    prep = prepare(seq, model.config.preprocess, progress=False, motion=model.config.motion)
+    batch = model.predict_sequence(prep)[0]
+    with Navigator(model, seq.camera) as nav:
+        stream = np.array([nav.process(seq.frame(i), float(seq.timestamps[i]), i, height=float(seq.heights[i]),
+                                       attitude=seq.attitudes[i]).motion for i in range(len(seq))])
+    assert np.ptp(seq.heights) > 0.5  # it climbs
+    np.testing.assert_allclose(stream[1:], batch[1:], rtol=1e-6, atol=1e-9)
+    att = np.array([[0.0, 0.0, 3.1], [0.0, 0.0, -3.1], [0.1, 0.0, -3.0]])
+    np.testing.assert_allclose(model.heading_change(att, np.array([0.0, 0.0, 3.0])), [0.1, 2 * np.pi - 6.2, 0.1], atol=1e-12)
+    assert np.isnan(model.heading_change(att)[0]) and model.heading_change(None) is None

@@ -217,7 +217,8 @@ def test_classic_flight_is_version_1(flight):
     np.testing.assert_array_equal(same.frame(57), flight.frame(57))
     assert same.cache_key == flight.cache_key
     np.testing.assert_array_equal(flight.heights, 1.6)
-    np.testing.assert_array_equal(flight.attitudes, 0.0)
+    np.testing.assert_array_equal(flight.attitudes[:, :2], 0.0)  # level; the yaw is the heading
+    np.testing.assert_allclose(flight.attitudes[1:, 2], np.angle(np.exp(1j * np.cumsum(flight.motions[1:, 2]))), atol=1e-12)
     assert flight.camera_tilt == 0.0 and flight.hovers == [] and flight.ground_y == 1.6
     np.testing.assert_array_equal(flight.vertical_steps[1:], 0.0)
     np.testing.assert_array_equal(flight.level_poses, flight.poses)
@@ -274,7 +275,7 @@ def test_drone_ground_truth_agrees_with_itself(drone):
 def test_street_flight_with_a_tilted_camera():
     fl = SyntheticFlight(60, seed=2, camera_tilt_deg=15.0)
     assert fl.name == "synthetic(seed=2,n=60,tilt=15)"
-    np.testing.assert_array_equal(fl.attitudes, 0.0)
+    np.testing.assert_array_equal(fl.attitudes[:, :2], 0.0)
     np.testing.assert_allclose(gravity_in_camera(_level_rotations(fl)), fl.poses[:, 1, :3], atol=1e-12)
     m, dy = level_motions(fl.poses, _level_rotations(fl))
     np.testing.assert_allclose(m[1:], fl.motions[1:], atol=1e-9)

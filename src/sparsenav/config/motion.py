@@ -45,6 +45,9 @@ class GroundConfig(BaseModel):
     climb_sigma: float | None = Field(0.01, gt=0.0, description="standard deviation of the prior on the height change per frame, "
                                       "as a share of the height (n.v of eq. 1; a car keeps its height, a drone climbs a few "
                                       "per cent a frame at most); null: no prior")
+    measured_climb_sigma: float = Field(0.001, gt=0.0, description="the same prior's standard deviation where the heights "
+                                        "are measured (a rangefinder or barometer, per frame): centred on the measured change "
+                                        "h_prev / h - 1, a share of the height")
     family: list[float] = Field(default_factory=lambda: [0.8, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.2],
                                 description="besides the best hypothesis, the parallel planes at these times its parallax are "
                                 "scored too (a kerb or a pavement is a parallel plane nearer than the road)")

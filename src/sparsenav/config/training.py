@@ -72,6 +72,10 @@ class TrainingConfig(BaseModel):
         "height from the motion front-end, training.geometric; the read-out's motion replaces it where the two agree "
         "within a gate chosen by validation by sequence, and where the camera is like the training cameras: tilt, "
         "pitch and roll rates, height; training.readout.fit_gated_readout) or 'none' (the read-out's motion alone)")
+    prior_min_confidence: float = Field(
+        0.25, ge=0.0, le=1.0, description="the ground prior: a frame whose ground fit has a confidence below this holds the "
+        "previous translation and keeps its own yaw (or the autopilot's heading change); 0: every measured frame counts "
+        "(NavigationModel.ground_input)")
     partner_scale: Literal["mean_speed", "ground"] = Field(
         "mean_speed", description="corrector mode: the scale of the partner's unit motion in g: 'mean_speed' (the mean "
         "training speed, the paper's constant-speed prior) or 'ground' (the ground-plane estimate's own speed over "

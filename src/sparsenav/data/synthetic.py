@@ -22,8 +22,8 @@ renderer is version 1's (no mipmaps, fog on z-depth, sky gradient by image row).
   ``world_poses`` and ``level_poses`` keep the gravity-aligned world.)
 - ``attitudes[i]``: the body's (roll, pitch, yaw) in radians as an autopilot reports it
   (aerospace Z-Y-X, FRD body in the local frame x forward / y right / z down of the start
-  heading; yaw relative to the flight's start heading, also in a view). Zero for the street
-  flight.
+  heading; yaw relative to the flight's start heading, also in a view). For the street
+  flight roll and pitch are zero and the yaw is its heading.
 - ``camera_tilt``: the camera's downward tilt from body x (radians; ``camera_tilt_deg``). The
   camera sits at the body's centre, so ``poses[i][:3, :3] = C euler_zyx(attitudes[i])
   camera_from_body(tilt)^T`` with ``C = geometry.CAMERA_FROM_FRD`` (local -> world axes).
@@ -351,7 +351,8 @@ class SyntheticFlight(Sequence):
             level = integrate_motions(self._motions)
             self._vsteps = np.where(np.arange(n) == 0, np.nan, 0.0)
             self.heights = np.full(n, street_h)
-            self.attitudes = np.zeros((n, 3))
+            self.attitudes = np.zeros((n, 3))  # a level body: no roll or pitch; its heading, as a compass reads it
+            self.attitudes[:, 2] = np.angle(np.exp(1j * np.cumsum(np.nan_to_num(self._motions[:, 2]))))
         else:
             plan = plan_drone(np.random.default_rng([self.seed, 4]), n, {
                 **self.params, "altitude": None if altitude is None else float(altitude),

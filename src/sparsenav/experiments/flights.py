@@ -46,6 +46,7 @@ FLIGHTS: dict[str, dict[str, Any]] = {
     "drone-field": {"length": 400, "seed": 24, "flight": "drone"},
     "drone-field-tilt20": {"length": 400, "seed": 25, "flight": "drone", "camera_tilt_deg": 20.0},
     "drone-street": {"length": 400, "seed": 26, "flight": "drone", "scene": "street"},
+    "drone-street-tilt20": {"length": 400, "seed": 26, "flight": "drone", "scene": "street", "camera_tilt_deg": 20.0},
 }
 
 

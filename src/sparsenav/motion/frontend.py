@@ -44,7 +44,7 @@ from sparsenav.motion.features import FlowFeatures
 from sparsenav.motion.flow import DenseFlow
 from sparsenav.motion.ground import GroundMotion, GroundPlaneEstimator, StandstillDetector
 
-__all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "MAX_PRIOR_ROTATION", "MAX_PRIOR_SPEED"]
+__all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "climbs_from_heights", "MAX_PRIOR_ROTATION", "MAX_PRIOR_SPEED"]
 
 #: the compensation prior is clipped to plausible motions (rad per frame, Tz/h per frame)
 MAX_PRIOR_ROTATION = 0.15
@@ -176,12 +176,15 @@ class MotionFrontEnd:
             return g.normal
         return None  # the estimator's reference normal
 
-    def step(self, frame: np.ndarray, prior_normal: np.ndarray | None = None) -> MotionStep | None:
+    def step(self, frame: np.ndarray, prior_normal: np.ndarray | None = None, climb: float | None = None
+             ) -> MotionStep | None:
         """Features, flow, ground-plane motion and standstill of ``frame`` against the previous one
         (None for the first frame).
 
         ``prior_normal``: this frame's ground normal in camera axes from outside (the gravity
         direction of the autopilot's attitude, ``geometry.gravity_in_camera``), or None.
+        ``climb``: the measured height change into this frame, ``h_{i-1} / h_i - 1`` (a rangefinder's
+        heights), or None (``GroundPlaneEstimator.estimate``).
         """
         cur = self._check(frame)
         prev, self._prev = self._prev, cur
@@ -192,7 +195,8 @@ class MotionFrontEnd:
         flow = self._compensated(prev, cur) if compensated else self._flow(prev, cur)
         ground = None
         if self.ground is not None:
-            ground = self.ground.estimate(flow, prior_normal=self._prior_normal(prior_normal), prior_motion=self._ground_prev)
+            ground = self.ground.estimate(flow, prior_normal=self._prior_normal(prior_normal), prior_motion=self._ground_prev,
+                                        climb=climb)
             self._ground_prev = ground
             # an uncompensated flow under-reads fast motion, and a plane fitted to it even more than the band
             # medians: the ground estimate becomes the prior only from a compensated flow on
@@ -207,9 +211,25 @@ class MotionFrontEnd:
                           flow_median_px=med)
 
 
+def climbs_from_heights(heights: np.ndarray | None) -> np.ndarray | None:
+    """The measured height change into each frame, ``h_{i-1} / h_i - 1`` ``(N,)`` (row 0 NaN), of per-frame
+    heights ``(N,)`` in metres: the centre of the ground estimate's prior on ``n^T v``
+    (``motion.ground``, eq. 2). None for None; NaN where a height is not finite and positive."""
+    if heights is None:
+        return None
+    h = np.asarray(heights, float).reshape(-1)
+    out = np.full(len(h), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[1:] = h[:-1] / h[1:] - 1.0
+    out[~np.isfinite(out)] = np.nan
+    ok = np.isfinite(h) & (h > 0)
+    out[1:][~(ok[1:] & ok[:-1])] = np.nan
+    return out
+
+
 def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None = None, *, consumers: tuple = (),
-                   progress: bool = False, desc: str = "flow", prior_normals: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   progress: bool = False, desc: str = "flow", prior_normals: np.ndarray | None = None,
+                   climbs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the front-end over frames ``(N, h, w)`` uint8: frame-aligned features ``(N, F)``
     (row 0 NaN) and the per-frame milliseconds ``(N,)``.
 
@@ -217,7 +237,8 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
     that method (e.g. a flow odometry) and ``consumer.step_motion(i, step)`` with the whole
     :class:`MotionStep` if it has that one (e.g. ``sparsenav.motion.ground.GroundRecorder``), so
     the flow is computed once for all of them. ``prior_normals``: ``(N, 3)`` ground normals in
-    camera axes, one per frame (from the attitude), for the ground-plane estimate.
+    camera axes, one per frame (from the attitude), for the ground-plane estimate; ``climbs``: ``(N,)``
+    the measured height change into each frame (``climbs_from_heights``; NaN where unknown).
     """
     imgs = np.asarray(images)
     if imgs.ndim != 3:
@@ -227,6 +248,10 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
         prior_normals = np.asarray(prior_normals, float)
         if prior_normals.shape != (n, 3):
             raise DataError(f"track_sequence needs one prior normal per frame, shape ({n}, 3), got {prior_normals.shape}.")
+    if climbs is not None:
+        climbs = np.asarray(climbs, float).reshape(-1)
+        if climbs.shape != (n,):
+            raise DataError(f"track_sequence needs one climb per frame, {n}, got {climbs.shape[0]}.")
     fe = MotionFrontEnd(cfg, K, (w, h))
     F = np.full((n, fe.n_features), np.nan, np.float32)
     ms = np.zeros(n)
@@ -240,7 +265,8 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
 
         it = tqdm(it, desc=desc, unit="frame", leave=False, file=sys.stderr)
     for i in it:
-        st = fe.step(imgs[i], prior_normal=None if prior_normals is None else prior_normals[i])
+        st = fe.step(imgs[i], prior_normal=None if prior_normals is None else prior_normals[i],
+                     climb=None if climbs is None else float(climbs[i]))
         if st is None:
             continue
         F[i] = st.features

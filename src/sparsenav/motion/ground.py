@@ -44,7 +44,11 @@ a sample is its transfer error in pixels, ``(fx, fy) * (p - pi(H x))``, pi the p
    candidates, the cut-off shrinking from ``msac_threshold_px`` to ``tukey_px``, plus a Gaussian
    prior on the normal (standard deviation ``prior_sigma_deg``; weight ``(flow_sigma_px /
    sigma_n)^2`` against the data's squared pixels) and one on the height change ``n^T v``
-   (``climb_sigma``). The cut-off is absolute, not a multiple of a residual scale: parked cars and
+   (``climb_sigma``), centred on the measured height change where the heights are known (``climb``:
+   ``n^T v = h_{i-1} / h_i - 1`` by eq. 2, from a rangefinder or a barometer), else on none. Without it a
+   forward-looking camera confuses a climb with forward motion: over the rows of ground it sees, the
+   parallax of a vertical step is nearly a pitch plus a forward step (the drone flights read the speed
+   1.3-2 times the truth while they climb at 4 % of the height a frame). The cut-off is absolute, not a multiple of a residual scale: parked cars and
    kerbs are a large share of the ground region and would inflate any scale estimated from the
    residuals. Then the inliers are eroded by ``erode`` cells of the sample grid (DIS smears a car's
    or a kerb's flow over the road beside it) and the fit is refined again on the rest.
@@ -316,6 +320,7 @@ class GroundPlaneEstimator:
         self._prior_weight = float((self.cfg.flow_sigma_px / np.deg2rad(self.cfg.prior_sigma_deg)) ** 2)
         cs = self.cfg.climb_sigma
         self._climb_weight = 0.0 if cs is None else float((self.cfg.flow_sigma_px / cs) ** 2)
+        self._measured_climb_weight = float((self.cfg.flow_sigma_px / self.cfg.measured_climb_sigma) ** 2)
 
     # -- helpers ----------------------------------------------------------------------------
     def _transfer_cost(self, H: np.ndarray, x, y, px, py) -> np.ndarray:
@@ -364,7 +369,7 @@ class GroundPlaneEstimator:
         p0, p1 = g0 * iz, g1 * iz
         return s, iz, p0, p1, self._fx * (px - p0), self._fy * (py - p1)
 
-    def _refine(self, R, v, n, n0, x, y, px, py, start_lo: bool = False):
+    def _refine(self, R, v, n, n0, x, y, px, py, start_lo: bool = False, climb: float | None = None):
         """Tukey-IRLS Gauss-Newton on (rotation, v, normal) with the priors (module docstring, 4)."""
         cfg = self.cfg
         fx, fy = self._fx, self._fy
@@ -379,7 +384,7 @@ class GroundPlaneEstimator:
         if start_lo:  # a second pass from a converged fit: the final cut-off throughout, fewer iterations
             c_hi, iters = c_lo, max(1, iters // 2)
         lam = self._prior_weight
-        lam_h = self._climb_weight
+        lam_h = self._climb_weight if climb is None else self._measured_climb_weight
         for it in range(iters):
             c = c_lo if iters == 1 else max(c_lo, c_hi * (c_lo / c_hi) ** (it / max(1, iters - 2)))
             s = n @ X
@@ -424,7 +429,7 @@ class GroundPlaneEstimator:
                 jh[3:6] = n
                 jh[6:] = B.T @ v
                 A += lam_h * np.outer(jh, jh)
-                gr -= lam_h * float(n @ v) * jh
+                gr -= lam_h * (float(n @ v) - (climb or 0.0)) * jh
             A.flat[::9] += 1e-9
             try:
                 d = np.linalg.solve(A, gr)
@@ -440,7 +445,7 @@ class GroundPlaneEstimator:
 
     # -- the estimate -------------------------------------------------------------------------
     def estimate(self, flow: np.ndarray, prior_normal: np.ndarray | None = None,
-                 prior_motion: GroundMotion | None = None) -> GroundMotion:
+                 prior_motion: GroundMotion | None = None, climb: float | None = None) -> GroundMotion:
         """The ground plane's motion from one backward flow (module docstring, eq. 1-2).
 
         Parameters
@@ -453,6 +458,9 @@ class GroundPlaneEstimator:
             It sets the horizon that selects the candidates and the Gaussian prior of the fit.
         prior_motion : GroundMotion, optional
             The previous frame's estimate, tried as a hypothesis (motion is smooth).
+        climb : float, optional
+            The measured height change ``h_{i-1} / h_i - 1`` (previous over current height, minus one:
+            positive when the camera descends), the centre of the prior on ``n^T v``; None or NaN: 0.
 
         Returns
         -------
@@ -471,6 +479,7 @@ class GroundPlaneEstimator:
         if f.shape != (h, w, 2):
             raise DataError(f"A flow of shape {f.shape} does not match the ground estimate's {w}x{h} working size.")
         n0 = _unit_normal(prior_normal, self.reference_normal)
+        climb0 = None if climb is None or not math.isfinite(float(climb)) else float(climb)
         fl = f.reshape(-1, 2)[self._flat].astype(float)
         pu = self._u - fl[:, 0]
         pv = self._v - fl[:, 1]
@@ -536,7 +545,7 @@ class GroundPlaneEstimator:
             fc = self._family_cost(R, v, n, ks, xs, ys, pxs, pys)
             v = v * ks[int(np.argmin(fc))]
 
-        fit = self._refine(R, v, n, n0, x, y, px, py)
+        fit = self._refine(R, v, n, n0, x, y, px, py, climb=climb0)
         if fit is None:
             return fail("the ground-plane fit is degenerate (singular normal equations).")
         R, v, n = fit
@@ -548,7 +557,7 @@ class GroundPlaneEstimator:
             good[np.flatnonzero(cand)[(ex * ex + ey * ey) < cfg.tukey_px ** 2]] = True
             core = _erode(good.reshape(self._grid_shape), int(cfg.erode)).ravel()[cand]
             if core.sum() >= cfg.min_inliers:
-                fit2 = self._refine(R, v, n, n0, x[core], y[core], px[core], py[core], start_lo=True)
+                fit2 = self._refine(R, v, n, n0, x[core], y[core], px[core], py[core], start_lo=True, climb=climb0)
                 if fit2 is not None:
                     R, v, n = fit2
         _, _, _, _, ex, ey = self._residuals(R, v, n, x, y, px, py)

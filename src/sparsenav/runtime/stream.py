@@ -199,6 +199,7 @@ class _GroundRows:
     rotation: np.ndarray
     normal: np.ndarray
     standstill: np.ndarray
+    confidence: np.ndarray
 
 
 def _one_ground(st: Any) -> _GroundRows:
@@ -206,9 +207,10 @@ def _one_ground(st: Any) -> _GroundRows:
     g = None if st is None else st.ground
     if g is None or not g.measured:
         normal = _NO_GROUND if g is None else np.asarray(g.normal, float)[None]
-        return _GroundRows(_NO_GROUND, np.zeros((1, 3)), normal, np.array([bool(st is not None and st.standstill)]))
+        return _GroundRows(_NO_GROUND, np.zeros((1, 3)), normal, np.array([bool(st is not None and st.standstill)]),
+                           np.zeros(1))
     return _GroundRows(np.asarray(g.t_over_h, float)[None], np.asarray(g.rotation, float)[None],
-                       np.asarray(g.normal, float)[None], np.array([bool(st.standstill)]))
+                       np.asarray(g.normal, float)[None], np.array([bool(st.standstill)]), np.array([float(g.confidence)]))
 
 
 class Navigator:
@@ -306,12 +308,15 @@ class Navigator:
         self._stack: deque[np.ndarray] = deque(maxlen=max(1, self.spec.k1))
         self._count = 0  # frames given to the model since the reset
         self._last_g: np.ndarray | None = None
+        self._last_g_out: np.ndarray | None = None  # the previous frame's prior outside the read-out's domain
         self._last_level: np.ndarray | None = None  # the previous frame's camera-to-level rotation (attitude)
+        self._last_attitude: np.ndarray | None = None  # the previous frame's (roll, pitch, yaw), for the yaw fallback
         self._last_ground: np.ndarray | None = None  # the last held ground motion (a ground-scaled corrector)
         self._last_unit: np.ndarray | None = None  # the last held partner unit motion (a ground-scaled corrector)
         self._vertical = float("nan")  # this frame's vertical step over height from the ground estimate
         self._last_height: tuple[float, str] | None = None  # the last valid height given, and its source
         self._step_height: tuple[float, str] | None = None  # the height of the previous frame
+        self._climb: float | None = None  # h_{i-1} / h_i - 1 of this frame, None when a height is not measured
         for part in (self.frontend, self.history, self.flow_partner):
             if part is not None:
                 part.reset()
@@ -371,7 +376,7 @@ class Navigator:
             level = level_from_camera(np.asarray(attitude, float), self.camera_tilt)
         if self.frontend is not None:
             st = self.frontend.step(self.motion_preprocessor(gray),
-                                    prior_normal=None if level is None else gravity_in_camera(level))
+                                    prior_normal=None if level is None else gravity_in_camera(level), climb=self._climb)
             if st is not None:
                 self.history.push(st.features)
                 if self.flow_partner is not None:
@@ -403,9 +408,12 @@ class Navigator:
         elif self.mode == "corrector":
             g = self.model.geometric_input(unit[None], self._last_g)
         elif spec.prior == "ground":
-            g = self.model.ground_input(one, lv, self._last_g, lv_prev,
-                                        yaw_fallback=None if st is None else self.model.yaw_fallback(st.features[None]))
+            fb = None if st is None else self.model.yaw_fallback(st.features[None])
+            hd = None if attitude is None else self.model.heading_change(np.asarray(attitude, float)[None], self._last_attitude)
+            g = self.model.ground_input(one, lv, self._last_g, lv_prev, yaw_fallback=fb, heading=hd)
             x.tilt = self.model.camera_tilt(one, lv)
+            x.g_out = self.model.ground_input(one, lv, self._last_g_out, lv_prev, yaw_fallback=fb, heading=hd, hold_weak=True)
+            self._last_g_out = x.g_out[0]
             x.heights = np.array([self._decide_height])
         # the ground's vertical step over height (positive down), for the climb rate
         self._vertical = float(ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)[1][0])
@@ -413,6 +421,7 @@ class Navigator:
             self._last_g = g[0]
             x.g = g
         self._last_level = level
+        self._last_attitude = None if attitude is None else np.asarray(attitude, float).reshape(3)
         if not ready:
             return None, g, st
         if spec.motion:
@@ -452,6 +461,9 @@ class Navigator:
         if h_start is None:
             h_start = self._step_height
         self._decide_height = h_start[0]
+        # the measured height change into this frame (the ground estimate's climb prior), when both are measured
+        measured = h_start[1] != "training camera" and self._step_height[1] != "training camera"
+        self._climb = h_start[0] / self._step_height[0] - 1.0 if measured else None
         x, g, st = self._inputs(gray, geometric, attitude)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)

@@ -214,7 +214,8 @@ def front_ends(st: FitState) -> None:
                                for c in ts.copies])
     elif model.prior == "ground":  # the ground estimate's own motion over height, levelled, the read-out corrects it
         st.G = np.concatenate([model.ground_input(tr.ground, c.seq.motion.level_rotations(),
-                                                  yaw_fallback=model.yaw_fallback(tr.features))[c.indices]
+                                                  yaw_fallback=model.yaw_fallback(tr.features),
+                                                  heading=model.heading_change(c.seq.attitudes))[c.indices]
                                for c, tr in zip(ts.copies, tracks)])
         st.tilt = np.concatenate([model.camera_tilt(tr.ground, c.seq.motion.level_rotations())[c.indices]
                                   for c, tr in zip(ts.copies, tracks)])

@@ -56,7 +56,7 @@ def require_motion(prepared: Any) -> Any:
     return m
 
 
-def _key(m: Any, cfg: Any, with_partner: bool) -> str:
+def _key(m: Any, cfg: Any, with_partner: bool, climbs: np.ndarray | None = None) -> str:
     h = hashlib.sha1()
     h.update(str(m.name).encode())
     h.update(np.ascontiguousarray(np.asarray(m.source_index, np.int64)).tobytes())
@@ -68,20 +68,33 @@ def _key(m: Any, cfg: Any, with_partner: bool) -> str:
     if getattr(m, "attitudes", None) is not None:  # the ground estimate's prior normals
         h.update(np.ascontiguousarray(np.asarray(m.attitudes, float)).tobytes())
         h.update(repr(float(m.camera_tilt)).encode())
+    if climbs is not None:  # the ground estimate's measured height changes
+        h.update(np.ascontiguousarray(np.nan_to_num(np.asarray(climbs, float), nan=-9.0)).tobytes())
     if with_partner:
         h.update(cfg.baseline.flow.model_dump_json().encode())
     return h.hexdigest()
 
 
-def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: bool = False) -> MotionTrack:
-    """The motion front-end over ``prepared.motion`` (see module docstring); ``cfg`` is a ``RootConfig``."""
+def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: bool = False,
+                 heights: np.ndarray | None = None) -> MotionTrack:
+    """The motion front-end over ``prepared.motion`` (see module docstring); ``cfg`` is a ``RootConfig``.
+    ``heights`` ``(N,)``: the camera heights the run uses (default: the sequence's own, ``prepared.heights``);
+    their changes centre the ground estimate's climb prior (``motion.frontend.climbs_from_heights``), so a
+    run told another height (or none) never sees the sequence's own."""
     from sparsenav.baseline.flow_odometry import FlowOdometryRecorder
     from sparsenav.geometry import gravity_in_camera
-    from sparsenav.motion.frontend import track_sequence
+    from sparsenav.motion.frontend import climbs_from_heights, track_sequence
     from sparsenav.motion.ground import GroundRecorder
 
     m = require_motion(prepared)
-    key = _key(m, cfg, with_partner)
+    if heights is None:
+        heights = getattr(prepared, "heights", None)
+    climbs = climbs_from_heights(heights)
+    if climbs is not None and len(climbs) != len(np.asarray(m.images)):
+        raise DataError(f"{prepared.name}: {len(climbs)} heights for {len(np.asarray(m.images))} frames.")
+    if climbs is not None and not np.any(np.nan_to_num(climbs) != 0):
+        climbs = None  # a constant height: the prior's default centre, and the same track as without heights
+    key = _key(m, cfg, with_partner, climbs)
     with _LOCK:
         hit = _MEMO.get(key)
         if hit is not None:
@@ -98,7 +111,7 @@ def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: 
     if getattr(m, "attitudes", None) is not None:  # the autopilot's gravity as the ground's prior normal
         normals = gravity_in_camera(m.level_rotations())
     F, ms = track_sequence(imgs, K, cfg.motion, consumers=tuple(c for c in (rec, grec) if c is not None), progress=progress,
-                           desc=f"flow {prepared.name}", prior_normals=normals)
+                           desc=f"flow {prepared.name}", prior_normals=normals, climbs=climbs)
     out = MotionTrack(features=F, partner=None if rec is None else rec.result(), ms=ms,
                       ground=None if grec is None else grec.result())
     with _LOCK:

@@ -73,6 +73,7 @@ class ModelInputs:
     g: np.ndarray | None = None  #: (n, 3) the geometric input in units of camera height (a partner's scaled motion, the ground prior)
     tilt: np.ndarray | None = None  #: (n, 2) the camera's tilt from level and off-axis rate, radians (the prior's gate)
     heights: np.ndarray | None = None  #: (n,) the camera height at the start of each motion, metres (the prior's gate)
+    g_out: np.ndarray | None = None  #: (n, 3) the ground prior outside the read-out's domain (weak fits held)
 
 
 @dataclass

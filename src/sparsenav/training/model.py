@@ -201,7 +201,7 @@ class NavigationModel:
         """Motion (in units of camera height: dx/h, dz/h, yaw) and turn of the samples of ``x`` (the read-out
         of eq. 16-18 and the memberships of eq. 5)."""
         X = readout_matrix(x.motion, x.codes, None if self.prior is not None else x.g)  # a prior gates, it is no input
-        y = self.readout_.predict(X, x.g, x.tilt, x.heights)
+        y = self.readout_.predict(X, x.g, x.tilt, x.heights, x.g_out)
         mem = _memberships5(self.classifier_, classifier_matrix(x.motion_classifier, x.codes))
         return Prediction(motions=np.asarray(y, float), turn=np.argmax(mem, axis=1).astype(int), memberships=mem)
 
@@ -221,34 +221,70 @@ class NavigationModel:
         return fill_geometric(np.asarray(unit_motions, float), float(speed), self.max_geometric_yaw, prev)
 
     def ground_input(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
-                     level_prev: np.ndarray | None = None, yaw_fallback: np.ndarray | None = None) -> np.ndarray:
+                     level_prev: np.ndarray | None = None, yaw_fallback: np.ndarray | None = None,
+                     heading: np.ndarray | None = None, hold_weak: bool = False) -> np.ndarray:
         """The ground prior g ``(n,3)`` in units of camera height of frame-aligned ground estimates (a
-        ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal`` and
-        ``standstill``; ``training.geometric.ground_motion_h``): standstill frames are zero motion, frames not
-        measured hold the previous g (``prev`` before the first; the mean training motion when None), but for
-        their yaw, which is ``yaw_fallback`` ``(n,)`` where it is finite (the flow features' rotation fitted
-        above the horizon: a drone that turns where it sees little ground still measures the turn)."""
+        ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal``, ``standstill``
+        and ``confidence``; ``training.geometric.ground_motion_h``): standstill frames are zero motion; frames
+        not measured hold the previous g (``prev`` before the first; the mean training motion when None), but
+        for their yaw, which is ``heading`` ``(n,)`` where it is finite (the autopilot's heading change,
+        ``heading_change``: its gyro measures a turn the camera cannot see), else ``yaw_fallback`` ``(n,)``
+        (the flow's rotation fitted above the horizon, ``yaw_fallback``). With ``hold_weak`` (the prior outside
+        the read-out's domain, where it is the motion alone: ``ModelInputs.g_out``), frames measured with a
+        confidence below ``training.prior_min_confidence`` hold the previous translation and keep their own
+        yaw (or the heading where given): a weak fit's rotation is still good (far points fix it), its
+        translation is not (a strip of far ground between walls reads the speed 1.3-1.8 times the truth). In
+        the domain the read-out corrects such frames, and holding them there costs the read-out (validated:
+        docs/decisions.md, "The ground prior and its gated read-out")."""
         from sparsenav.training.geometric import ground_motion_h, hold
 
         m, _ = ground_motion_h(ground.t_over_h, ground.rotation, ground.normal, level, level_prev)
         missing = ~np.all(np.isfinite(m), axis=1)
-        m[np.asarray(ground.standstill, bool)] = 0.0
+        still = np.asarray(ground.standstill, bool)
+        thr = float(self.config.training.prior_min_confidence)
+        conf = getattr(ground, "confidence", None)
+        weak = np.zeros(len(m), bool)
+        if hold_weak and thr > 0 and conf is not None:
+            weak = ~missing & (np.asarray(conf, float).reshape(-1) < thr) & ~still
+        own_yaw = m[:, 2].copy()
+        m[weak] = np.nan
+        m[still] = 0.0
         out = hold(m, start=self.mean_motion_h_ if prev is None else prev)
+        out[weak, 2] = own_yaw[weak]
+        lost = missing & ~still
         if yaw_fallback is not None:
             fb = np.asarray(yaw_fallback, float).reshape(-1)
-            use = missing & np.isfinite(fb) & ~np.asarray(ground.standstill, bool)
+            use = lost & np.isfinite(fb)
             out[use, 2] = fb[use]
+        if heading is not None:
+            hd = np.asarray(heading, float).reshape(-1)
+            use = (lost | weak) & np.isfinite(hd)
+            out[use, 2] = hd[use]
         return out
 
     def yaw_fallback(self, features: np.ndarray) -> np.ndarray | None:
         """The rotation about the camera's y axis fitted above the horizon, per frame (``upper_wy`` of the flow
-        features ``(n, F)``), or None when the features have no geometric group."""
+        features ``(n, F)``), or None when the features have no geometric group: the yaw of a frame whose
+        ground is not measured when there is no attitude (it under-reads a fast turn: 10 degrees a frame read
+        as 1.5 on the drone flight)."""
         from sparsenav.motion.features import feature_names
 
         names = feature_names(self.config.motion)
         if "upper_wy" not in names:
             return None
         return np.asarray(features, float).reshape(-1, len(names))[:, names.index("upper_wy")]
+
+    @staticmethod
+    def heading_change(attitudes: np.ndarray | None, prev_attitude: np.ndarray | None = None) -> np.ndarray | None:
+        """The autopilot's heading change into each frame ``(n,)``, radians wrapped to (-pi, pi], of attitudes
+        ``(n, 3)`` (roll, pitch, yaw per frame; ``prev_attitude`` the frame before the first, else row 0 is NaN);
+        a right turn is positive, as the planar yaw of the motion. None for None."""
+        if attitudes is None:
+            return None
+        a = np.asarray(attitudes, float).reshape(-1, 3)[:, 2]
+        p0 = np.nan if prev_attitude is None else float(np.asarray(prev_attitude, float).reshape(3)[2])
+        prev = np.concatenate([[p0], a[:-1]])
+        return np.angle(np.exp(1j * (a - prev)))
 
     @staticmethod
     def camera_tilt(ground: Any, level: np.ndarray | None = None) -> np.ndarray:
@@ -320,14 +356,16 @@ class NavigationModel:
         p.motions = metric(p.motions, h)
         return p
 
-    def geometric_unit_motions(self, prepared: Any, geometric: np.ndarray | None = None) -> np.ndarray | None:
-        """The partner's unit motions ``(N,3)`` for a sequence: ``geometric`` (ORB) or the flow odometry."""
+    def geometric_unit_motions(self, prepared: Any, geometric: np.ndarray | None = None,
+                               heights: np.ndarray | None = None) -> np.ndarray | None:
+        """The partner's unit motions ``(N,3)`` for a sequence: ``geometric`` (ORB) or the flow odometry (on the
+        track of ``heights``, ``motion_track``)."""
         if self.mode != "corrector":
             return None
         if self.partner == "flow":
             from sparsenav.training.frontends import motion_track
 
-            return motion_track(prepared, self.config, with_partner=True).partner.unit_motions()
+            return motion_track(prepared, self.config, with_partner=True, heights=heights).partner.unit_motions()
         if geometric is None:
             raise UsageError("A corrector-mode model with the ORB partner needs the geometric (ORB) motions of the sequence.")
         return np.asarray(geometric, float)
@@ -359,9 +397,10 @@ class NavigationModel:
         g_all = None
         tr = None
         if spec.motion_frames:
-            tr = motion_track(prepared, self.config, with_partner=spec.partner == "flow", progress=progress)
+            tr = motion_track(prepared, self.config, with_partner=spec.partner == "flow", progress=progress,
+                              heights=heights)
         if self.mode == "corrector":
-            unit = self.geometric_unit_motions(prepared, geometric)
+            unit = self.geometric_unit_motions(prepared, geometric, heights)
             if len(unit) != N:
                 raise DataError(f"The geometric motions have {len(unit)} rows for {N} frames of {prepared.name}.")
             if spec.ground_scaled:
@@ -369,8 +408,11 @@ class NavigationModel:
             else:
                 g_all = self.geometric_input(unit)
         elif spec.prior == "ground":
-            g_all = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features))
+            g_all = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features),
+                                     heading=self.heading_change(getattr(prepared, "attitudes", None)))
             x.tilt = self.camera_tilt(tr.ground, _motion_level(prepared))[v]
+            x.g_out = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features),
+                                        heading=self.heading_change(getattr(prepared, "attitudes", None)), hold_weak=True)[v]
             x.heights = self.step_heights(prepared, heights)[v]
         if g_all is not None:
             x.g = g_all[v]

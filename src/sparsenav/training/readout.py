@@ -102,7 +102,7 @@ class ReadOut:
     gate: np.ndarray | None = None  #: (6,) relative translation, yaw, tilt and off-axis rate limits (rad), height range (m)
 
     def predict(self, X: np.ndarray, g: np.ndarray | None = None, tilt: np.ndarray | None = None,
-                heights: np.ndarray | None = None) -> np.ndarray:
+                heights: np.ndarray | None = None, g_out: np.ndarray | None = None) -> np.ndarray:
         y = np.asarray(self.elm.predict(X), float).reshape(len(X), -1)
         if self.shrink is None:
             return y
@@ -112,8 +112,25 @@ class ReadOut:
             raise UsageError("A corrector read-out needs the geometric motion g of every sample.")
         g = np.asarray(g, float)
         if self.gate is not None:
-            return g + self.shrink * gated_correction(y - g, g, self.gate, tilt, heights)
+            out = g + self.shrink * gated_correction(y - g, g, self.gate, tilt, heights)
+            if g_out is not None:  # outside the domain the motion is the prior's alone: its own rule there
+                far = ~in_domain(self.gate, len(out), tilt, heights)
+                out[far] = np.asarray(g_out, float)[far]
+            return out
         return g + self.shrink * y
+
+
+def in_domain(gate: np.ndarray, n: int, tilt: np.ndarray | None = None, heights: np.ndarray | None = None) -> np.ndarray:
+    """``(n,)`` bool: the samples whose camera is like the training cameras by the domain limits of ``gate``
+    (``gated_correction``): tilt from level and off-axis rate (``tilt`` ``(n, 2)``), height (``heights``)."""
+    ok = np.ones(n, bool)
+    if tilt is not None and len(gate) > 3:
+        t = np.asarray(tilt, float).reshape(-1, 2)
+        ok &= ~((t[:, 0] > gate[2]) | (t[:, 1] > gate[3]))
+    if heights is not None and len(gate) > 5:
+        h = np.asarray(heights, float).reshape(-1)
+        ok &= ~((h < gate[4]) | (h > gate[5]))
+    return ok
 
 
 def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray, tilt: np.ndarray | None = None,
@@ -136,12 +153,7 @@ def gated_correction(c: np.ndarray, g: np.ndarray, gate: np.ndarray, tilt: np.nd
     far_t = np.hypot(c[:, 0], c[:, 1]) > gate[0] * speed
     c[far_t, :2] = 0.0
     c[np.abs(c[:, 2]) > gate[1], 2] = 0.0
-    if tilt is not None and len(gate) > 3:
-        t = np.asarray(tilt, float).reshape(-1, 2)
-        c[(t[:, 0] > gate[2]) | (t[:, 1] > gate[3])] = 0.0
-    if heights is not None and len(gate) > 5:
-        h = np.asarray(heights, float).reshape(-1)
-        c[(h < gate[4]) | (h > gate[5])] = 0.0
+    c[~in_domain(gate, len(c), tilt, heights)] = 0.0
     return c
 
 
