@@ -163,6 +163,7 @@ def test_a_measured_climb_centres_the_height_prior():
     c = climbs_from_heights(h)
     np.testing.assert_allclose(c[1:], h[:-1] / h[1:] - 1.0)
     assert np.isnan(c[0]) and climbs_from_heights(None) is None
+    assert np.isnan(climbs_from_heights(np.array([2.0, 2.0, 2.5, -1.0, 1.0]))[[1, 3, 4]]).all()  # unchanged, invalid
     assert np.abs(vertical(c) - truth).max() < 0.002
     assert np.abs(vertical(None) - truth).max() > 0.02
 

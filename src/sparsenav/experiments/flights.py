@@ -5,6 +5,9 @@
 hovering, pitch and roll, a tilted camera, open ground) — each twice: **with the height
 input** (the flight's exact per-frame heights, as a rangefinder gives them) and **without**
 (the model's reference height, the training camera's: the scale error is shown, not hidden).
+Both are given the flight's exact attitude (roll, pitch and heading, as the autopilot reports
+it): it levels the motion, gives the ground estimate its prior normal and the yaw where the
+ground is lost.
 Beside them on exactly the same frames: the flow odometry with the ground-truth step length
 ("GT step scale": its rotation and direction, the truth's speed) and the constant-motion floor
 (the mean training motion in metres). Per flight ``OUT/<flight>/<method>/poses_kitti.txt`` and
@@ -154,7 +157,8 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
                                                  "sources": nm.summary_.get("sources")},
                "flights": summaries,
                "notes": ["model: the flight's exact heights as the height input; model_no_height: none (the training "
-                         "camera's height)", "flow_odometry_gt_scale borrows the ground-truth step length",
+                         "camera's height); both with the flight's exact attitude (the autopilot's roll, pitch, heading)",
+                         "flow_odometry_gt_scale borrows the ground-truth step length",
                          "the ground truth of a tilted camera is its planar level-frame trajectory"]}
     atomic_write_json(out / "summary.json", summary)
     return summary

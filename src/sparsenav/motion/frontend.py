@@ -214,7 +214,9 @@ class MotionFrontEnd:
 def climbs_from_heights(heights: np.ndarray | None) -> np.ndarray | None:
     """The measured height change into each frame, ``h_{i-1} / h_i - 1`` ``(N,)`` (row 0 NaN), of per-frame
     heights ``(N,)`` in metres: the centre of the ground estimate's prior on ``n^T v``
-    (``motion.ground``, eq. 2). None for None; NaN where a height is not finite and positive."""
+    (``motion.ground``, eq. 2). None for None; NaN where a height is not finite and positive, and where it
+    did not change (a constant height, or a rangefinder reading held: no information on the climb, so the
+    default prior, centred on none, applies)."""
     if heights is None:
         return None
     h = np.asarray(heights, float).reshape(-1)
@@ -224,6 +226,7 @@ def climbs_from_heights(heights: np.ndarray | None) -> np.ndarray | None:
     out[~np.isfinite(out)] = np.nan
     ok = np.isfinite(h) & (h > 0)
     out[1:][~(ok[1:] & ok[:-1])] = np.nan
+    out[out == 0.0] = np.nan
     return out
 
 

@@ -224,9 +224,11 @@ def _flights(doc: Doc, runs: list[Run], figdir: Path) -> None:
         doc.p(f"The {m.get('features', '?')} model ({m.get('mode', '?')}) trained on {', '.join(m.get('sources') or []) or '?'} "
               f"(reference height {m.get('reference_height_m', float('nan')):.3g} m), flown on synthetic flights it never "
               "saw: with the height input (the flight's exact heights, as a rangefinder gives them) and without it "
-              "(the training camera's height: the scale error shows), beside the flow odometry with the ground-truth "
+              "(the training camera's height: the scale error shows), both with the flight's exact attitude (roll, "
+              "pitch and heading, as the autopilot reports it), beside the flow odometry with the ground-truth "
               "step length and the constant-motion floor on the same frames. A tilted camera is judged on its planar "
-              "level-frame trajectory.")
+              "level-frame trajectory. Targets with the height: t_err at most 10 % and r_err at most 10 deg/100 m "
+              "on every flight.")
         rows = []
         for f in s.get("flights", []):
             lo, hi = f.get("height_range_m", [float("nan")] * 2)
@@ -237,7 +239,7 @@ def _flights(doc: Doc, runs: list[Run], figdir: Path) -> None:
                 rows.append([f["flight"], hr, lr, row["method"], fmt(row.get("t_err_pct")), fmt(row.get("r_err_deg_per_100m")),
                              fmt(row.get("scale"), 3)])
         doc.table(["flight", "heights m", "lengths m", "method", "t_err %", "r_err deg/100 m", "scale (est / true step)"], rows)
-        for f in s.get("flights", [])[:6]:
+        for f in s.get("flights", [])[:8]:
             rel = figures.copy_fig(r.flights_dir / f["flight"] / "trajectories.png", figdir, f"flight_{f['flight']}.png")
             if rel:
                 doc.img(rel, f"Flight {f['flight']}: the methods against the ground truth (dotted)")

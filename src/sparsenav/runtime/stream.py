@@ -462,8 +462,10 @@ class Navigator:
             h_start = self._step_height
         self._decide_height = h_start[0]
         # the measured height change into this frame (the ground estimate's climb prior), when both are measured
+        # and differ (``motion.frontend.climbs_from_heights``: an unchanged height says nothing of the climb)
         measured = h_start[1] != "training camera" and self._step_height[1] != "training camera"
-        self._climb = h_start[0] / self._step_height[0] - 1.0 if measured else None
+        climb = h_start[0] / self._step_height[0] - 1.0 if measured else 0.0
+        self._climb = climb if climb != 0.0 else None
         x, g, st = self._inputs(gray, geometric, attitude)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)

@@ -92,7 +92,7 @@ def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: 
     climbs = climbs_from_heights(heights)
     if climbs is not None and len(climbs) != len(np.asarray(m.images)):
         raise DataError(f"{prepared.name}: {len(climbs)} heights for {len(np.asarray(m.images))} frames.")
-    if climbs is not None and not np.any(np.nan_to_num(climbs) != 0):
+    if climbs is not None and not np.any(np.isfinite(climbs)):
         climbs = None  # a constant height: the prior's default centre, and the same track as without heights
     key = _key(m, cfg, with_partner, climbs)
     with _LOCK:
