@@ -58,8 +58,8 @@ import numpy as np
 
 __all__ = ["bench_pipeline", "TARGETS"]
 
-TARGETS = {"standalone_frames_per_s": 60.0, "corrector_flow_frames_per_s": 40.0, "corrector_frames_per_s": 40.0,
-           "peak_mb": 300.0}
+TARGETS = {"standalone_frames_per_s": 100.0, "corrector_flow_frames_per_s": 80.0, "corrector_frames_per_s": 40.0,
+           "peak_mb": 250.0, "mavlink_ms_per_frame": 0.3}
 #: the benchmark's models: key -> (description, configuration overrides)
 MODES = {
     "standalone": ("default model (motion features)", ["training.mode=standalone"]),
@@ -313,9 +313,17 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         "stream_rounds": {**{m: w.get("same_thread_stream_rounds") for m, w in runs.items()},
                           "corrector_threaded": co.get("threaded_stream_rounds")},
         "machine": machine_info(),
-        "wall_s": time.perf_counter() - t_all,
     })
-    res["meets_targets"] = {k: (res.get(k, float("nan")) < v if k == "peak_mb" else res.get(k, float("nan")) >= v)
+    # MAVLink out: the per-frame messages of a run sent to a pymavlink receiver on 127.0.0.1 (runtime.mavlink)
+    if progress:
+        print("sending MAVLink to a local receiver ...", file=sys.stderr)
+    from sparsenav.runtime.mavlink import bench_send
+
+    res["mavlink"] = bench_send(n=2000)
+    res["mavlink_ms_per_frame"] = res["mavlink"].get("ms_median")
+    res["wall_s"] = time.perf_counter() - t_all
+    below = ("peak_mb", "mavlink_ms_per_frame")  # targets that are upper bounds
+    res["meets_targets"] = {k: (res.get(k, float("nan")) < v if k in below else res.get(k, float("nan")) >= v)
                             for k, v in res["targets"].items()}
     return res
 
@@ -349,8 +357,11 @@ def format_results(r: dict[str, Any]) -> str:
             f"{m} {f(r.get(f'{m}_frames_per_s_all_frames'))}" for m in r.get("modes", {})) + " frames/s; uncontended frames: "
         + ", ".join(f"{m} {r.get(f'{m}_frames_uncontended')}" for m in r.get("modes", {})) + f" of {r.get('frames_timed')}",
         f"headline figures from: {r.get('machine_state')}",
-        f"peak memory {f(r['peak_mb'])} MB while streaming the default model and the correctors (target < 300: "
-        f"{'met' if ok.get('peak_mb') else 'NOT met'}); the paper's configuration {f(r.get('peak_mb_paper'))} MB",
+        f"peak memory {f(r['peak_mb'])} MB while streaming the default model and the correctors (target < "
+        f"{r['targets'].get('peak_mb', float('nan')):g}: {'met' if ok.get('peak_mb') else 'NOT met'}); the paper's "
+        f"configuration {f(r.get('peak_mb_paper'))} MB",
+        f"MAVLink out      {f(r.get('mavlink_ms_per_frame'), 3)} ms/frame median to a local receiver (target < "
+        f"{r['targets'].get('mavlink_ms_per_frame', float('nan')):g}: {'met' if ok.get('mavlink_ms_per_frame') else 'NOT met'})",
         f"configuration: {r.get('config')}",
     ]
     return "\n".join(lines)

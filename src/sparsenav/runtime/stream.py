@@ -400,8 +400,12 @@ class Navigator:
             unit = np.full(3, np.nan) if unit is None else np.asarray(unit, float).reshape(3)
         one = _one_ground(st)
         lv, lv_prev = (None, None) if level is None else (level[None], (level if self._last_level is None else self._last_level)[None])
+        if np.all(np.isfinite(one.t_over_h)):  # the ground's planar motion and vertical step, once a frame
+            levelled, vertical = ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)
+        else:
+            levelled, vertical = np.full((1, 3), np.nan), np.full(1, np.nan)
         if self.mode == "corrector" and spec.ground_scaled:  # the partner's direction, the ground's speed
-            speed, gm = self.model.ground_speed_h(one, lv, self._last_ground, lv_prev)
+            speed, gm = self.model.ground_speed_h(one, lv, self._last_ground, lv_prev, levelled=levelled)
             self._last_ground = gm[0]
             g, u = self.model.partner_input(unit[None], speed, self._last_unit)
             self._last_unit = u[0]
@@ -410,13 +414,14 @@ class Navigator:
         elif spec.prior == "ground":
             fb = None if st is None else self.model.yaw_fallback(st.features[None])
             hd = None if attitude is None else self.model.heading_change(np.asarray(attitude, float)[None], self._last_attitude)
-            g = self.model.ground_input(one, lv, self._last_g, lv_prev, yaw_fallback=fb, heading=hd)
+            g = self.model.ground_input(one, lv, self._last_g, lv_prev, yaw_fallback=fb, heading=hd, levelled=levelled)
             x.tilt = self.model.camera_tilt(one, lv)
-            x.g_out = self.model.ground_input(one, lv, self._last_g_out, lv_prev, yaw_fallback=fb, heading=hd, hold_weak=True)
+            x.g_out = self.model.ground_input(one, lv, self._last_g_out, lv_prev, yaw_fallback=fb, heading=hd, hold_weak=True,
+                                              levelled=levelled)
             self._last_g_out = x.g_out[0]
             x.heights = np.array([self._decide_height])
         # the ground's vertical step over height (positive down), for the climb rate
-        self._vertical = float(ground_motion_h(one.t_over_h, one.rotation, one.normal, lv, lv_prev)[1][0])
+        self._vertical = float(vertical[0])
         if g is not None:
             self._last_g = g[0]
             x.g = g

@@ -222,7 +222,8 @@ class NavigationModel:
 
     def ground_input(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
                      level_prev: np.ndarray | None = None, yaw_fallback: np.ndarray | None = None,
-                     heading: np.ndarray | None = None, hold_weak: bool = False) -> np.ndarray:
+                     heading: np.ndarray | None = None, hold_weak: bool = False,
+                     levelled: np.ndarray | None = None) -> np.ndarray:
         """The ground prior g ``(n,3)`` in units of camera height of frame-aligned ground estimates (a
         ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal``, ``standstill``
         and ``confidence``; ``training.geometric.ground_motion_h``): standstill frames are zero motion; frames
@@ -235,10 +236,15 @@ class NavigationModel:
         yaw (or the heading where given): a weak fit's rotation is still good (far points fix it), its
         translation is not (a strip of far ground between walls reads the speed 1.3-1.8 times the truth). In
         the domain the read-out corrects such frames, and holding them there costs the read-out (validated:
-        docs/decisions.md, "The ground prior and its gated read-out")."""
+        docs/decisions.md, "The ground prior and its gated read-out"). ``levelled``: the planar motions
+        ``ground_motion_h`` gives for these rows, when the caller has them already (a stream computes them once
+        a frame)."""
         from sparsenav.training.geometric import ground_motion_h, hold
 
-        m, _ = ground_motion_h(ground.t_over_h, ground.rotation, ground.normal, level, level_prev)
+        if levelled is None:
+            m, _ = ground_motion_h(ground.t_over_h, ground.rotation, ground.normal, level, level_prev)
+        else:
+            m = np.array(levelled, float).reshape(-1, 3)
         missing = ~np.all(np.isfinite(m), axis=1)
         still = np.asarray(ground.standstill, bool)
         thr = float(self.config.training.prior_min_confidence)
@@ -312,10 +318,11 @@ class NavigationModel:
         return g, u
 
     def ground_speed_h(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
-                       level_prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       level_prev: np.ndarray | None = None, levelled: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
         """The ground estimate's planar speed over height ``(n,)`` (held over unmeasured frames, 0 at standstill)
         and the held ground motions ``(n,3)`` it comes from (``ground_input``)."""
-        gm = self.ground_input(ground, level, prev, level_prev)
+        gm = self.ground_input(ground, level, prev, level_prev, levelled=levelled)
         return np.hypot(gm[:, 0], gm[:, 1]), gm
 
     def step_heights(self, prepared: Any, heights: np.ndarray | None = None) -> np.ndarray:
