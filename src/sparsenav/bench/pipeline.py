@@ -241,7 +241,8 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
     t_all = time.perf_counter()
     given = {"standalone": model, "corrector": corrector_model, "corrector_flow": flow_corrector_model, "paper": paper_model}
     res: dict[str, Any] = {"source": source, "threads": 1, "targets": {k: v for k, v in TARGETS.items()
-                                                                        if k == "peak_mb" or k[: -len("_frames_per_s")] in modes},
+                                                                        if not k.endswith("_frames_per_s")
+                                                                        or k[: -len("_frames_per_s")] in modes},
                            "modes": {m: MODES[m][0] for m in modes}}
     runs: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="sparsenav-bench-") as tmp:
