@@ -132,3 +132,20 @@ def test_mirror_negates_dx_and_yaw(ms):
     assert np.allclose(mm[1:, 0], -m[1:, 0], atol=1e-8)
     assert np.allclose(mm[1:, 1], m[1:, 1], atol=1e-8)
     assert np.allclose(mm[1:, 2], -m[1:, 2], atol=1e-8)
+
+
+def test_planar_ground_truth_of_a_drone_is_its_levelled_planar_trajectory():
+    """``planar_ground_truth``: with the attitude, the planned planar motions of the level frames integrated
+    (what the navigator outputs; the climbs are not in it); without, or with a missing pose, the poses."""
+    from sparsenav.data.synthetic import SyntheticFlight
+    from sparsenav.geometry import integrate_motions, planar_ground_truth
+
+    fl = SyntheticFlight(80, seed=5, flight="drone", camera_tilt_deg=10.0)
+    gt = planar_ground_truth(fl.poses, fl.attitudes, fl.camera_tilt)
+    np.testing.assert_allclose(gt, integrate_motions(fl.motions), atol=1e-8)
+    assert np.ptp(fl.poses[:, 1, 3]) > 0.5 and np.all(gt[:, 1, 3] == 0.0)  # it climbs; the planar truth does not
+    np.testing.assert_array_equal(planar_ground_truth(fl.poses), fl.poses)  # no attitude: the poses
+    partial = fl.poses.copy()
+    partial[3] = np.nan
+    assert np.isnan(planar_ground_truth(partial, fl.attitudes)[3]).all()
+    assert planar_ground_truth(None, fl.attitudes) is None

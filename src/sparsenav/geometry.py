@@ -292,6 +292,22 @@ def level_motions(poses: np.ndarray, level: np.ndarray | None = None) -> tuple[n
     return out, dy
 
 
+def planar_ground_truth(poses: np.ndarray | None, attitudes: np.ndarray | None = None,
+                        camera_tilt: float = 0.0) -> np.ndarray | None:
+    """The ground truth an estimate of the planar trajectory is judged against ``(N,4,4)``: for a source with
+    the body's attitude (a drone: it pitches, rolls and climbs) the planar motion of the level frames
+    (``level_motions``) integrated by eq. 21-22, as the navigator outputs it (its vertical motion is the
+    per-frame ``vz``, not in the trajectory); else, or where a pose is missing, the poses themselves."""
+    if poses is None:
+        return None
+    P = np.asarray(poses, float)
+    if attitudes is None or len(P) < 2 or not np.all(np.isfinite(P)):
+        return P
+    m, _ = level_motions(P, level_from_camera(np.asarray(attitudes, float), float(camera_tilt)))
+    m[0] = 0.0
+    return integrate_motions(m)
+
+
 def level_from_normal(normal: np.ndarray) -> np.ndarray:
     """Rotations ``(...,3,3)`` that take measured ground normals ``(...,3)`` (camera axes, towards the ground)
     onto the level frame's down axis (0, 1, 0) by the smallest rotation (about ``n x (0,1,0)``): the level

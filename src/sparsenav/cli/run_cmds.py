@@ -121,6 +121,7 @@ def _open_mavlink(url: str | None, message: str, system: int, component: int, he
 def _run(model, out, spec, cfg, seg, mode, jsonl, realtime, batch, max_frames, progress, assume_intrinsics,  # noqa: ANN001
          lengths, link) -> None:
     from sparsenav.data.sources import open_source
+    from sparsenav.geometry import planar_ground_truth
     from sparsenav.io.atomic import atomic_write_text
     from sparsenav.runtime.outputs import write_run_outputs
     from sparsenav.runtime.stream import JsonLinesWriter, Navigator, navigate, run_batch, stop_on_signals
@@ -150,7 +151,9 @@ def _run(model, out, spec, cfg, seg, mode, jsonl, realtime, batch, max_frames, p
     if not live_height and getattr(source, "heights", None) is None and getattr(source, "heights_constant", None) is None:
         eprint(f"notice: {source.name} gives no camera height (--camera-height, --heights, --height-from mavlink): the "
                f"motion is scaled by the training camera's height, {nm.reference_height_:.3g} m.")
-    gt = None if is_stream else getattr(source, "poses", None)
+    # a drone's planar trajectory is judged against the planar level-frame truth (geometry.planar_ground_truth)
+    gt = None if is_stream else planar_ground_truth(getattr(source, "poses", None), getattr(source, "attitudes", None),
+                                                    float(getattr(source, "camera_tilt", 0.0) or 0.0))
     label_cfg = getattr(getattr(nm, "config", None), "labels", None)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
