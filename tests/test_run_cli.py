@@ -122,3 +122,19 @@ def test_ctrl_c_leaves_a_complete_trajectory(model_file, tmp_path):
     assert len((out / "turns.csv").read_text().splitlines()) == len(lines) + 1
     assert json.loads((out / "run.json").read_text())["interrupted"] is True
     assert (out / "metrics.json").is_file()
+
+
+def test_a_drone_run_is_judged_against_its_planar_level_frame_truth(model_file, tmp_path):
+    """``run`` on a drone flight (it climbs, pitches and rolls): the ground truth beside the estimate is the planar
+    trajectory of the level frames, the one the navigator outputs (geometry.planar_ground_truth), not the 3-D
+    camera poses whose climbs no planar estimate has."""
+    from sparsenav.geometry import integrate_motions
+
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["run", "--model", str(model_file), "--synthetic", "--flight", "drone", "--length", "80",
+                                 "--seed", "5", "--out", str(out), "--no-progress", "--jsonl", "off"])
+    assert r.exit_code == 0, r.output
+    gt = read_kitti_poses(out / "gt_poses_kitti.txt")
+    fl = SyntheticFlight(80, seed=5, flight="drone")
+    np.testing.assert_allclose(gt, integrate_motions(fl.motions), atol=1e-5)
+    assert np.ptp(fl.poses[:, 1, 3]) > 0.5 and np.abs(gt[:, 1, 3]).max() < 1e-6
