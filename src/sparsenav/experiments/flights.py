@@ -82,7 +82,14 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.evaluation.metrics import default_lengths, evaluate_trajectory
-    from sparsenav.geometry import integrate_motions, level_motions, motions_from_poses, path_length, step_lengths
+    from sparsenav.geometry import (
+        integrate_motions,
+        level_motions,
+        motions_from_poses,
+        path_length,
+        planar_ground_truth,
+        step_lengths,
+    )
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.training.frontends import motion_track
     from sparsenav.training.model import NavigationModel
@@ -98,7 +105,8 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
         seq = SyntheticFlight(**kw)
         prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
         planar = np.asarray(prep.targets(), float)
-        gt = integrate_motions(planar) if prep.attitudes is not None else np.linalg.inv(prep.poses[0]) @ prep.poses
+        gt = planar_ground_truth(prep.poses, prep.attitudes, prep.camera_tilt)
+        gt = np.linalg.inv(gt[0]) @ gt
         n = len(gt)
         lengths = default_lengths(path_length(gt))
         fdir = out / name

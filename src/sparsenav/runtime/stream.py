@@ -316,7 +316,7 @@ class Navigator:
         self._vertical = float("nan")  # this frame's vertical step over height from the ground estimate
         self._last_height: tuple[float, str] | None = None  # the last valid height given, and its source
         self._step_height: tuple[float, str] | None = None  # the height of the previous frame
-        self._climb: float | None = None  # h_{i-1} / h_i - 1 of this frame, None when a height is not measured
+        self._climb: float | None = None  # h_{i-1} / h_i - 1 of this frame; None or NaN: not measured or unchanged
         for part in (self.frontend, self.history, self.flow_partner):
             if part is not None:
                 part.reset()
@@ -468,9 +468,10 @@ class Navigator:
         self._decide_height = h_start[0]
         # the measured height change into this frame (the ground estimate's climb prior), when both are measured
         # and differ (``motion.frontend.climbs_from_heights``: an unchanged height says nothing of the climb)
+        from sparsenav.motion.frontend import climbs_from_heights
+
         measured = h_start[1] != "training camera" and self._step_height[1] != "training camera"
-        climb = h_start[0] / self._step_height[0] - 1.0 if measured else 0.0
-        self._climb = climb if climb != 0.0 else None
+        self._climb = float(climbs_from_heights(np.array([h_start[0], self._step_height[0]]))[1]) if measured else None
         x, g, st = self._inputs(gray, geometric, attitude)
         if x is None:
             # warm-up (no full stack yet): g in corrector mode, else the mean training motion (the model's rule)

@@ -415,11 +415,15 @@ class NavigationModel:
             else:
                 g_all = self.geometric_input(unit)
         elif spec.prior == "ground":
-            g_all = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features),
-                                     heading=self.heading_change(getattr(prepared, "attitudes", None)))
-            x.tilt = self.camera_tilt(tr.ground, _motion_level(prepared))[v]
-            x.g_out = self.ground_input(tr.ground, _motion_level(prepared), yaw_fallback=self.yaw_fallback(tr.features),
-                                        heading=self.heading_change(getattr(prepared, "attitudes", None)), hold_weak=True)[v]
+            from sparsenav.training.geometric import ground_motion_h
+
+            level = _motion_level(prepared)
+            levelled, _ = ground_motion_h(tr.ground.t_over_h, tr.ground.rotation, tr.ground.normal, level)
+            prior = dict(yaw_fallback=self.yaw_fallback(tr.features),
+                         heading=self.heading_change(getattr(prepared, "attitudes", None)), levelled=levelled)
+            g_all = self.ground_input(tr.ground, level, **prior)
+            x.g_out = self.ground_input(tr.ground, level, hold_weak=True, **prior)[v]
+            x.tilt = self.camera_tilt(tr.ground, level)[v]
             x.heights = self.step_heights(prepared, heights)[v]
         if g_all is not None:
             x.g = g_all[v]
