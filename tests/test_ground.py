@@ -102,6 +102,34 @@ def test_exact_plane_flow_with_walls_cars_and_sky(case):
     assert np.abs(g.rotation - log_so3(R[None])[0]).max() < 1e-4
     assert 0.3 < g.inlier_share < 1.0  # the wall, the car and the sky are not inliers
     assert g.confidence > 0.3
+    assert g.wall_overlap < 0.5  # the wall's plane does not explain the ground's flow
+
+
+def test_a_wall_ahead_that_a_ground_plane_also_explains_has_no_confidence():
+    """A drone camera 14 m up facing a facade that fills the frame, 20-60 m ahead, moving 0.33-1 m towards
+    it, flow noise 0.1 px: a plane within the normal cone fits the lower half's flow (small parallax: a
+    wall's expansion and a ground plane's are the same within the noise), so the fit is 'measured' with a
+    good share and residual, and its translation is nothing like the truth. The best hypothesis outside the
+    cone (the facade) explains the same inliers: the overlap is near 1 and the confidence near 0 (held by
+    the prior outside the read-out's domain, ``training.prior_min_confidence``) when ``wall_overlap_start`` is
+    below 1; by default the overlap is reported and the confidence left as the share and residual give it."""
+    vv, uu = np.mgrid[0:HD, 0:WD].astype(float)
+    x = np.stack([uu.ravel(), vv.ravel(), np.ones(WD * HD)])
+    rng = np.random.default_rng(5)
+    est = GroundPlaneEstimator(KD, (WD, HD), GroundConfig(wall_overlap_start=0.8))
+    for d, step in ((20.0, 0.33), (30.0, 0.33), (30.0, 1.0), (60.0, 0.33)):
+        X = np.linalg.inv(KD) @ x * d
+        p = KD @ (X + np.array([[0.0], [0.0], [step]]))
+        flow = (x[:2] - p[:2] / p[2]).T.reshape(HD, WD, 2)
+        flow = (flow + rng.normal(0.0, 0.1, flow.shape)).astype(np.float32)
+        g = est.estimate(flow)
+        if g.measured:
+            assert g.wall_overlap > 0.95, (d, step, g.wall_overlap)
+            assert g.confidence < 0.05, (d, step, g.confidence)
+    # the default (off): the same fit reports the overlap and keeps the confidence its share and residual give
+    off = GroundPlaneEstimator(KD, (WD, HD)).estimate(flow)
+    assert off.measured and off.wall_overlap > 0.95 and off.confidence > 0.3
+    assert np.allclose(off.t_over_h, g.t_over_h)
 
 
 def test_the_normal_prior_gives_way_to_the_data():

@@ -120,13 +120,15 @@ def flights_cmd(
     kitti: KittiRootOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    seed_offset: Annotated[int, typer.Option("--seed-offset", min=0, help="Shift every flight's seed by this: the same kinds of "
+                                             "flight over other scenes along other paths (100: the validation draw).")] = 0,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
 ) -> None:
     from sparsenav.cli.common import check_model_file
 
     check_outputs(folders=[("--out", out)], files=[("--out", out / "model.npz")] if model is None else [])
     check_model_file(model, "--model")
-    from sparsenav.experiments.flights import flight_rows_markdown, run_flights, train_kitti_model
+    from sparsenav.experiments.flights import flight_rows_markdown, run_flights, shifted_flights, train_kitti_model
 
     if model is None:
         cfg = make_config(config, set_)
@@ -136,7 +138,7 @@ def flights_cmd(
         out.mkdir(parents=True, exist_ok=True)
         nm.save(out / "model.npz")
         model = out / "model.npz"
-    s = run_flights(model, out, progress=progress)
+    s = run_flights(model, out, flights=shifted_flights(seed_offset) if seed_offset else None, progress=progress)
     typer.echo(flight_rows_markdown(s), nl=False)
     eprint(f"written to {out} (summary.json)")
 

@@ -67,6 +67,12 @@ class GroundConfig(BaseModel):
         "band speed and upper rotation, as before), ground (its homography below the horizon, the features' rotation "
         "above), both (its homography below and its rotation above)")
     confidence_residual_px: float = Field(0.5, gt=0.0, description="residual scale at which the confidence is halved, pixels")
+    wall_overlap_start: float = Field(1.0, ge=0.0, le=1.0, description="ambiguity (GroundMotion.wall_overlap: the share "
+                                      "of the ground fit's inliers that the best plane outside the normal cone, a wall, explains "
+                                      "as well): beyond this share the confidence falls linearly to 0 at 1 (the flow cannot tell "
+                                      "the ground from a wall: a camera high above the ground facing a facade); 1, the default: "
+                                      "reported, the confidence untouched (chosen on the flights' validation draw, "
+                                      "docs/decisions.md)")
     standstill_px: float = Field(0.15, gt=0.0, description="standstill: the median length of the flow left after the ground "
                                  "estimate's rotation is removed below this many pixels ...")
     standstill_p90_px: float = Field(0.4, gt=0.0, description="... and its 90th percentile below this (a moving camera's near "

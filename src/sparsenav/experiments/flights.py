@@ -36,7 +36,7 @@ import numpy as np
 from sparsenav.errors import DataError
 from sparsenav.io.atomic import atomic_write_json
 
-__all__ = ["FLIGHTS", "run_flights", "flight_rows_markdown", "scale_ratio", "train_kitti_model", "KITTI_TRAINING"]
+__all__ = ["FLIGHTS", "shifted_flights", "run_flights", "flight_rows_markdown", "scale_ratio", "train_kitti_model", "KITTI_TRAINING"]
 
 #: the shared KITTI frames the flight table's model is trained on (all three sequences)
 KITTI_TRAINING = {"00": (0, 200), "03": (0, 400), "07": (0, 160)}
@@ -51,6 +51,13 @@ FLIGHTS: dict[str, dict[str, Any]] = {
     "drone-street": {"length": 400, "seed": 26, "flight": "drone", "scene": "street"},
     "drone-street-tilt20": {"length": 400, "seed": 26, "flight": "drone", "scene": "street", "camera_tilt_deg": 20.0},
 }
+
+
+def shifted_flights(offset: int) -> dict[str, dict[str, Any]]:
+    """``FLIGHTS`` with every seed shifted by ``offset``: the same kinds of flight over other streets and fields
+    along other paths (a second draw of the table: ``sparsenav flights --seed-offset 100``, the draw that
+    validates choices made for the flights, docs/results.md section 7)."""
+    return {k: {**v, "seed": int(v["seed"]) + int(offset)} for k, v in FLIGHTS.items()}
 
 
 def scale_ratio(est: np.ndarray, gt: np.ndarray, min_step: float = 0.01) -> float | None:

@@ -77,6 +77,17 @@ far or untextured regions, a flow that no plane explains), a non-finite or degen
 outside the cone. **Confidence**: ``share_term * 1 / (1 + (residual / confidence_residual_px)^2)``
 with ``share_term = (share - min_inlier_share) / (1 - min_inlier_share)`` clipped to [0, 1].
 
+**Wall overlap** (``GroundMotion.wall_overlap``): the share of the fit's inliers that the best-scoring
+hypothesis *outside* the normal cone (a wall) transfers within ``tukey_px`` too. When the parallax is
+small against the flow's error (a camera 14 m up facing a facade, the drone street flight) a wall's flow
+and a ground plane's are the same within the error, the fit is decided by its priors, and its translation
+can be several times the truth with a share and a residual that look good: the overlap says so (near 1).
+On KITTI 00 / 03 / 07 it exceeds 0.8 on 0 / 0 / 9 % of the frames. It is reported (the per-frame JSON's
+``ground_wall_overlap``); with ``wall_overlap_start`` below 1 it also lowers the confidence, linearly from
+that share to 0 at 1 (``wall_term = (1 - overlap) / (1 - wall_overlap_start)``). That is off by default:
+on the validation draw of the flights, holding the frames it weakens made the mean error worse
+(docs/decisions.md, "Ground-plane motion").
+
 **Standstill** (:class:`StandstillDetector`): a camera that does not move gives a flow that is
 zero up to noise and the jitter of its mount. When the ground is measured its rotation is removed
 from the flow exactly (``K R K^-1``), and what is left must be no translation: the median length
@@ -127,6 +138,7 @@ class GroundMotion:
     confidence: float  #: in [0, 1], from the inlier share and the residual (module docstring); 0 when not measured
     reason: str = ""  #: why it is not measured (one sentence), "" when measured
     ms: float = 0.0  #: time of the estimate, milliseconds
+    wall_overlap: float = 0.0  #: share of the inliers a plane outside the normal cone explains as well (module docstring)
 
     def homography(self) -> np.ndarray | None:
         """``H`` of eq. 1 in normalised coordinates (``x_prev ~ H x_cur``), or None when not measured."""
@@ -336,6 +348,14 @@ class GroundPlaneEstimator:
         e2 = np.where(np.isfinite(e2) & (g2 > 0), np.minimum(e2, T2), T2)
         return e2.sum(axis=1)
 
+    def _transfer_error(self, H: np.ndarray, x, y, px, py) -> np.ndarray:
+        """Transfer error in pixels of one homography ``(3, 3)`` at each sample (inf behind the camera)."""
+        g2 = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.hypot(self._fx * (px - (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / g2),
+                         self._fy * (py - (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / g2))
+        return np.where(np.isfinite(e) & (g2 > 0), e, np.inf)
+
     def _family_cost(self, R, v, n, ks, x, y, px, py) -> np.ndarray:
         """MSAC cost of the parallel planes ``R (I + k v n^T)`` for the factors ``ks``, plus the penalty for
         samples below each plane (they fall short of its parallax along the parallax direction)."""
@@ -528,16 +548,18 @@ class GroundPlaneEstimator:
         R, v, n = known_R[jk], known_v[jk], known_n[jk]
         top = nk + np.flatnonzero(cost[nk:] < cost[jk])
         top = top[np.argsort(cost[top])]
-        for part in (top[:8], top[8:]):  # the 8 best first: usually one of them is the ground
-            if not len(part):
-                continue
-            nd, Hn = _plane_normals(H[part], n0)
-            valid = np.flatnonzero(nd @ n0 >= self._cos_cone)  # a wall or a car's side is not the ground
+        wall = None  # the best-scoring hypothesis that is not the ground (its normal outside the cone)
+        if len(top):
+            nd, Hn = _plane_normals(H[top], n0)
+            inside = nd @ n0 >= self._cos_cone  # a wall or a car's side is not the ground
+            valid = np.flatnonzero(inside)
             if len(valid):
                 j0 = valid[0]  # the lowest cost among the valid ones (sorted)
                 R, v = _rotation_and_v(Hn[j0], nd[j0], xs[:16], ys[:16])
                 n = nd[j0]
-                break
+            off = np.flatnonzero(~inside)
+            if len(off):
+                wall = H[top[off[0]]]
 
         # the parallel planes: the road below a kerb or a pavement that the best hypothesis found
         if len(cfg.family) and float(v @ v) > 0:
@@ -585,10 +607,16 @@ class GroundPlaneEstimator:
                                 residual=resid, n_points=m, n_inliers=n_in, confidence=0.0, reason=reason,
                                 ms=(time.perf_counter() - t0) * 1e3)
         share_term = float(np.clip((share - cfg.min_inlier_share) / max(1e-9, 1.0 - cfg.min_inlier_share), 0.0, 1.0))
-        conf = share_term / (1.0 + (resid / cfg.confidence_residual_px) ** 2)
+        overlap = 0.0
+        if wall is not None:
+            ew = self._transfer_error(wall, x[inl], y[inl], px[inl], py[inl])
+            overlap = float(np.count_nonzero(ew < cfg.tukey_px)) / n_in
+        wall_term = 1.0 if cfg.wall_overlap_start >= 1.0 else float(np.clip((1.0 - overlap) / (1.0 - cfg.wall_overlap_start),
+                                                                              0.0, 1.0))
+        conf = share_term / (1.0 + (resid / cfg.confidence_residual_px) ** 2) * wall_term
         return GroundMotion(measured=True, t_over_h=t, normal=n, rotation=_log_so3(R), inlier_share=share,
                             residual=resid, n_points=m, n_inliers=n_in, confidence=float(conf), reason="",
-                            ms=(time.perf_counter() - t0) * 1e3)
+                            ms=(time.perf_counter() - t0) * 1e3, wall_overlap=overlap)
 
 
 class StandstillDetector:

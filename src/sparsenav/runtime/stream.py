@@ -157,6 +157,7 @@ class FrameResult:
         d["t_over_h"] = [_f(v) for v in g.t_over_h] if measured else None
         d["ground_normal"] = None if g is None else [_f(v) for v in g.normal]
         d["ground_confidence"] = None if g is None else _f(g.confidence)
+        d["ground_wall_overlap"] = _f(g.wall_overlap) if measured else None
         d["standstill"] = bool(self.standstill)
         d["vz"] = None if self.vz is None else _f(self.vz)
         if self.attitude is not None:
@@ -309,6 +310,7 @@ class Navigator:
         self._count = 0  # frames given to the model since the reset
         self._last_g: np.ndarray | None = None
         self._last_g_out: np.ndarray | None = None  # the previous frame's prior outside the read-out's domain
+        self._last_decide_height: float | None = None  # the height of the previous frame's step (the priors' unit)
         self._last_level: np.ndarray | None = None  # the previous frame's camera-to-level rotation (attitude)
         self._last_attitude: np.ndarray | None = None  # the previous frame's (roll, pitch, yaw), for the yaw fallback
         self._last_ground: np.ndarray | None = None  # the last held ground motion (a ground-scaled corrector)
@@ -414,12 +416,14 @@ class Navigator:
         elif spec.prior == "ground":
             fb = None if st is None else self.model.yaw_fallback(st.features[None])
             hd = None if attitude is None else self.model.heading_change(np.asarray(attitude, float)[None], self._last_attitude)
-            g = self.model.ground_input(one, lv, self._last_g, lv_prev, yaw_fallback=fb, heading=hd, levelled=levelled)
+            hs = dict(heights=np.array([self._decide_height]), prev_height=self._last_decide_height)
+            g = self.model.ground_input(one, lv, self._last_g, lv_prev, yaw_fallback=fb, heading=hd, levelled=levelled, **hs)
             x.tilt = self.model.camera_tilt(one, lv)
             x.g_out = self.model.ground_input(one, lv, self._last_g_out, lv_prev, yaw_fallback=fb, heading=hd, hold_weak=True,
-                                              levelled=levelled)
+                                              levelled=levelled, **hs)
             self._last_g_out = x.g_out[0]
-            x.heights = np.array([self._decide_height])
+            x.heights = hs["heights"]
+        self._last_decide_height = self._decide_height  # the height the held priors are in units of
         # the ground's vertical step over height (positive down), for the climb rate
         self._vertical = float(vertical[0])
         if g is not None:

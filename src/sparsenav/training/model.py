@@ -223,7 +223,8 @@ class NavigationModel:
     def ground_input(self, ground: Any, level: np.ndarray | None = None, prev: np.ndarray | None = None,
                      level_prev: np.ndarray | None = None, yaw_fallback: np.ndarray | None = None,
                      heading: np.ndarray | None = None, hold_weak: bool = False,
-                     levelled: np.ndarray | None = None) -> np.ndarray:
+                     levelled: np.ndarray | None = None, heights: np.ndarray | None = None,
+                     prev_height: float | None = None) -> np.ndarray:
         """The ground prior g ``(n,3)`` in units of camera height of frame-aligned ground estimates (a
         ``motion.ground.GroundTrack`` or anything with its ``t_over_h``, ``rotation``, ``normal``, ``standstill``
         and ``confidence``; ``training.geometric.ground_motion_h``): standstill frames are zero motion; frames
@@ -238,7 +239,10 @@ class NavigationModel:
         the domain the read-out corrects such frames, and holding them there costs the read-out (validated:
         docs/decisions.md, "The ground prior and its gated read-out"). ``levelled``: the planar motions
         ``ground_motion_h`` gives for these rows, when the caller has them already (a stream computes them once
-        a frame)."""
+        a frame). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
+        that of ``prev``): a held translation keeps its speed in metres, not in units of height (a drone that
+        climbs from 12 to 14 m while its ground is lost does not speed up by a sixth); None: the same height
+        throughout."""
         from sparsenav.training.geometric import ground_motion_h, hold
 
         if levelled is None:
@@ -255,7 +259,19 @@ class NavigationModel:
         own_yaw = m[:, 2].copy()
         m[weak] = np.nan
         m[still] = 0.0
-        out = hold(m, start=self.mean_motion_h_ if prev is None else prev)
+        start = np.array(self.mean_motion_h_ if prev is None else prev, float).reshape(3)
+        h = None if heights is None else np.asarray(heights, float).reshape(-1)
+        if h is not None and len(h) != len(m):
+            raise DataError(f"ground_input needs one height per row, got {len(h)} for {len(m)} rows.")
+        if h is not None:
+            ok = np.isfinite(h) & (h > 0)  # row 0 of a sequence has no step: its neighbour's height
+            h = None if not ok.any() else np.interp(np.arange(len(h)), np.flatnonzero(ok), h[ok])
+        if h is not None:  # hold metres, not units of height
+            m[:, :2] *= h[:, None]
+            start[:2] *= h[0] if prev is None or prev_height is None else float(prev_height)
+        out = hold(m, start=start)
+        if h is not None:
+            out[:, :2] /= h[:, None]
         out[weak, 2] = own_yaw[weak]
         lost = missing & ~still
         if yaw_fallback is not None:
@@ -421,10 +437,12 @@ class NavigationModel:
             levelled, _ = ground_motion_h(tr.ground.t_over_h, tr.ground.rotation, tr.ground.normal, level)
             prior = dict(yaw_fallback=self.yaw_fallback(tr.features),
                          heading=self.heading_change(getattr(prepared, "attitudes", None)), levelled=levelled)
+            hs = self.step_heights(prepared, heights)
+            prior["heights"] = hs
             g_all = self.ground_input(tr.ground, level, **prior)
             x.g_out = self.ground_input(tr.ground, level, hold_weak=True, **prior)[v]
             x.tilt = self.camera_tilt(tr.ground, level)[v]
-            x.heights = self.step_heights(prepared, heights)[v]
+            x.heights = hs[v]
         if g_all is not None:
             x.g = g_all[v]
         if spec.motion:
