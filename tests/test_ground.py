@@ -106,30 +106,32 @@ def test_exact_plane_flow_with_walls_cars_and_sky(case):
 
 
 def test_a_wall_ahead_that_a_ground_plane_also_explains_has_no_confidence():
-    """A drone camera 14 m up facing a facade that fills the frame, 20-60 m ahead, moving 0.33-1 m towards
-    it, flow noise 0.1 px: a plane within the normal cone fits the lower half's flow (small parallax: a
-    wall's expansion and a ground plane's are the same within the noise), so the fit is 'measured' with a
-    good share and residual, and its translation is nothing like the truth. The best hypothesis outside the
-    cone (the facade) explains the same inliers: the overlap is near 1 and the confidence near 0 (held by
-    the prior outside the read-out's domain, ``training.prior_min_confidence``) when ``wall_overlap_start`` is
-    below 1; by default the overlap is reported and the confidence left as the share and residual give it."""
+    """A drone camera 14 m up facing a facade that fills the frame, 20-40 m ahead, moving 0.33-1 m towards
+    it, flow noise 0.1 px: a plane within the normal cone fits 40-75 % of the lower half's flow (small
+    parallax: a wall's expansion and a ground plane's are alike within the noise), so the fit is 'measured'
+    with a good share and residual, and its translation is nothing like the truth. The best hypothesis
+    outside the cone (the facade) explains the same inliers and more of the candidates: a wall ahead, the
+    confidence is 0 with ``wall_share_margin`` set (the prior holds there outside the read-out's domain). At
+    60 m the ground plane explains 98 % of the flow, as much as the facade: the flow cannot tell them apart
+    and the rule keeps the confidence (the overlap says so); by default (the rule off) the confidence is the
+    share's and residual's, and the overlap and the wall's share are reported."""
     vv, uu = np.mgrid[0:HD, 0:WD].astype(float)
     x = np.stack([uu.ravel(), vv.ravel(), np.ones(WD * HD)])
     rng = np.random.default_rng(5)
-    est = GroundPlaneEstimator(KD, (WD, HD), GroundConfig(wall_overlap_start=0.8))
-    for d, step in ((20.0, 0.33), (30.0, 0.33), (30.0, 1.0), (60.0, 0.33)):
+    est = GroundPlaneEstimator(KD, (WD, HD), GroundConfig(wall_share_margin=0.05))
+    off = GroundPlaneEstimator(KD, (WD, HD))  # the default: reported, the confidence untouched
+    for d, step, ahead in ((20.0, 0.33, True), (30.0, 0.33, True), (30.0, 1.0, True), (40.0, 0.6, True), (60.0, 0.33, False)):
         X = np.linalg.inv(KD) @ x * d
         p = KD @ (X + np.array([[0.0], [0.0], [step]]))
         flow = (x[:2] - p[:2] / p[2]).T.reshape(HD, WD, 2)
         flow = (flow + rng.normal(0.0, 0.1, flow.shape)).astype(np.float32)
         g = est.estimate(flow)
-        if g.measured:
-            assert g.wall_overlap > 0.95, (d, step, g.wall_overlap)
-            assert g.confidence < 0.05, (d, step, g.confidence)
-    # the default (off): the same fit reports the overlap and keeps the confidence its share and residual give
-    off = GroundPlaneEstimator(KD, (WD, HD)).estimate(flow)
-    assert off.measured and off.wall_overlap > 0.95 and off.confidence > 0.3
-    assert np.allclose(off.t_over_h, g.t_over_h)
+        assert g.measured and g.wall_overlap > 0.95, (d, step, g.wall_overlap)
+        assert (g.confidence == 0.0) == ahead, (d, step, g.confidence, g.wall_share, g.inlier_share)
+        if ahead:
+            assert g.wall_share > g.inlier_share + 0.2
+            o = off.estimate(flow)
+            assert o.confidence > 0.1 and np.allclose(o.t_over_h, g.t_over_h) and o.wall_share == g.wall_share
 
 
 def test_the_normal_prior_gives_way_to_the_data():

@@ -59,6 +59,7 @@ def test_a_repeated_kitti_frame_does_not_move_the_trajectory(kitti_root, model):
     assert d["standstill"] is False and len(d["t_over_h"]) == 3 and len(d["ground_normal"]) == 3
     assert 0.0 <= d["ground_confidence"] <= 1.0 and d["height_m"] == pytest.approx(1.65)
     assert 0.0 <= d["ground_wall_overlap"] <= 1.0  # measured: the share a wall explains too
+    assert d["t_over_h_carried"] is None or len(d["t_over_h_carried"]) == 3
     assert np.linalg.norm(d["t_over_h"]) > 0.05  # moving again: the ground estimate sees the car drive
     # the batch path gives the same trajectory
     batch = run_batch(seq, model, progress=False)

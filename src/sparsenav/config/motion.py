@@ -67,12 +67,29 @@ class GroundConfig(BaseModel):
         "band speed and upper rotation, as before), ground (its homography below the horizon, the features' rotation "
         "above), both (its homography below and its rotation above)")
     confidence_residual_px: float = Field(0.5, gt=0.0, description="residual scale at which the confidence is halved, pixels")
-    wall_overlap_start: float = Field(1.0, ge=0.0, le=1.0, description="ambiguity (GroundMotion.wall_overlap: the share "
-                                      "of the ground fit's inliers that the best plane outside the normal cone, a wall, explains "
-                                      "as well): beyond this share the confidence falls linearly to 0 at 1 (the flow cannot tell "
-                                      "the ground from a wall: a camera high above the ground facing a facade); 1, the default: "
-                                      "reported, the confidence untouched (chosen on the flights' validation draw, "
-                                      "docs/decisions.md)")
+    wall_overlap_min: float = Field(0.8, ge=0.0, le=1.0, description="a wall ahead: where the best plane outside the normal cone "
+                                    "explains at least this share of the ground fit's inliers (GroundMotion.wall_overlap) ...")
+    wall_share_margin: float | None = Field(None, ge=0.0, description="... and this much more of the candidates than the ground "
+                                            "fit does (GroundMotion.wall_share against inlier_share), the ground fit's confidence "
+                                            "is 0: the flow below the horizon is a wall's (0.05 was tried); null, the default: "
+                                            "off, the overlap and the wall's share are reported only (three draws of the flights, "
+                                            "docs/decisions.md)")
+    carry: bool = Field(True, description="carry the scale through the scene where the ground is not trusted: depths "
+                        "triangulated from the last trusted motion give the next translations (motion.carry)")
+    carry_min_confidence: float = Field(0.25, ge=0.0, le=1.0, description="the ground estimate is trusted for the depths "
+                                        "(and nothing is carried) from this confidence on (training.prior_min_confidence's value)")
+    carry_max_overlap: float = Field(0.8, ge=0.0, le=1.0, description="... and while its wall overlap stays below this (a wall "
+                                     "explains its inliers as well: trusted only where the carried translation agrees, carry_agree)")
+    carry_step: int = Field(6, ge=1, le=64, description="pixel step of the carried depths' sample grid (at least; grows "
+                            "like sample_step with max_points)")
+    carry_min_parallax_px: float = Field(1.0, gt=0.0, description="a depth is kept where the two rays' parallax reaches this "
+                                         "many pixels (flow error 0.2-0.3 px: depths within about 30 %)")
+    carry_tukey_px: float = Field(1.0, gt=0.0, description="Tukey cut-off of the carried translation's reprojection error, pixels")
+    carry_iterations: int = Field(6, ge=1, le=50, description="re-weighted least-squares iterations of the carried translation")
+    carry_min_points: int = Field(50, ge=8, description="fewer 3-D points (or inliers) than this: nothing carried")
+    carry_max_points: int = Field(400, ge=16, description="at most this many 3-D points (evenly thinned) solve a carried translation")
+    carry_agree: float = Field(0.15, gt=0.0, description="an ambiguous ground fit (wall overlap from carry_max_overlap on) is trusted "
+                               "where the carried translation is within this share of it")
     standstill_px: float = Field(0.15, gt=0.0, description="standstill: the median length of the flow left after the ground "
                                  "estimate's rotation is removed below this many pixels ...")
     standstill_p90_px: float = Field(0.4, gt=0.0, description="... and its 90th percentile below this (a moving camera's near "

@@ -40,6 +40,7 @@ import numpy as np
 from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError, UsageError
 from sparsenav.geometry import rodrigues
+from sparsenav.motion.carry import CarriedMotion, SceneDepthCarrier
 from sparsenav.motion.features import FlowFeatures
 from sparsenav.motion.flow import DenseFlow
 from sparsenav.motion.ground import GroundMotion, GroundPlaneEstimator, StandstillDetector
@@ -60,6 +61,7 @@ class MotionStep:
     ground: GroundMotion | None = None  #: the ground plane's motion (None when ``cfg.ground.enabled`` is off)
     standstill: bool = False  #: the camera did not move since the previous frame (``StandstillDetector``)
     flow_median_px: float = float("nan")  #: the standstill statistic: median flow length without the ground's rotation, pixels
+    carried: CarriedMotion | None = None  #: the translation carried through the scene where the ground is not trusted
 
 
 class MotionFrontEnd:
@@ -90,6 +92,7 @@ class MotionFrontEnd:
         gcfg = self.cfg.ground
         self.ground = GroundPlaneEstimator(self.K, self.size, gcfg) if gcfg.enabled else None
         self.standstill = StandstillDetector(self.K, self.size, gcfg)
+        self.carrier = SceneDepthCarrier(self.K, self.size, gcfg) if (gcfg.enabled and gcfg.carry) else None
         self.reset()
 
     @property
@@ -106,6 +109,8 @@ class MotionFrontEnd:
         self._prior: tuple[np.ndarray, float] | None = None
         self._ground_prev: GroundMotion | None = None  # the last frame's ground estimate (measured or not)
         self._ground_prior: np.ndarray | None = None  # its homography, when it is the compensation prior
+        if getattr(self, "carrier", None) is not None:
+            self.carrier.reset()
 
     def _check(self, frame: np.ndarray) -> np.ndarray:
         f = np.ascontiguousarray(frame)
@@ -206,9 +211,17 @@ class MotionFrontEnd:
             self._ground_prior = ground.homography() if use else None
         still, med, _ = self.standstill.check(flow, ground, cur)
         feats = self.features(flow, ground=ground)
+        carried = None
+        if self.carrier is not None and not still:  # standing still, the kept depths stay valid
+            gc = self.cfg.ground
+            confident = bool(ground.measured and ground.confidence >= gc.carry_min_confidence)
+            rot = np.asarray(ground.rotation, float) if ground.measured else (
+                None if self._rot_idx is None else np.asarray(feats[self._rot_idx], float))
+            carried = self.carrier.step(flow, rot, ground.t_over_h if ground.measured else None, confident, ground.normal,
+                                        climb, ambiguous=ground.wall_overlap >= gc.carry_max_overlap)
         self._update_prior(feats)
         return MotionStep(features=feats, flow=flow, ms=(time.perf_counter() - t0) * 1e3, ground=ground, standstill=still,
-                          flow_median_px=med)
+                          flow_median_px=med, carried=carried)
 
 
 def climbs_from_heights(heights: np.ndarray | None) -> np.ndarray | None:

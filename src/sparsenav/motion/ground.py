@@ -78,15 +78,16 @@ outside the cone. **Confidence**: ``share_term * 1 / (1 + (residual / confidence
 with ``share_term = (share - min_inlier_share) / (1 - min_inlier_share)`` clipped to [0, 1].
 
 **Wall overlap** (``GroundMotion.wall_overlap``): the share of the fit's inliers that the best-scoring
-hypothesis *outside* the normal cone (a wall) transfers within ``tukey_px`` too. When the parallax is
-small against the flow's error (a camera 14 m up facing a facade, the drone street flight) a wall's flow
-and a ground plane's are the same within the error, the fit is decided by its priors, and its translation
-can be several times the truth with a share and a residual that look good: the overlap says so (near 1).
-On KITTI 00 / 03 / 07 it exceeds 0.8 on 0 / 0 / 9 % of the frames. It is reported (the per-frame JSON's
-``ground_wall_overlap``); with ``wall_overlap_start`` below 1 it also lowers the confidence, linearly from
-that share to 0 at 1 (``wall_term = (1 - overlap) / (1 - wall_overlap_start)``). That is off by default:
-on the validation draw of the flights, holding the frames it weakens made the mean error worse
-(docs/decisions.md, "Ground-plane motion").
+hypothesis *outside* the normal cone (a wall) transfers within ``tukey_px`` too, and ``wall_share``, the
+share of all candidates it transfers. When the parallax is small against the flow's error (a camera 14 m
+up facing a facade, the drone street flight) a wall's flow and a ground plane's are the same within the
+error, the fit is decided by its priors, and its translation can be several times the truth with a share
+and a residual that look good: the overlap says so (near 1), and the wall explains more of the candidates
+than the ground does. On KITTI the overlap exceeds 0.8 on 0 / 0 / 9 % of the frames of 00 / 03 / 07. Both
+are reported (the per-frame JSON's ``ground_wall_overlap``); the depth carrier (``motion.carry``) trusts an
+ambiguous fit (overlap from ``carry_max_overlap`` on) only where the scene's depths confirm it. With
+``wall_share_margin`` set, a fit whose overlap reaches ``wall_overlap_min`` and whose wall explains that
+much more of the candidates gets confidence 0; off by default (docs/decisions.md, "Ground-plane motion").
 
 **Standstill** (:class:`StandstillDetector`): a camera that does not move gives a flow that is
 zero up to noise and the jitter of its mount. When the ground is measured its rotation is removed
@@ -139,6 +140,7 @@ class GroundMotion:
     reason: str = ""  #: why it is not measured (one sentence), "" when measured
     ms: float = 0.0  #: time of the estimate, milliseconds
     wall_overlap: float = 0.0  #: share of the inliers a plane outside the normal cone explains as well (module docstring)
+    wall_share: float = 0.0  #: share of the candidates that plane explains (compare ``inlier_share``)
 
     def homography(self) -> np.ndarray | None:
         """``H`` of eq. 1 in normalised coordinates (``x_prev ~ H x_cur``), or None when not measured."""
@@ -607,16 +609,17 @@ class GroundPlaneEstimator:
                                 residual=resid, n_points=m, n_inliers=n_in, confidence=0.0, reason=reason,
                                 ms=(time.perf_counter() - t0) * 1e3)
         share_term = float(np.clip((share - cfg.min_inlier_share) / max(1e-9, 1.0 - cfg.min_inlier_share), 0.0, 1.0))
-        overlap = 0.0
+        overlap = wall_share = 0.0
         if wall is not None:
-            ew = self._transfer_error(wall, x[inl], y[inl], px[inl], py[inl])
-            overlap = float(np.count_nonzero(ew < cfg.tukey_px)) / n_in
-        wall_term = 1.0 if cfg.wall_overlap_start >= 1.0 else float(np.clip((1.0 - overlap) / (1.0 - cfg.wall_overlap_start),
-                                                                              0.0, 1.0))
-        conf = share_term / (1.0 + (resid / cfg.confidence_residual_px) ** 2) * wall_term
+            inw = self._transfer_error(wall, x, y, px, py) < cfg.tukey_px
+            overlap = float(np.count_nonzero(inw & inl)) / n_in
+            wall_share = float(np.count_nonzero(inw)) / m
+        wall_ahead = (cfg.wall_share_margin is not None and overlap >= cfg.wall_overlap_min
+                      and wall_share >= share + cfg.wall_share_margin)
+        conf = 0.0 if wall_ahead else share_term / (1.0 + (resid / cfg.confidence_residual_px) ** 2)
         return GroundMotion(measured=True, t_over_h=t, normal=n, rotation=_log_so3(R), inlier_share=share,
                             residual=resid, n_points=m, n_inliers=n_in, confidence=float(conf), reason="",
-                            ms=(time.perf_counter() - t0) * 1e3, wall_overlap=overlap)
+                            ms=(time.perf_counter() - t0) * 1e3, wall_overlap=overlap, wall_share=wall_share)
 
 
 class StandstillDetector:
@@ -725,6 +728,8 @@ class GroundTrack:
     standstill: np.ndarray  #: (N,) bool
     flow_median_px: np.ndarray  #: (N,) the standstill statistic: median flow length without the ground's rotation
     ms: np.ndarray  #: (N,) milliseconds of each ground estimate
+    #: (N, 3) t / h_{i-1} carried through the scene where the ground is not trusted (``motion.carry``), NaN elsewhere
+    carried: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.measured)
@@ -745,9 +750,13 @@ class GroundRecorder:
         self.standstill = np.zeros(n, bool)
         self.flow_median_px = np.full(n, np.nan)
         self.ms = np.zeros(n)
+        self.carried = np.full((n, 3), np.nan)
 
     def step_motion(self, i: int, step) -> None:
         self.standstill[i] = bool(step.standstill)
+        c = getattr(step, "carried", None)
+        if c is not None:
+            self.carried[i] = c.t_over_h
         self.flow_median_px[i] = float(step.flow_median_px)
         g = step.ground
         if g is None:
@@ -762,4 +771,4 @@ class GroundRecorder:
     def result(self) -> GroundTrack:
         return GroundTrack(t_over_h=self.t_over_h, normal=self.normal, rotation=self.rotation, measured=self.measured,
                            inlier_share=self.inlier_share, residual=self.residual, confidence=self.confidence,
-                           standstill=self.standstill, flow_median_px=self.flow_median_px, ms=self.ms)
+                           standstill=self.standstill, flow_median_px=self.flow_median_px, ms=self.ms, carried=self.carried)

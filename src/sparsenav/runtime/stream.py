@@ -113,6 +113,7 @@ class FrameResult:
     height_source: str | None = None
     attitude: np.ndarray | None = None
     ground: Any = None  #: the motion front-end's ``motion.ground.GroundMotion`` of this frame, or None
+    carried: Any = None  #: the front-end's ``motion.carry.CarriedMotion`` of this frame (ground not trusted), or None
     standstill: bool = False
     vz: float | None = None  #: climb rate, m/s (positive up), from the ground estimate's vertical step
 
@@ -158,6 +159,7 @@ class FrameResult:
         d["ground_normal"] = None if g is None else [_f(v) for v in g.normal]
         d["ground_confidence"] = None if g is None else _f(g.confidence)
         d["ground_wall_overlap"] = _f(g.wall_overlap) if measured else None
+        d["t_over_h_carried"] = None if self.carried is None else [_f(v) for v in self.carried.t_over_h]
         d["standstill"] = bool(self.standstill)
         d["vz"] = None if self.vz is None else _f(self.vz)
         if self.attitude is not None:
@@ -201,17 +203,21 @@ class _GroundRows:
     normal: np.ndarray
     standstill: np.ndarray
     confidence: np.ndarray
+    carried: np.ndarray
 
 
 def _one_ground(st: Any) -> _GroundRows:
     """The ground rows of a front-end step (not measured: NaN translation, as ``GroundRecorder`` keeps it)."""
     g = None if st is None else st.ground
+    c = getattr(st, "carried", None)
+    carried = _NO_GROUND if c is None else np.asarray(c.t_over_h, float)[None]
     if g is None or not g.measured:
         normal = _NO_GROUND if g is None else np.asarray(g.normal, float)[None]
         return _GroundRows(_NO_GROUND, np.zeros((1, 3)), normal, np.array([bool(st is not None and st.standstill)]),
-                           np.zeros(1))
+                           np.zeros(1), carried)
     return _GroundRows(np.asarray(g.t_over_h, float)[None], np.asarray(g.rotation, float)[None],
-                       np.asarray(g.normal, float)[None], np.array([bool(st.standstill)]), np.array([float(g.confidence)]))
+                       np.asarray(g.normal, float)[None], np.array([bool(st.standstill)]), np.array([float(g.confidence)]),
+                       carried)
 
 
 class Navigator:
@@ -514,7 +520,7 @@ class Navigator:
                            geometric=g_metric, skipped=self.n_skipped, dropped=self.n_dropped,
                            height_m=h_start[0], height_source=h_start[1],
                            attitude=None if attitude is None else np.asarray(attitude, float).reshape(3),
-                           ground=ground, standstill=standstill, vz=vz)
+                           ground=ground, carried=None if st is None else st.carried, standstill=standstill, vz=vz)
 
     def trajectory(self) -> Trajectory:
         """Everything processed so far (safe to call at any time, e.g. on Ctrl-C)."""

@@ -239,7 +239,11 @@ class NavigationModel:
         the domain the read-out corrects such frames, and holding them there costs the read-out (validated:
         docs/decisions.md, "The ground prior and its gated read-out"). ``levelled``: the planar motions
         ``ground_motion_h`` gives for these rows, when the caller has them already (a stream computes them once
-        a frame). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
+        a frame). Where the track has ``carried`` translations (``motion.carry``: the scale carried through the
+        scene's depths where the ground is not trusted) a frame whose ground is not measured takes it instead of
+        holding, and with ``hold_weak`` so does a confident frame the scene's depths contradict (a wall ahead);
+        weak frames still hold there (validated on the flights: docs/decisions.md, "The ground prior and its
+        gated read-out"). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
         that of ``prev``): a held translation keeps its speed in metres, not in units of height (a drone that
         climbs from 12 to 14 m while its ground is lost does not speed up by a sixth); None: the same height
         throughout."""
@@ -257,7 +261,22 @@ class NavigationModel:
         if hold_weak and thr > 0 and conf is not None:
             weak = ~missing & (np.asarray(conf, float).reshape(-1) < thr) & ~still
         own_yaw = m[:, 2].copy()
-        m[weak] = np.nan
+        # the translation carried through the scene (``motion.carry``) where the ground is not trusted: outside the
+        # domain on every such frame, in it where the ground is not measured at all (the read-out corrects the rest)
+        carried = getattr(ground, "carried", None)
+        sub = np.zeros(len(m), bool)
+        if carried is not None:
+            c = np.asarray(carried, float).reshape(-1, 3)
+            want = np.all(np.isfinite(c), axis=1) & ~still & (missing | (hold_weak & ~weak))
+            if np.any(want):  # (levelled only when some row takes it: a stream calls this twice a frame)
+                rot = np.asarray(ground.rotation, float).reshape(-1, 3)
+                nrm = np.asarray(ground.normal, float).reshape(-1, 3)
+                cm, _ = ground_motion_h(c, rot, nrm, level, level_prev)
+                sub = want & np.all(np.isfinite(cm[:, :2]), axis=1)
+                m[sub, :2] = cm[sub, :2]
+                m[sub & missing, 2] = 0.0  # a placeholder: the yaw of a frame whose ground is lost comes below
+        held = weak & ~sub  # a weak frame with a carried translation is not held; its yaw follows the weak rule
+        m[held] = np.nan
         m[still] = 0.0
         start = np.array(self.mean_motion_h_ if prev is None else prev, float).reshape(3)
         h = None if heights is None else np.asarray(heights, float).reshape(-1)
