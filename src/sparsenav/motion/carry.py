@@ -39,7 +39,7 @@ frame). Depths are kept as inverse depths over the frame's own camera height, ``
    ``MotionStep.carried``).
 
 The scale drifts along a chain (each step re-triangulates from the last carried motion; from 14 m over a
-field, where the parallax is 1-2 pixels, a chain lost 15 % a frame, the depths kept being those whose noise
+field, where the parallax is 1-2 pixels, a chain lost 10-15 % a frame, the depths kept being those whose noise
 enlarged their parallax): it bridges the stretches where the ground is lost or a wall is ahead, it does not
 replace the ground. How the prior uses it: ``NavigationModel.ground_input``; measured on the flights:
 docs/decisions.md, "Scale carried through the scene". Vectorised numpy, no per-pixel loop; about 0.2 ms a
