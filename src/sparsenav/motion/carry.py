@@ -55,6 +55,7 @@ import numpy as np
 
 from sparsenav.config.motion import GroundConfig
 from sparsenav.errors import DataError
+from sparsenav.motion.ground import check_intrinsics, exp_so3, grid_step
 
 __all__ = ["CarriedMotion", "SceneDepthCarrier"]
 
@@ -80,31 +81,21 @@ def _norm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = np.asarray(w, float) / th
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * (Kx @ Kx)
-
-
 class SceneDepthCarrier:
     """Depths of the scene kept from frame to frame, and the translation they give (module docstring).
 
     ``K``: intrinsics of the flow's working size; ``size``: its ``(width, height)``. Per frame
-    ``step(flow, rotation, ground_t_over_h, trusted, normal, climb)`` returns a :class:`CarriedMotion` or None.
+    ``step(flow, rotation, ground_t_over_h, confident, normal, climb, ambiguous)`` returns a :class:`CarriedMotion`
+    or None.
     """
 
     def __init__(self, K: np.ndarray, size: tuple[int, int], cfg: GroundConfig | None = None) -> None:
         self.cfg = cfg or GroundConfig()
-        K = np.asarray(K, float)
-        if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
-            raise DataError(f"The depth carrier needs a 3x3 camera matrix with positive focal lengths, got {K.tolist()}.")
+        K = check_intrinsics(K, "The depth carrier")
         w, h = int(size[0]), int(size[1])
         self.K, self.size = K, (w, h)
         self._fx, self._fy, self._cx, self._cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        s = max(int(self.cfg.carry_step), math.ceil(math.sqrt(w * h / (2.0 * self.cfg.max_points))))
+        s = grid_step(self.size, self.cfg.carry_step, self.cfg.max_points)
         self.step_px = s
         self._off = s // 2
         vv, uu = np.mgrid[self._off : h : s, self._off : w : s]
@@ -224,7 +215,7 @@ class SceneDepthCarrier:
         if rotation is None or not np.all(np.isfinite(rotation)):
             self._depth = None
             return None
-        R = _exp_so3(np.asarray(rotation, float))
+        R = exp_so3(np.asarray(rotation, float))
         fl = f.reshape(-1, 2)[self._flat].astype(float)
         pu, pv = self._u - fl[:, 0], self._v - fl[:, 1]
         carried = None

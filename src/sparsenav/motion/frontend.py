@@ -109,7 +109,7 @@ class MotionFrontEnd:
         self._prior: tuple[np.ndarray, float] | None = None
         self._ground_prev: GroundMotion | None = None  # the last frame's ground estimate (measured or not)
         self._ground_prior: np.ndarray | None = None  # its homography, when it is the compensation prior
-        if getattr(self, "carrier", None) is not None:
+        if self.carrier is not None:
             self.carrier.reset()
 
     def _check(self, frame: np.ndarray) -> np.ndarray:

@@ -119,7 +119,7 @@ from sparsenav.errors import DataError
 from sparsenav.geometry import log_so3
 
 __all__ = ["GroundMotion", "GroundPlaneEstimator", "StandstillDetector", "GroundRecorder", "GroundTrack",
-           "plane_homography", "not_measured"]
+           "plane_homography", "not_measured", "check_intrinsics", "grid_step", "exp_so3"]
 
 _DEGENERATE = 0.2  # 1 + n.v at or below this: the previous camera would be (almost) on the plane
 
@@ -146,7 +146,7 @@ class GroundMotion:
         """``H`` of eq. 1 in normalised coordinates (``x_prev ~ H x_cur``), or None when not measured."""
         if not self.measured or self.t_over_h is None:
             return None
-        R = _exp_so3(np.asarray(self.rotation, float))
+        R = exp_so3(np.asarray(self.rotation, float))
         t = np.asarray(self.t_over_h, float)
         n = np.asarray(self.normal, float)
         a = float((R @ n) @ t)
@@ -164,6 +164,21 @@ def not_measured(reason: str, normal: np.ndarray, n_points: int = 0, ms: float =
 def plane_homography(R: np.ndarray, t_over_h_current: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """``R + (t / h_i) n^T`` (eq. 1): the homography from current to previous normalised coordinates."""
     return np.asarray(R, float) + np.outer(np.asarray(t_over_h_current, float), np.asarray(normal, float))
+
+
+def check_intrinsics(K: np.ndarray, what: str) -> np.ndarray:
+    """``K`` as a float 3x3 camera matrix with positive focal lengths, or a ``DataError`` naming ``what`` needs it."""
+    K = np.asarray(K, float)
+    if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise DataError(f"{what} needs a 3x3 camera matrix with positive focal lengths, got {K.tolist()}.")
+    return K
+
+
+def grid_step(size: tuple[int, int], step: int, max_points: int) -> int:
+    """The pixel step of a sample grid over a ``(width, height)`` frame: at least ``step``, grown until the grid
+    has at most ``2 max_points`` samples (a fit's cost is proportional to them)."""
+    w, h = int(size[0]), int(size[1])
+    return max(int(step), math.ceil(math.sqrt(w * h / (2.0 * max_points))))
 
 
 def _unit_normal(n: np.ndarray | None, default: np.ndarray) -> np.ndarray:
@@ -203,7 +218,7 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
     return (th / (2.0 * sn)) * w
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
+def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation matrix of one rotation vector (Rodrigues' formula; ``geometry.rodrigues`` for one vector, cheaper)."""
     th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     if th < 1e-12:
@@ -307,15 +322,13 @@ class GroundPlaneEstimator:
 
     def __init__(self, K: np.ndarray, size: tuple[int, int], cfg: GroundConfig | None = None) -> None:
         self.cfg = cfg or GroundConfig()
-        K = np.asarray(K, float)
-        if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
-            raise DataError(f"The ground-plane estimate needs a 3x3 camera matrix with positive focal lengths, got {K.tolist()}.")
+        K = check_intrinsics(K, "The ground-plane estimate")
         w, h = int(size[0]), int(size[1])
         if w < 8 or h < 8:
             raise DataError(f"The ground-plane estimate needs a flow of at least 8x8 pixels, got {w}x{h}.")
         self.K, self.size = K, (w, h)
         self._fx, self._fy, self._cx, self._cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        s = max(int(self.cfg.sample_step), math.ceil(math.sqrt(w * h / (2.0 * self.cfg.max_points))))
+        s = grid_step(self.size, self.cfg.sample_step, self.cfg.max_points)
         self.sample_step = s
         vv, uu = np.mgrid[s // 2 : h : s, s // 2 : w : s]
         self._u = uu.ravel().astype(float)
@@ -337,8 +350,9 @@ class GroundPlaneEstimator:
         self._measured_climb_weight = float((self.cfg.flow_sigma_px / self.cfg.measured_climb_sigma) ** 2)
 
     # -- helpers ----------------------------------------------------------------------------
-    def _transfer_cost(self, H: np.ndarray, x, y, px, py) -> np.ndarray:
-        """MSAC cost ``sum min(e^2, T^2)`` of homographies ``(N, 3, 3)`` over the given samples."""
+    def _transfer_e2(self, H: np.ndarray, x, y, px, py) -> tuple[np.ndarray, np.ndarray]:
+        """Squared transfer errors in pixels ``(N, m)`` of homographies ``(N, 3, 3)`` at the given samples, and
+        where they are valid (finite, the point in front of the camera)."""
         g0 = H[:, 0, 0, None] * x + H[:, 0, 1, None] * y + H[:, 0, 2, None]
         g1 = H[:, 1, 0, None] * x + H[:, 1, 1, None] * y + H[:, 1, 2, None]
         g2 = H[:, 2, 0, None] * x + H[:, 2, 1, None] * y + H[:, 2, 2, None]
@@ -346,17 +360,13 @@ class GroundPlaneEstimator:
             ex = self._fx * (px - g0 / g2)
             ey = self._fy * (py - g1 / g2)
             e2 = ex * ex + ey * ey
-        T2 = float(self.cfg.msac_threshold_px) ** 2
-        e2 = np.where(np.isfinite(e2) & (g2 > 0), np.minimum(e2, T2), T2)
-        return e2.sum(axis=1)
+        return e2, np.isfinite(e2) & (g2 > 0)
 
-    def _transfer_error(self, H: np.ndarray, x, y, px, py) -> np.ndarray:
-        """Transfer error in pixels of one homography ``(3, 3)`` at each sample (inf behind the camera)."""
-        g2 = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.hypot(self._fx * (px - (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / g2),
-                         self._fy * (py - (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / g2))
-        return np.where(np.isfinite(e) & (g2 > 0), e, np.inf)
+    def _transfer_cost(self, H: np.ndarray, x, y, px, py) -> np.ndarray:
+        """MSAC cost ``sum min(e^2, T^2)`` of homographies ``(N, 3, 3)`` over the given samples."""
+        e2, valid = self._transfer_e2(H, x, y, px, py)
+        T2 = float(self.cfg.msac_threshold_px) ** 2
+        return np.where(valid, np.minimum(e2, T2), T2).sum(axis=1)
 
     def _family_cost(self, R, v, n, ks, x, y, px, py) -> np.ndarray:
         """MSAC cost of the parallel planes ``R (I + k v n^T)`` for the factors ``ks``, plus the penalty for
@@ -459,7 +469,7 @@ class GroundPlaneEstimator:
                 return None
             if not math.isfinite(float(d.sum())):
                 return None
-            R = _exp_so3(d[:3]) @ R
+            R = exp_so3(d[:3]) @ R
             v = v + d[3:6]
             n = n + B @ d[6:]
             n = n / math.sqrt(n @ n)
@@ -525,7 +535,7 @@ class GroundPlaneEstimator:
         # hypotheses with known parameters: the previous estimate and no motion
         known_R, known_v, known_n = [np.eye(3)], [np.zeros(3)], [n0]
         if prior_motion is not None and prior_motion.measured and prior_motion.t_over_h is not None:
-            Rp = _exp_so3(np.asarray(prior_motion.rotation, float))
+            Rp = exp_so3(np.asarray(prior_motion.rotation, float))
             Hp = prior_motion.homography()
             n_p = np.asarray(prior_motion.normal, float)
             known_R.append(Rp)
@@ -611,7 +621,8 @@ class GroundPlaneEstimator:
         share_term = float(np.clip((share - cfg.min_inlier_share) / max(1e-9, 1.0 - cfg.min_inlier_share), 0.0, 1.0))
         overlap = wall_share = 0.0
         if wall is not None:
-            inw = self._transfer_error(wall, x, y, px, py) < cfg.tukey_px
+            e2w, valid = self._transfer_e2(wall[None], x, y, px, py)
+            inw = valid[0] & (e2w[0] < cfg.tukey_px ** 2)
             overlap = float(np.count_nonzero(inw & inl)) / n_in
             wall_share = float(np.count_nonzero(inw)) / m
         wall_ahead = (cfg.wall_share_margin is not None and overlap >= cfg.wall_overlap_min
@@ -669,7 +680,7 @@ class StandstillDetector:
         du, dv = g[:, 0], g[:, 1]
         if rotation is not None:
             # a pure rotation moves the current pixel q to K R K^-1 q in the previous frame
-            p = (self.K @ _exp_so3(np.asarray(rotation, float)) @ self._Kinv) @ self._q
+            p = (self.K @ exp_so3(np.asarray(rotation, float)) @ self._Kinv) @ self._q
             du = du - (self._q[0] - p[0] / p[2])
             dv = dv - (self._q[1] - p[1] / p[2])
         ln = np.hypot(du, dv)

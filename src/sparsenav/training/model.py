@@ -284,7 +284,7 @@ class NavigationModel:
             raise DataError(f"ground_input needs one height per row, got {len(h)} for {len(m)} rows.")
         if h is not None:
             ok = np.isfinite(h) & (h > 0)  # row 0 of a sequence has no step: its neighbour's height
-            h = None if not ok.any() else np.interp(np.arange(len(h)), np.flatnonzero(ok), h[ok])
+            h = np.interp(np.arange(len(h)), np.flatnonzero(ok), h[ok]) if ok.any() else None
         if h is not None:  # hold metres, not units of height
             m[:, :2] *= h[:, None]
             start[:2] *= h[0] if prev is None or prev_height is None else float(prev_height)
@@ -454,10 +454,9 @@ class NavigationModel:
 
             level = _motion_level(prepared)
             levelled, _ = ground_motion_h(tr.ground.t_over_h, tr.ground.rotation, tr.ground.normal, level)
-            prior = dict(yaw_fallback=self.yaw_fallback(tr.features),
-                         heading=self.heading_change(getattr(prepared, "attitudes", None)), levelled=levelled)
             hs = self.step_heights(prepared, heights)
-            prior["heights"] = hs
+            prior = dict(yaw_fallback=self.yaw_fallback(tr.features),
+                         heading=self.heading_change(getattr(prepared, "attitudes", None)), levelled=levelled, heights=hs)
             g_all = self.ground_input(tr.ground, level, **prior)
             x.g_out = self.ground_input(tr.ground, level, hold_weak=True, **prior)[v]
             x.tilt = self.camera_tilt(tr.ground, level)[v]
