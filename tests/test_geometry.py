@@ -149,3 +149,21 @@ def test_planar_ground_truth_of_a_drone_is_its_levelled_planar_trajectory():
     partial[3] = np.nan
     assert np.isnan(planar_ground_truth(partial, fl.attitudes)[3]).all()
     assert planar_ground_truth(None, fl.attitudes) is None
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 20.0])
+def test_relative_camera_rotations_are_the_flights_own(tilt_deg):
+    """The camera's rotation between two frames' attitudes (roll, pitch, yaw of the body, the camera pitched down
+    by the tilt) is the rotation of the flight's own relative poses ``T_{i-1}^{-1} T_i``; row 0 is NaN without the
+    attitude before, and the rotation from it with one."""
+    from sparsenav.data.synthetic import SyntheticFlight
+
+    f = SyntheticFlight(60, seed=7, flight="drone", width=64, height=48, camera_tilt_deg=tilt_deg)
+    A = np.asarray(f.attitudes, float)
+    assert np.ptp(A, axis=0).min() > 1e-3  # it rolls, pitches and turns
+    P = np.asarray(f.poses, float)
+    R = g.relative_camera_rotations(A, float(f.camera_tilt))
+    np.testing.assert_allclose(R[1:], (np.linalg.inv(P[:-1]) @ P[1:])[:, :3, :3], atol=1e-12)
+    assert np.isnan(R[0]).all()
+    R1 = g.relative_camera_rotations(A[1:], float(f.camera_tilt), prev=A[0])
+    np.testing.assert_allclose(R1, R[1:], atol=1e-12)

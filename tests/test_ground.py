@@ -220,6 +220,35 @@ def test_no_ground_is_not_measured():
     assert not g.measured and g.n_points == 0 and "below its horizon" in g.reason
 
 
+def test_the_attitudes_rotation_keeps_a_high_camera_from_reading_a_descent_as_a_sideways_step():
+    """A level camera 12 m up (the KITTI-like 320 x 97 view: the ground only from 46 m on, over a band of 48
+    rows) descending 0.15 m a frame with a small yaw, a wall on the left, flow noise 0.2 px: without the
+    rotation the fit trades the yaw for a sideways and forward step of the ground (a yaw and a sideways step
+    move a narrow far band alike), with the camera's rotation from the attitudes as its prior the translation
+    is the descent (within 0.3 % of the height, 4 cm a frame) and the rotation the attitude's. A prior given
+    as NaN (no attitude) is no prior."""
+    n = np.array([0.0, 1.0, 0.0])
+    R = rodrigues(np.array([0.0, 0.004, 0.0]))
+    t = np.array([0.0, 0.15, 0.0])
+    truth = _t_prev(R, t, n, 12.0)
+    est = GroundPlaneEstimator(K, (W, H))
+    err_free, err_prior = [], []
+    for seed in range(3):
+        flow = _scene_flow(K, (W, H), R, t, n, 12.0, car=False, seed=seed)
+        flow += np.random.default_rng(10 + seed).normal(0.0, 0.2, flow.shape).astype(np.float32)
+        free = est.estimate(flow, prior_normal=n)
+        nan = est.estimate(flow, prior_normal=n, prior_rotation=np.full((3, 3), np.nan))
+        assert nan.measured == free.measured and np.array_equal(nan.t_over_h, free.t_over_h)
+        held = est.estimate(flow, prior_normal=n, prior_rotation=R)
+        assert held.measured, held.reason
+        err_free.append(np.linalg.norm(free.t_over_h - truth) if free.measured else np.inf)
+        err_prior.append(np.linalg.norm(held.t_over_h - truth))
+        assert err_prior[-1] < 0.003
+        assert np.degrees(np.linalg.norm(held.rotation - log_so3(R[None])[0])) < 0.05
+    assert max(err_free) > 0.02  # without it the fit goes sideways on some noise draws
+    assert np.mean(err_free) > 5 * np.mean(err_prior)
+
+
 def test_bad_input_says_what_is_wrong():
     est = GroundPlaneEstimator(K, (W, H))
     with pytest.raises(DataError, match="does not match"):
@@ -228,6 +257,8 @@ def test_bad_input_says_what_is_wrong():
         est.estimate(np.zeros((H, W, 2), np.float32), prior_normal=[0.0, 0.0, 0.0])
     with pytest.raises(DataError, match="camera matrix"):
         GroundPlaneEstimator(np.eye(3) * 0, (W, H))
+    with pytest.raises(DataError, match="prior rotation"):
+        est.estimate(np.zeros((H, W, 2), np.float32), prior_rotation=np.eye(4))
     with pytest.raises(DataError, match="ground estimates"):
         ground_bias(np.ones(3), np.ones(4))
 

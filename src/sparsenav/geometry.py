@@ -261,6 +261,21 @@ def level_from_camera(attitudes: np.ndarray, camera_tilt: float = 0.0) -> np.nda
     return CAMERA_FROM_FRD @ level_body @ camera_from_body(camera_tilt).T
 
 
+def relative_camera_rotations(attitudes: np.ndarray, camera_tilt: float = 0.0, prev: np.ndarray | None = None
+                              ) -> np.ndarray:
+    """The camera's rotation into each frame from the autopilot's attitudes ``(N,3)`` (roll, pitch, yaw), as the
+    motion's ``R`` of ``X_{i-1} = R X_i + t`` in camera axes ``(N,3,3)``: ``C R_b(i-1)^T R_b(i) C^T`` with ``R_b``
+    the body-to-local rotations (``euler_zyx``) and ``C = camera_from_body(camera_tilt)``. Row 0 is the rotation
+    from ``prev`` (the attitude of the frame before) or NaN. A non-finite attitude gives NaN rows."""
+    a = np.asarray(attitudes, float).reshape(-1, 3)
+    C = camera_from_body(camera_tilt)
+    Rb = euler_zyx(a)
+    Rp = np.empty_like(Rb)
+    Rp[1:] = Rb[:-1]
+    Rp[0] = np.nan if prev is None else euler_zyx(np.asarray(prev, float).reshape(3))
+    return C @ np.swapaxes(Rp, -1, -2) @ Rb @ C.T
+
+
 def gravity_in_camera(level: np.ndarray) -> np.ndarray:
     """The unit gravity direction (down) in camera axes ``(...,3)`` for level rotations ``(...,3,3)``
     (``level_from_camera``): the normal of flat ground, pointing from the camera to the ground."""

@@ -48,6 +48,10 @@ class GroundConfig(BaseModel):
     measured_climb_sigma: float = Field(0.001, gt=0.0, description="the same prior's standard deviation where the heights "
                                         "are measured (a rangefinder or barometer, per frame): centred on the measured change "
                                         "h_prev / h - 1, a share of the height")
+    attitude_rotation_sigma_deg: float | None = Field(0.05, gt=0.0, description="standard deviation, degrees a frame, of the "
+                                                      "prior on the fit's rotation where the autopilot's attitude gives it (the "
+                                                      "camera's rotation between the two frames' attitudes: a gyro integrated over "
+                                                      "one frame); null: the attitude's rotation is not used")
     family: list[float] = Field(default_factory=lambda: [0.8, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.2],
                                 description="besides the best hypothesis, the parallel planes at these times its parallax are "
                                 "scored too (a kerb or a pavement is a parallel plane nearer than the road)")

@@ -39,7 +39,7 @@ import numpy as np
 
 from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError, UsageError
-from sparsenav.geometry import rodrigues
+from sparsenav.geometry import log_so3, rodrigues
 from sparsenav.motion.carry import CarriedMotion, SceneDepthCarrier
 from sparsenav.motion.features import FlowFeatures
 from sparsenav.motion.flow import DenseFlow
@@ -181,8 +181,8 @@ class MotionFrontEnd:
             return g.normal
         return None  # the estimator's reference normal
 
-    def step(self, frame: np.ndarray, prior_normal: np.ndarray | None = None, climb: float | None = None
-             ) -> MotionStep | None:
+    def step(self, frame: np.ndarray, prior_normal: np.ndarray | None = None, climb: float | None = None,
+             prior_rotation: np.ndarray | None = None) -> MotionStep | None:
         """Features, flow, ground-plane motion and standstill of ``frame`` against the previous one
         (None for the first frame).
 
@@ -190,6 +190,9 @@ class MotionFrontEnd:
         direction of the autopilot's attitude, ``geometry.gravity_in_camera``), or None.
         ``climb``: the measured height change into this frame, ``h_{i-1} / h_i - 1`` (a rangefinder's
         heights), or None (``GroundPlaneEstimator.estimate``).
+        ``prior_rotation``: the camera's rotation into this frame from the autopilot's attitudes (3x3,
+        ``geometry.relative_camera_rotations``), or None: the prior of the ground fit's rotation, and the
+        rotation the depth carrier uses where the ground is not measured.
         """
         cur = self._check(frame)
         prev, self._prev = self._prev, cur
@@ -201,7 +204,7 @@ class MotionFrontEnd:
         ground = None
         if self.ground is not None:
             ground = self.ground.estimate(flow, prior_normal=self._prior_normal(prior_normal), prior_motion=self._ground_prev,
-                                        climb=climb)
+                                          climb=climb, prior_rotation=prior_rotation)
             self._ground_prev = ground
             # an uncompensated flow under-reads fast motion, and a plane fitted to it even more than the band
             # medians: the ground estimate becomes the prior only from a compensated flow on
@@ -215,8 +218,12 @@ class MotionFrontEnd:
         if self.carrier is not None and not still:  # standing still, the kept depths stay valid
             gc = self.cfg.ground
             confident = bool(ground.measured and ground.confidence >= gc.carry_min_confidence)
-            rot = np.asarray(ground.rotation, float) if ground.measured else (
-                None if self._rot_idx is None else np.asarray(feats[self._rot_idx], float))
+            if ground.measured:
+                rot = np.asarray(ground.rotation, float)
+            elif prior_rotation is not None and np.all(np.isfinite(prior_rotation)):
+                rot = log_so3(np.asarray(prior_rotation, float)[None])[0]  # the attitude's
+            else:
+                rot = None if self._rot_idx is None else np.asarray(feats[self._rot_idx], float)
             carried = self.carrier.step(flow, rot, ground.t_over_h if ground.measured else None, confident, ground.normal,
                                         climb, ambiguous=ground.wall_overlap >= gc.carry_max_overlap)
         self._update_prior(feats)
@@ -245,7 +252,8 @@ def climbs_from_heights(heights: np.ndarray | None) -> np.ndarray | None:
 
 def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None = None, *, consumers: tuple = (),
                    progress: bool = False, desc: str = "flow", prior_normals: np.ndarray | None = None,
-                   climbs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   climbs: np.ndarray | None = None, prior_rotations: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Run the front-end over frames ``(N, h, w)`` uint8: frame-aligned features ``(N, F)``
     (row 0 NaN) and the per-frame milliseconds ``(N,)``.
 
@@ -254,7 +262,9 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
     :class:`MotionStep` if it has that one (e.g. ``sparsenav.motion.ground.GroundRecorder``), so
     the flow is computed once for all of them. ``prior_normals``: ``(N, 3)`` ground normals in
     camera axes, one per frame (from the attitude), for the ground-plane estimate; ``climbs``: ``(N,)``
-    the measured height change into each frame (``climbs_from_heights``; NaN where unknown).
+    the measured height change into each frame (``climbs_from_heights``; NaN where unknown); ``prior_rotations``:
+    ``(N, 3, 3)`` the camera's rotation into each frame from the attitudes (``geometry.relative_camera_rotations``;
+    NaN where unknown).
     """
     imgs = np.asarray(images)
     if imgs.ndim != 3:
@@ -268,6 +278,10 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
         climbs = np.asarray(climbs, float).reshape(-1)
         if climbs.shape != (n,):
             raise DataError(f"track_sequence needs one climb per frame, {n}, got {climbs.shape[0]}.")
+    if prior_rotations is not None:
+        prior_rotations = np.asarray(prior_rotations, float)
+        if prior_rotations.shape != (n, 3, 3):
+            raise DataError(f"track_sequence needs one prior rotation per frame, shape ({n}, 3, 3), got {prior_rotations.shape}.")
     fe = MotionFrontEnd(cfg, K, (w, h))
     F = np.full((n, fe.n_features), np.nan, np.float32)
     ms = np.zeros(n)
@@ -282,7 +296,8 @@ def track_sequence(images: np.ndarray, K: np.ndarray, cfg: MotionConfig | None =
         it = tqdm(it, desc=desc, unit="frame", leave=False, file=sys.stderr)
     for i in it:
         st = fe.step(imgs[i], prior_normal=None if prior_normals is None else prior_normals[i],
-                     climb=None if climbs is None else float(climbs[i]))
+                     climb=None if climbs is None else float(climbs[i]),
+                     prior_rotation=None if prior_rotations is None else prior_rotations[i])
         if st is None:
             continue
         F[i] = st.features

@@ -48,7 +48,14 @@ a sample is its transfer error in pixels, ``(fx, fy) * (p - pi(H x))``, pi the p
    ``n^T v = h_{i-1} / h_i - 1`` by eq. 2, from a rangefinder or a barometer), else on none. Without it a
    forward-looking camera confuses a climb with forward motion: over the rows of ground it sees, the
    parallax of a vertical step is nearly a pitch plus a forward step (the drone flights read the speed
-   1.3-2 times the truth while they climb at 4 % of the height a frame). The cut-off is absolute, not a multiple of a residual scale: parked cars and
+   1.3-2 times the truth while they climb at 4 % of the height a frame). Where the autopilot's attitude is
+   known (``prior_rotation``: the camera's rotation between the two frames' attitudes,
+   ``geometry.relative_camera_rotations``) a third prior holds the rotation to it (standard deviation
+   ``attitude_rotation_sigma_deg``) and it is one more known hypothesis: from 10-14 m a level camera sees the
+   ground only far ahead, over a narrow band of rows, where a yaw and a sideways step (a pitch and a forward
+   step) move it alike; hovering or descending in a street a drone was read flying sideways at 0.2-0.3 m a
+   frame with the yaw absorbing it, while the gyro measures the rotation to a small fraction of a degree a
+   frame. The cut-off is absolute, not a multiple of a residual scale: parked cars and
    kerbs are a large share of the ground region and would inflate any scale estimated from the
    residuals. Then the inliers are eroded by ``erode`` cells of the sample grid (DIS smears a car's
    or a kerb's flow over the road beside it) and the fit is refined again on the rest.
@@ -111,6 +118,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -205,6 +213,19 @@ def _tangent_basis(n: np.ndarray) -> np.ndarray:
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The cross product of two 3-vectors (``np.cross`` without its axis handling)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _prior_rotation(R: Any) -> np.ndarray | None:
+    """A prior rotation matrix as given (None, or NaN where the attitude is unknown: None), re-orthonormalised."""
+    if R is None:
+        return None
+    M = np.asarray(R, float)
+    if M.shape != (3, 3):
+        raise DataError(f"A prior rotation must be a 3x3 matrix, got shape {M.shape}.")
+    if not np.all(np.isfinite(M)):
+        return None
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
@@ -348,6 +369,8 @@ class GroundPlaneEstimator:
         cs = self.cfg.climb_sigma
         self._climb_weight = 0.0 if cs is None else float((self.cfg.flow_sigma_px / cs) ** 2)
         self._measured_climb_weight = float((self.cfg.flow_sigma_px / self.cfg.measured_climb_sigma) ** 2)
+        rs = self.cfg.attitude_rotation_sigma_deg
+        self._rotation_weight = 0.0 if rs is None else float((self.cfg.flow_sigma_px / np.deg2rad(rs)) ** 2)
 
     # -- helpers ----------------------------------------------------------------------------
     def _transfer_e2(self, H: np.ndarray, x, y, px, py) -> tuple[np.ndarray, np.ndarray]:
@@ -401,8 +424,10 @@ class GroundPlaneEstimator:
         p0, p1 = g0 * iz, g1 * iz
         return s, iz, p0, p1, self._fx * (px - p0), self._fy * (py - p1)
 
-    def _refine(self, R, v, n, n0, x, y, px, py, start_lo: bool = False, climb: float | None = None):
-        """Tukey-IRLS Gauss-Newton on (rotation, v, normal) with the priors (module docstring, 4)."""
+    def _refine(self, R, v, n, n0, x, y, px, py, start_lo: bool = False, climb: float | None = None,
+                R0: np.ndarray | None = None):
+        """Tukey-IRLS Gauss-Newton on (rotation, v, normal) with the priors (module docstring, 4); ``R0``: the
+        attitude's rotation (its prior), or None."""
         cfg = self.cfg
         fx, fy = self._fx, self._fy
         m = len(x)
@@ -417,6 +442,9 @@ class GroundPlaneEstimator:
             c_hi, iters = c_lo, max(1, iters // 2)
         lam = self._prior_weight
         lam_h = self._climb_weight if climb is None else self._measured_climb_weight
+        lam_r = self._rotation_weight
+        if not lam_r:
+            R0 = None
         for it in range(iters):
             c = c_lo if iters == 1 else max(c_lo, c_hi * (c_lo / c_hi) ** (it / max(1, iters - 2)))
             s = n @ X
@@ -462,6 +490,11 @@ class GroundPlaneEstimator:
                 jh[6:] = B.T @ v
                 A += lam_h * np.outer(jh, jh)
                 gr -= lam_h * (float(n @ v) - (climb or 0.0)) * jh
+            if R0 is not None:  # the attitude's rotation: the left update dw towards Log(R0 R^T)
+                A[0, 0] += lam_r
+                A[1, 1] += lam_r
+                A[2, 2] += lam_r
+                gr[:3] += lam_r * _log_so3(R0 @ R.T)
             A.flat[::9] += 1e-9
             try:
                 d = np.linalg.solve(A, gr)
@@ -477,7 +510,8 @@ class GroundPlaneEstimator:
 
     # -- the estimate -------------------------------------------------------------------------
     def estimate(self, flow: np.ndarray, prior_normal: np.ndarray | None = None,
-                 prior_motion: GroundMotion | None = None, climb: float | None = None) -> GroundMotion:
+                 prior_motion: GroundMotion | None = None, climb: float | None = None,
+                 prior_rotation: np.ndarray | None = None) -> GroundMotion:
         """The ground plane's motion from one backward flow (module docstring, eq. 1-2).
 
         Parameters
@@ -493,6 +527,10 @@ class GroundPlaneEstimator:
         climb : float, optional
             The measured height change ``h_{i-1} / h_i - 1`` (previous over current height, minus one:
             positive when the camera descends), the centre of the prior on ``n^T v``; None or NaN: 0.
+        prior_rotation : array_like, shape (3, 3), optional
+            The camera's rotation ``R`` into this frame from the autopilot's attitudes
+            (``geometry.relative_camera_rotations``): a known hypothesis and the centre of the prior on the
+            fit's rotation (``attitude_rotation_sigma_deg``); None, or a non-finite matrix: no such prior.
 
         Returns
         -------
@@ -502,7 +540,8 @@ class GroundPlaneEstimator:
         Raises
         ------
         DataError
-            A flow of another size, or a prior normal that is not a finite nonzero 3-vector.
+            A flow of another size, a prior normal that is not a finite nonzero 3-vector, or a prior rotation that
+            is not a 3x3 matrix.
         """
         t0 = time.perf_counter()
         cfg = self.cfg
@@ -512,6 +551,7 @@ class GroundPlaneEstimator:
             raise DataError(f"A flow of shape {f.shape} does not match the ground estimate's {w}x{h} working size.")
         n0 = _unit_normal(prior_normal, self.reference_normal)
         climb0 = None if climb is None or not math.isfinite(float(climb)) else float(climb)
+        R0 = _prior_rotation(prior_rotation)
         fl = f.reshape(-1, 2)[self._flat].astype(float)
         pu = self._u - fl[:, 0]
         pv = self._v - fl[:, 1]
@@ -541,6 +581,14 @@ class GroundPlaneEstimator:
             known_R.append(Rp)
             known_v.append(Rp.T @ (Hp - Rp) @ n_p)
             known_n.append(n_p)
+        if R0 is not None:  # the attitude's rotation with the previous speed, and alone
+            if len(known_R) > 1:
+                known_R.append(R0)
+                known_v.append(known_v[1])
+                known_n.append(known_n[1])
+            known_R.append(R0)
+            known_v.append(np.zeros(3))
+            known_n.append(n0)
         Hk = np.stack([Ri @ (np.eye(3) + np.outer(vi, ni)) for Ri, vi, ni in zip(known_R, known_v, known_n)])
         nk = len(Hk)
 
@@ -579,7 +627,7 @@ class GroundPlaneEstimator:
             fc = self._family_cost(R, v, n, ks, xs, ys, pxs, pys)
             v = v * ks[int(np.argmin(fc))]
 
-        fit = self._refine(R, v, n, n0, x, y, px, py, climb=climb0)
+        fit = self._refine(R, v, n, n0, x, y, px, py, climb=climb0, R0=R0)
         if fit is None:
             return fail("the ground-plane fit is degenerate (singular normal equations).")
         R, v, n = fit
@@ -591,7 +639,7 @@ class GroundPlaneEstimator:
             good[np.flatnonzero(cand)[(ex * ex + ey * ey) < cfg.tukey_px ** 2]] = True
             core = _erode(good.reshape(self._grid_shape), int(cfg.erode)).ravel()[cand]
             if core.sum() >= cfg.min_inliers:
-                fit2 = self._refine(R, v, n, n0, x[core], y[core], px[core], py[core], start_lo=True, climb=climb0)
+                fit2 = self._refine(R, v, n, n0, x[core], y[core], px[core], py[core], start_lo=True, climb=climb0, R0=R0)
                 if fit2 is not None:
                     R, v, n = fit2
         _, _, _, _, ex, ey = self._residuals(R, v, n, x, y, px, py)

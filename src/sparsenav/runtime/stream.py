@@ -65,7 +65,7 @@ from sparsenav.config.runtime import RuntimeConfig
 from sparsenav.data.base import CameraModel
 from sparsenav.data.preprocess import Preprocessor, to_gray_uint8
 from sparsenav.errors import DataError, UsageError
-from sparsenav.geometry import gravity_in_camera, integrate_motions, level_from_camera, se3_from_planar
+from sparsenav.geometry import gravity_in_camera, integrate_motions, level_from_camera, relative_camera_rotations, se3_from_planar
 from sparsenav.models.labels import N_CLASSES, TURN_CLASSES
 from sparsenav.training.geometric import ground_motion_h
 from sparsenav.training.inputs import InputSpec, ModelInputs
@@ -379,12 +379,15 @@ class Navigator:
             orb_job = self._pool.submit(self.orb.step, gray)  # beside the preprocessing and the features
         flow_unit = None
         st = None
-        level = None
+        level = rotation = None
         if attitude is not None:
             level = level_from_camera(np.asarray(attitude, float), self.camera_tilt)
+            if self._last_attitude is not None:  # the camera's rotation between the two attitudes
+                rotation = relative_camera_rotations(np.asarray(attitude, float)[None], self.camera_tilt, self._last_attitude)[0]
         if self.frontend is not None:
             st = self.frontend.step(self.motion_preprocessor(gray),
-                                    prior_normal=None if level is None else gravity_in_camera(level), climb=self._climb)
+                                    prior_normal=None if level is None else gravity_in_camera(level), climb=self._climb,
+                                    prior_rotation=rotation)
             if st is not None:
                 self.history.push(st.features)
                 if self.flow_partner is not None:

@@ -82,7 +82,7 @@ def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: 
     their changes centre the ground estimate's climb prior (``motion.frontend.climbs_from_heights``), so a
     run told another height (or none) never sees the sequence's own."""
     from sparsenav.baseline.flow_odometry import FlowOdometryRecorder
-    from sparsenav.geometry import gravity_in_camera
+    from sparsenav.geometry import gravity_in_camera, relative_camera_rotations
     from sparsenav.motion.frontend import climbs_from_heights, track_sequence
     from sparsenav.motion.ground import GroundRecorder
 
@@ -107,11 +107,12 @@ def motion_track(prepared: Any, cfg: Any, with_partner: bool = False, progress: 
     size = (imgs.shape[2], imgs.shape[1])
     rec = FlowOdometryRecorder(len(imgs), K, size, cfg.baseline.flow, name=m.name) if with_partner else None
     grec = GroundRecorder(len(imgs)) if cfg.motion.ground.enabled else None
-    normals = None
-    if getattr(m, "attitudes", None) is not None:  # the autopilot's gravity as the ground's prior normal
+    normals = rotations = None
+    if getattr(m, "attitudes", None) is not None:  # the autopilot's gravity as the ground's prior normal, its rotations
         normals = gravity_in_camera(m.level_rotations())
+        rotations = relative_camera_rotations(np.asarray(m.attitudes, float), float(m.camera_tilt))
     F, ms = track_sequence(imgs, K, cfg.motion, consumers=tuple(c for c in (rec, grec) if c is not None), progress=progress,
-                           desc=f"flow {prepared.name}", prior_normals=normals, climbs=climbs)
+                           desc=f"flow {prepared.name}", prior_normals=normals, climbs=climbs, prior_rotations=rotations)
     out = MotionTrack(features=F, partner=None if rec is None else rec.result(), ms=ms,
                       ground=None if grec is None else grec.result())
     with _LOCK:
