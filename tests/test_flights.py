@@ -12,7 +12,15 @@ from typer.testing import CliRunner
 from sparsenav.cli import app
 from sparsenav.data.preprocess import prepare
 from sparsenav.data.synthetic import SyntheticFlight
-from sparsenav.experiments.flights import FLIGHTS, flight_rows_markdown, run_flights, scale_ratio, shifted_flights
+from sparsenav.experiments.flights import (
+    ATTITUDE_ERROR_CORRELATION,
+    FLIGHTS,
+    flight_rows_markdown,
+    noisy_attitudes,
+    run_flights,
+    scale_ratio,
+    shifted_flights,
+)
 from sparsenav.training.model import NavigationModel
 
 SMALL = {"width": 160, "height": 120}
@@ -73,3 +81,37 @@ def test_flights_command_bad_input(tmp_path):
     assert r.exit_code != 0 and "Traceback" not in r.output
     r = CliRunner().invoke(app, ["flights", "--out", str(tmp_path / "o"), "--seed-offset", "-1"])
     assert r.exit_code != 0 and "Traceback" not in r.output
+    r = CliRunner().invoke(app, ["flights", "--out", str(tmp_path / "o"), "--attitude-noise", "-0.1"])
+    assert r.exit_code != 0 and "Traceback" not in r.output
+
+
+def test_noisy_attitudes_are_an_autopilots_bounded_error():
+    """The error of each angle is a Gauss-Markov process: its frame-to-frame change has the given standard
+    deviation (the gyro over one frame, to sampling error), the error itself that of the stationary process,
+    sigma / sqrt(1 - a^2), bounded; seeded; no noise gives the attitudes back."""
+    n = 20000
+    att = np.zeros((n, 3))
+    noisy = noisy_attitudes(att, 0.05, seed=4)
+    e = np.degrees(noisy - att)
+    a = ATTITUDE_ERROR_CORRELATION
+    step = e[1:] - a * e[:-1]
+    np.testing.assert_allclose(step.std(axis=0), 0.05, rtol=0.03)
+    np.testing.assert_allclose(e.std(axis=0), 0.05 / np.sqrt(1 - a * a), rtol=0.2)
+    assert np.array_equal(noisy, noisy_attitudes(att, 0.05, seed=4))
+    assert not np.array_equal(noisy, noisy_attitudes(att, 0.05, seed=5))
+    assert np.array_equal(noisy_attitudes(att[:10] + 1.0, 0.0, seed=4), att[:10] + 1.0)
+
+
+def test_the_model_is_given_the_noisy_attitudes_and_the_truth_stays_exact(model, tmp_path):
+    """With an attitude error the truth written is the same and the model's motion is not (it levels and rotates
+    by what it is given); the summary says what it was given."""
+    flights = {"drone": {"length": 30, "seed": 42, "flight": "drone", **SMALL}}
+    exact = run_flights(model, tmp_path / "exact", flights=flights, progress=False)
+    noisy = run_flights(model, tmp_path / "noisy", flights=flights, progress=False, attitude_noise_deg=0.5)
+    assert (tmp_path / "exact" / "drone" / "gt_poses_kitti.txt").read_text() == (
+        tmp_path / "noisy" / "drone" / "gt_poses_kitti.txt").read_text()
+    pe = np.loadtxt(tmp_path / "exact" / "drone" / "model" / "poses_kitti.txt")
+    pn = np.loadtxt(tmp_path / "noisy" / "drone" / "model" / "poses_kitti.txt")
+    assert np.abs(pe - pn).max() > 1e-6
+    assert exact["attitude_noise_deg"] == 0.0 and noisy["attitude_noise_deg"] == 0.5
+    assert "autopilot's error" in noisy["notes"][0]

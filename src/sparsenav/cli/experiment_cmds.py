@@ -122,6 +122,9 @@ def flights_cmd(
     set_: SetOpt = None,
     seed_offset: Annotated[int, typer.Option("--seed-offset", min=0, help="Shift every flight's seed by this: the same kinds of "
                                              "flight over other scenes along other paths (100: the validation draw).")] = 0,
+    attitude_noise: Annotated[float, typer.Option("--attitude-noise", min=0.0, help="Give the model the attitudes with an "
+                                                  "autopilot's error of this many degrees a frame (a bounded random "
+                                                  "error, experiments.flights.noisy_attitudes); 0: exact.")] = 0.0,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress messages on stderr.")] = True,
 ) -> None:
     from sparsenav.cli.common import check_model_file
@@ -138,7 +141,8 @@ def flights_cmd(
         out.mkdir(parents=True, exist_ok=True)
         nm.save(out / "model.npz")
         model = out / "model.npz"
-    s = run_flights(model, out, flights=shifted_flights(seed_offset) if seed_offset else None, progress=progress)
+    s = run_flights(model, out, flights=shifted_flights(seed_offset) if seed_offset else None, progress=progress,
+                    attitude_noise_deg=attitude_noise)
     typer.echo(flight_rows_markdown(s), nl=False)
     eprint(f"written to {out} (summary.json)")
 

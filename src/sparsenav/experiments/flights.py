@@ -28,6 +28,7 @@ Decisions:
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -82,10 +83,36 @@ def train_kitti_model(kitti_root: str | Path, cfg: Any, progress: bool = True) -
     return model.fit(prepared, geometric, progress=progress)
 
 
+#: per-frame correlation of the attitude error of ``noisy_attitudes`` (a first-order Gauss-Markov process)
+ATTITUDE_ERROR_CORRELATION = 0.99
+
+
+def noisy_attitudes(attitudes: np.ndarray, sigma_deg: float, seed: int) -> np.ndarray:
+    """The attitudes ``(N,3)`` (roll, pitch, yaw, rad) as an autopilot's estimate of them: an error on each angle
+    that is a first-order Gauss-Markov process, ``e_i = a e_{i-1} + w_i``, ``a = ATTITUDE_ERROR_CORRELATION``,
+    ``w_i`` white with ``sigma_deg`` degrees, so the rotation between two frames is off by about ``sigma_deg``
+    (a gyro's noise over one frame) and the attitude itself wanders within about seven times that (an AHRS's
+    accelerometer and compass keep it bounded); ``e_0`` from the stationary distribution. Seeded."""
+    a = np.asarray(attitudes, float).reshape(-1, 3)
+    sig = np.deg2rad(float(sigma_deg))
+    if sig <= 0:
+        return a.copy()
+    rng = np.random.default_rng(int(seed))
+    w = rng.normal(0.0, sig, a.shape)
+    e = np.empty_like(a)
+    c = ATTITUDE_ERROR_CORRELATION
+    e[0] = w[0] / np.sqrt(1.0 - c * c)
+    for i in range(1, len(a)):  # N steps of 3 numbers
+        e[i] = c * e[i - 1] + w[i]
+    return a + e
+
+
 def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, Any]] | None = None,
-                progress: bool = True) -> dict:
+                progress: bool = True, attitude_noise_deg: float = 0.0) -> dict:
     """Run ``model`` (a ``NavigationModel`` or a model file) on ``flights`` (default ``FLIGHTS``); see the
-    module docstring. Returns the summary written to ``OUT/summary.json``."""
+    module docstring. Returns the summary written to ``OUT/summary.json``. ``attitude_noise_deg``: the model
+    gets the attitudes with an autopilot's error (``noisy_attitudes``, seeded by the flight's seed) instead of
+    the exact ones; the ground truth stays exact."""
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.evaluation.metrics import default_lengths, evaluate_trajectory
@@ -116,6 +143,10 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
         gt = np.linalg.inv(gt[0]) @ gt
         n = len(gt)
         lengths = default_lengths(path_length(gt))
+        given = prep  # what the model is given: the exact attitudes, or an autopilot's estimate of them
+        if attitude_noise_deg > 0 and prep.attitudes is not None:
+            att = noisy_attitudes(prep.attitudes, attitude_noise_deg, int(kw.get("seed", 0)) + 7919)
+            given = replace(prep, attitudes=att, motion=None if prep.motion is None else replace(prep.motion, attitudes=att))
         fdir = out / name
         fdir.mkdir(parents=True, exist_ok=True)
         write_kitti_poses(fdir / "gt_poses_kitti.txt", gt)
@@ -138,9 +169,9 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
             rows.append(row)
             trajs[method] = poses
 
-        with_h, _, _ = nm.predict_sequence(prep)
+        with_h, _, _ = nm.predict_sequence(given)
         add("model", with_h, {"height": "the flight's exact per-frame heights (a rangefinder)"})
-        without_h, _, _ = nm.predict_sequence(prep, heights=np.full(n, nm.reference_height_))
+        without_h, _, _ = nm.predict_sequence(given, heights=np.full(n, nm.reference_height_))
         add("model_no_height", without_h,
             {"height": f"none: the training camera's {nm.reference_height_:.3g} m (the scale error shows)"})
         tr = motion_track(prep, cfg, with_partner=True)
@@ -171,8 +202,12 @@ def run_flights(model: Any, out_dir: str | Path, flights: dict[str, dict[str, An
                                                  "reference_height_m": nm.reference_height_,
                                                  "sources": nm.summary_.get("sources")},
                "flights": summaries,
+               "attitude_noise_deg": float(attitude_noise_deg),
                "notes": ["model: the flight's exact heights as the height input; model_no_height: none (the training "
-                         "camera's height); both with the flight's exact attitude (the autopilot's roll, pitch, heading)",
+                         "camera's height); both with the flight's " + (
+                             "exact attitude (the autopilot's roll, pitch, heading)" if attitude_noise_deg <= 0 else
+                             f"attitude with an autopilot's error ({attitude_noise_deg:g} deg a frame, "
+                             "experiments.flights.noisy_attitudes)"),
                          "flow_odometry_gt_scale borrows the ground-truth step length",
                          "the ground truth of a tilted camera is its planar level-frame trajectory"]}
     atomic_write_json(out / "summary.json", summary)
