@@ -552,7 +552,14 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
                 pytest.fail("MAVProxy did not start: " + (tmp_path / "mavproxy.out").read_text()[-500:])
             time.sleep(0.1)
         results = [_frame(i) for i in range(20)]
-        with MavlinkOutput(f"udpout:127.0.0.1:{port}") as out:
+        with MavlinkOutput(f"udpout:127.0.0.1:{port}", heartbeat_period=0.2) as out:
+            # MAVProxy logs a link's messages once it has seen its heartbeat: under load the first frames sent
+            # right after "Waiting for heartbeat" were lost before (17 of 20 logged)
+            deadline = time.monotonic() + 30.0
+            while "Detected vehicle" not in (tmp_path / "mavproxy.out").read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail("MAVProxy never saw our heartbeat: " + (tmp_path / "mavproxy.out").read_text()[-500:])
+                time.sleep(0.05)
             for r in results:
                 out.send_frame(r)
                 time.sleep(0.01)
