@@ -226,7 +226,7 @@ def test_the_attitudes_rotation_keeps_a_high_camera_from_reading_a_descent_as_a_
     rotation the fit trades the yaw for a sideways and forward step of the ground (a yaw and a sideways step
     move a narrow far band alike), with the camera's rotation from the attitudes as its prior the translation
     is the descent (within 0.3 % of the height, 4 cm a frame) and the rotation the attitude's. A prior given
-    as NaN (no attitude) is no prior."""
+    as NaN (no attitude) is no prior, and with ``attitude_rotation_sigma_deg`` null the attitude is not used."""
     n = np.array([0.0, 1.0, 0.0])
     R = rodrigues(np.array([0.0, 0.004, 0.0]))
     t = np.array([0.0, 0.15, 0.0])
@@ -241,6 +241,9 @@ def test_the_attitudes_rotation_keeps_a_high_camera_from_reading_a_descent_as_a_
         assert nan.measured == free.measured and np.array_equal(nan.t_over_h, free.t_over_h)
         held = est.estimate(flow, prior_normal=n, prior_rotation=R)
         assert held.measured, held.reason
+        off = GroundPlaneEstimator(K, (W, H), GroundConfig(attitude_rotation_sigma_deg=None))
+        ignored = off.estimate(flow, prior_normal=n, prior_rotation=R)  # turned off: the attitude is not used
+        assert ignored.measured == free.measured and np.array_equal(ignored.t_over_h, free.t_over_h)
         err_free.append(np.linalg.norm(free.t_over_h - truth) if free.measured else np.inf)
         err_prior.append(np.linalg.norm(held.t_over_h - truth))
         assert err_prior[-1] < 0.003

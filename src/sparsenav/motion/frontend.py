@@ -220,7 +220,8 @@ class MotionFrontEnd:
             confident = bool(ground.measured and ground.confidence >= gc.carry_min_confidence)
             if ground.measured:
                 rot = np.asarray(ground.rotation, float)
-            elif prior_rotation is not None and np.all(np.isfinite(prior_rotation)):
+            elif (prior_rotation is not None and gc.attitude_rotation_sigma_deg is not None
+                  and np.all(np.isfinite(prior_rotation))):
                 rot = log_so3(np.asarray(prior_rotation, float)[None])[0]  # the attitude's
             else:
                 rot = None if self._rot_idx is None else np.asarray(feats[self._rot_idx], float)

@@ -51,7 +51,8 @@ a sample is its transfer error in pixels, ``(fx, fy) * (p - pi(H x))``, pi the p
    1.3-2 times the truth while they climb at 4 % of the height a frame). Where the autopilot's attitude is
    known (``prior_rotation``: the camera's rotation between the two frames' attitudes,
    ``geometry.relative_camera_rotations``) a third prior holds the rotation to it (standard deviation
-   ``attitude_rotation_sigma_deg``) and it is one more known hypothesis: from 10-14 m a level camera sees the
+   ``attitude_rotation_sigma_deg``), and it gives two more known hypotheses (the rotation alone and with
+   the previous estimate's translation): from 10-14 m a level camera sees the
    ground only far ahead, over a narrow band of rows, where a yaw and a sideways step (a pitch and a forward
    step) move it alike; hovering or descending in a street a drone was read flying sideways at 0.2-0.3 m a
    frame with the yaw absorbing it, while the gyro measures the rotation to a small fraction of a degree a
@@ -552,6 +553,8 @@ class GroundPlaneEstimator:
         n0 = _unit_normal(prior_normal, self.reference_normal)
         climb0 = None if climb is None or not math.isfinite(float(climb)) else float(climb)
         R0 = _prior_rotation(prior_rotation)
+        if not self._rotation_weight:  # attitude_rotation_sigma_deg null: the attitude's rotation is not used
+            R0 = None
         fl = f.reshape(-1, 2)[self._flat].astype(float)
         pu = self._u - fl[:, 0]
         pv = self._v - fl[:, 1]
