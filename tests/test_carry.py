@@ -45,15 +45,27 @@ def test_a_wrong_start_does_not_bias_the_carried_translation():
 
 def test_an_ambiguous_ground_fit_is_trusted_only_where_the_scene_confirms_it():
     """A confident ground fit that a wall explains as well (``ambiguous``): the carried translation replaces it
-    where they disagree (it read 2.5 times the truth) and it is trusted, renewing the chain, where they agree."""
-    carrier = SceneDepthCarrier(KD, (WD, HD))
+    where they disagree (it read 2.5 times the truth) and it is trusted where they agree, but the chain goes on
+    at its own scale, not the fit's: a fit 10 % fast, confirmed, does not make the next carried translation 10 %
+    fast (a fit that drifts a few per cent a frame would confirm itself frame after frame); a fit trusted
+    outright (not ambiguous) renews the chain's scale."""
     (f1, t1), (f2, t2), (f3, t3) = _flows()
+    carrier = SceneDepthCarrier(KD, (WD, HD))
     carrier.step(f1, np.zeros(3), t1, True, N_LEVEL)
     c2 = carrier.step(f2, np.zeros(3), 2.5 * t2, True, N_LEVEL, ambiguous=True)
     assert c2 is not None
     np.testing.assert_allclose(c2.t_over_h, t2, atol=0.005 * np.linalg.norm(t2))
     assert carrier.step(f3, np.zeros(3), 1.05 * t3, True, N_LEVEL, ambiguous=True) is None  # within carry_agree
     assert carrier.has_depths
+
+    def next_carried(ambiguous: bool) -> np.ndarray:
+        c = SceneDepthCarrier(KD, (WD, HD))
+        c.step(f1, np.zeros(3), t1, True, N_LEVEL)
+        assert c.step(f2, np.zeros(3), 1.1 * t2, True, N_LEVEL, ambiguous=ambiguous) is None  # trusted either way
+        return c.step(f3, np.zeros(3), None, False, N_LEVEL).t_over_h  # the ground lost: carried from f2's depths
+
+    np.testing.assert_allclose(next_carried(ambiguous=True), t3, atol=0.005 * np.linalg.norm(t3))  # the chain's scale
+    np.testing.assert_allclose(next_carried(ambiguous=False), 1.1 * t3, atol=0.006 * np.linalg.norm(t3))  # the fit's
 
 
 def test_the_chain_breaks_without_a_known_motion():

@@ -30,13 +30,16 @@ frame). Depths are kept as inverse depths over the frame's own camera height, ``
    re-weighted least squares on the angle between ``a`` and ``X_i - t`` in pixels (the reprojection error
    to first order), Tukey weights shrinking to ``carry_tukey_px``, at most ``carry_max_points`` points; R is
    the frame's rotation, given. The result is in the ground estimate's unit, ``t / h_{i-1}`` of frame i+1.
-3. *Which motion a frame's depths come from*: the ground estimate's where it is trusted (measured, its
-   confidence at least ``carry_min_confidence``, and its wall overlap below ``carry_max_overlap`` or, where a
-   wall explains its inliers as well, the carried translation within ``carry_agree`` of it: the scene's
-   depths confirm it; or nothing could be carried), else the carried translation of step 2 (the chain goes
-   on), else none (the chain breaks: no depths, nothing carried until the ground is trusted again). A
-   carried translation is reported only for frames whose ground is not trusted (``CarriedMotion``;
-   ``MotionStep.carried``).
+3. *Which motion a frame's depths come from*: the ground estimate's where it is trusted outright (measured,
+   its confidence at least ``carry_min_confidence`` and its wall overlap below ``carry_max_overlap``, or
+   nothing could be carried), else the carried translation of step 2 (the chain goes on), else none (the
+   chain breaks: no depths, nothing carried until the ground is trusted again). A confident fit that a wall
+   explains as well (overlap from ``carry_max_overlap``) is trusted where the carried translation is within
+   ``carry_agree`` of it (the scene's depths confirm it), but the chain goes on from the carried translation,
+   not from the fit: flying at a facade from 14 m the fits drifted up a few per cent a frame to 1.7 times the
+   truth, each confirmed by a chain triangulated from the one before (docs/decisions.md, "Scale carried
+   through the scene"); only a fit trusted outright renews the chain's scale. A carried translation is
+   reported only for frames whose ground is not trusted (``CarriedMotion``; ``MotionStep.carried``).
 
 The scale drifts along a chain (each step re-triangulates from the last carried motion; from 14 m over a
 field, where the parallax is 1-2 pixels, a chain lost 10-15 % a frame, the depths kept being those whose noise
@@ -231,11 +234,16 @@ class SceneDepthCarrier:
                 sol = self._translation(X, np.stack([self._u[idx], self._v[idx]]), R)
                 if sol is not None:
                     carried = CarriedMotion(t_over_h=sol[0], n_points=sol[2], residual=sol[1])
+        chain = None  # the translation the depths are triangulated from
         if confident and carried is not None:
-            # an ambiguous ground fit that the scene's depths confirm is trusted: it renews the chain's scale
+            # an ambiguous ground fit that the scene's depths confirm is trusted (nothing carried is reported), but the
+            # chain keeps its own scale: a fit that drifts slowly would otherwise confirm itself frame after frame
             if float(np.linalg.norm(g - carried.t_over_h)) <= self.cfg.carry_agree * float(np.linalg.norm(carried.t_over_h)):
-                carried = None
-        t = g if confident and carried is None else (None if carried is None else carried.t_over_h)
+                chain, carried = carried.t_over_h, None
+        if chain is not None:
+            t = chain
+        else:
+            t = g if confident and carried is None else (None if carried is None else carried.t_over_h)
         if t is None or not np.all(np.isfinite(t)) or float(np.linalg.norm(t)) < 1e-6:
             self._depth = None  # the chain breaks (no motion of known length, or none at all: no parallax)
             return carried
