@@ -234,16 +234,14 @@ class SceneDepthCarrier:
                 sol = self._translation(X, np.stack([self._u[idx], self._v[idx]]), R)
                 if sol is not None:
                     carried = CarriedMotion(t_over_h=sol[0], n_points=sol[2], residual=sol[1])
-        chain = None  # the translation the depths are triangulated from
-        if confident and carried is not None:
-            # an ambiguous ground fit that the scene's depths confirm is trusted (nothing carried is reported), but the
-            # chain keeps its own scale: a fit that drifts slowly would otherwise confirm itself frame after frame
-            if float(np.linalg.norm(g - carried.t_over_h)) <= self.cfg.carry_agree * float(np.linalg.norm(carried.t_over_h)):
-                chain, carried = carried.t_over_h, None
-        if chain is not None:
-            t = chain
-        else:
-            t = g if confident and carried is None else (None if carried is None else carried.t_over_h)
+        # the translation the depths are triangulated from: the carried one wherever there is one (an ambiguous fit
+        # that the scene's depths confirm is trusted, nothing carried is reported, but the chain keeps its own scale:
+        # a fit that drifts slowly would otherwise confirm itself frame after frame), else the trusted ground's
+        t = g if confident else None
+        if carried is not None:
+            t = carried.t_over_h
+            if confident and float(np.linalg.norm(g - t)) <= self.cfg.carry_agree * float(np.linalg.norm(t)):
+                carried = None
         if t is None or not np.all(np.isfinite(t)) or float(np.linalg.norm(t)) < 1e-6:
             self._depth = None  # the chain breaks (no motion of known length, or none at all: no parallax)
             return carried

@@ -218,11 +218,11 @@ class MotionFrontEnd:
         if self.carrier is not None and not still:  # standing still, the kept depths stay valid
             gc = self.cfg.ground
             confident = bool(ground.measured and ground.confidence >= gc.carry_min_confidence)
+            R0 = None if ground.measured else self.ground.prior_rotation(prior_rotation)
             if ground.measured:
                 rot = np.asarray(ground.rotation, float)
-            elif (prior_rotation is not None and gc.attitude_rotation_sigma_deg is not None
-                  and np.all(np.isfinite(prior_rotation))):
-                rot = log_so3(np.asarray(prior_rotation, float)[None])[0]  # the attitude's
+            elif R0 is not None:
+                rot = log_so3(R0[None])[0]  # the attitude's
             else:
                 rot = None if self._rot_idx is None else np.asarray(feats[self._rot_idx], float)
             carried = self.carrier.step(flow, rot, ground.t_over_h if ground.measured else None, confident, ground.normal,

@@ -216,19 +216,6 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def _prior_rotation(R: Any) -> np.ndarray | None:
-    """A prior rotation matrix as given (None, or NaN where the attitude is unknown: None), re-orthonormalised."""
-    if R is None:
-        return None
-    M = np.asarray(R, float)
-    if M.shape != (3, 3):
-        raise DataError(f"A prior rotation must be a 3x3 matrix, got shape {M.shape}.")
-    if not np.all(np.isfinite(M)):
-        return None
-    U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
 def _log_so3(R: np.ndarray) -> np.ndarray:
     """The rotation vector of one rotation matrix (``geometry.log_so3`` for one matrix away from pi, cheaper)."""
     c = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
@@ -373,6 +360,20 @@ class GroundPlaneEstimator:
         rs = self.cfg.attitude_rotation_sigma_deg
         self._rotation_weight = 0.0 if rs is None else float((self.cfg.flow_sigma_px / np.deg2rad(rs)) ** 2)
 
+    def prior_rotation(self, R: Any) -> np.ndarray | None:
+        """The attitude's rotation the fit takes (``estimate``'s ``prior_rotation``), re-orthonormalised; None where
+        there is none: None given, a non-finite matrix (the attitude unknown), or ``attitude_rotation_sigma_deg``
+        null (the attitude's rotation is not used). A matrix that is not 3x3 is a ``DataError``."""
+        if R is None:
+            return None
+        M = np.asarray(R, float)
+        if M.shape != (3, 3):
+            raise DataError(f"A prior rotation must be a 3x3 matrix, got shape {M.shape}.")
+        if not self._rotation_weight or not np.all(np.isfinite(M)):
+            return None
+        U, _, Vt = np.linalg.svd(M)
+        return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
     # -- helpers ----------------------------------------------------------------------------
     def _transfer_e2(self, H: np.ndarray, x, y, px, py) -> tuple[np.ndarray, np.ndarray]:
         """Squared transfer errors in pixels ``(N, m)`` of homographies ``(N, 3, 3)`` at the given samples, and
@@ -444,8 +445,6 @@ class GroundPlaneEstimator:
         lam = self._prior_weight
         lam_h = self._climb_weight if climb is None else self._measured_climb_weight
         lam_r = self._rotation_weight
-        if not lam_r:
-            R0 = None
         for it in range(iters):
             c = c_lo if iters == 1 else max(c_lo, c_hi * (c_lo / c_hi) ** (it / max(1, iters - 2)))
             s = n @ X
@@ -552,9 +551,7 @@ class GroundPlaneEstimator:
             raise DataError(f"A flow of shape {f.shape} does not match the ground estimate's {w}x{h} working size.")
         n0 = _unit_normal(prior_normal, self.reference_normal)
         climb0 = None if climb is None or not math.isfinite(float(climb)) else float(climb)
-        R0 = _prior_rotation(prior_rotation)
-        if not self._rotation_weight:  # attitude_rotation_sigma_deg null: the attitude's rotation is not used
-            R0 = None
+        R0 = self.prior_rotation(prior_rotation)
         fl = f.reshape(-1, 2)[self._flat].astype(float)
         pu = self._u - fl[:, 0]
         pv = self._v - fl[:, 1]
