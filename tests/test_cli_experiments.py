@@ -31,7 +31,12 @@ def test_loso_command_runs_the_folds_on_the_real_frames(kitti_root, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["protocol"] == "loso" and s["folds"] == ["00", "03", "07"]
     rows = {row["method"]: row for row in s["mean_rows"]}
-    assert set(rows) == {"model", "orb100", "orb100_const", "floor"}
+    assert set(rows) == {"model", "orb100", "orb100_const", "floor", "planar_truth"}
+    # KITTI's road pitches and rolls: the exact planar steps are not exact on the devkit metric, only against
+    # the planar truth (the lowest r_err a planar trajectory can have, over 4 deg/100 m on these 10-50 m segments)
+    assert rows["planar_truth"]["r_err_deg_per_100m"] > 4.0 and rows["planar_truth"]["t_err_pct"] > 0.5
+    assert rows["planar_truth"]["t_err_planar_pct"] < 1e-9 and rows["planar_truth"]["r_err_planar_deg_per_100m"] < 1e-5
+    assert rows["model"]["r_err_planar_deg_per_100m"] < rows["model"]["r_err_deg_per_100m"]
     # trained on two sequences, below the constant-motion floor on the third, in both errors
     assert rows["model"]["t_err_pct"] < rows["floor"]["t_err_pct"]
     assert rows["model"]["r_err_deg_per_100m"] < rows["floor"]["r_err_deg_per_100m"]

@@ -151,6 +151,34 @@ def test_planar_ground_truth_of_a_drone_is_its_levelled_planar_trajectory():
     assert planar_ground_truth(None, fl.attitudes) is None
 
 
+def test_planar_projection_keeps_the_planar_steps_and_drops_pitch_roll_and_climb():
+    """``planar_projection``: a planar trajectory is its own projection; a trajectory that also pitches, rolls
+    and climbs projects onto the integral of its own steps' (dx, dz, yaw), which the KITTI metric then finds
+    exact against the planar truth and not against the 3-D poses; a missing pose leaves the poses."""
+    from sparsenav.evaluation.metrics import kitti_errors
+
+    rng = np.random.default_rng(3)
+    m = np.column_stack([rng.normal(0, 0.05, 60), rng.uniform(0.8, 1.2, 60), rng.normal(0, 0.02, 60)])
+    m[0] = 0.0
+    P = g.integrate_motions(m)
+    np.testing.assert_allclose(g.planar_projection(P), P, atol=1e-12)
+    rel = g.se3_from_planar(m[1:])
+    wobble = g.rodrigues(np.column_stack([rng.normal(0, 0.01, 59), np.zeros(59), rng.normal(0, 0.01, 59)]))
+    rel[:, :3, :3] = rel[:, :3, :3] @ wobble
+    rel[:, 1, 3] = rng.normal(0, 0.02, 59)
+    P3 = g.integrate_relative(rel)
+    proj = g.planar_projection(P3)
+    np.testing.assert_allclose(g.motions_from_poses(proj)[1:], g.motions_from_poses(P3)[1:], atol=1e-9)
+    assert np.all(proj[:, 1, 3] == 0.0)
+    k_planar = kitti_errors(proj, proj, lengths=[5.0, 10.0])
+    k_3d = kitti_errors(P3, proj, lengths=[5.0, 10.0])
+    assert k_planar.t_err < 1e-12 and k_planar.r_err < 1e-7
+    assert k_3d.r_err > 1e-3 and k_3d.t_err > 1e-3
+    partial = P3.copy()
+    partial[4] = np.nan
+    assert np.isnan(g.planar_projection(partial)[4]).all()
+
+
 @pytest.mark.parametrize("tilt_deg", [0.0, 20.0])
 def test_relative_camera_rotations_are_the_flights_own(tilt_deg):
     """The camera's rotation between two frames' attitudes (roll, pitch, yaw of the body, the camera pitched down

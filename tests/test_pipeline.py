@@ -192,7 +192,7 @@ def test_run_protocol_writes_results_folder(tmp_path):
     ev = DataSpec("synthetic", length=50, seed=4, frames=(30, 50))
     s = run_protocol("tiny", train, ev, cfg, tmp_path, lengths=[2.0, 4.0], progress=False)
     methods = [r["method"] for r in s["rows"]]
-    assert methods == ["model", "corrector", "orb100", "orb100_const", "floor"]
+    assert methods == ["model", "corrector", "orb100", "orb100_const", "floor", "planar_truth"]
     for m in methods:
         assert (tmp_path / m / "poses_kitti.txt").is_file() and (tmp_path / m / "metrics.json").is_file()
         assert np.loadtxt(tmp_path / m / "poses_kitti.txt").shape == (20, 12)
@@ -203,4 +203,6 @@ def test_run_protocol_writes_results_folder(tmp_path):
     rows = {r["method"]: r for r in saved["rows"]}
     assert rows["orb100"]["turn_acc"] is None and 0.0 <= rows["model"]["turn_acc"] <= 1.0
     assert all(np.isfinite(rows[m]["t_err_pct"]) for m in methods)
+    assert all(np.isfinite(rows[m]["t_err_planar_pct"]) for m in methods)
+    assert rows["planar_truth"]["t_err_planar_pct"] < 1e-9
     assert "| floor |" in results_markdown([saved])

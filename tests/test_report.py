@@ -427,6 +427,32 @@ def test_loso_is_the_headline_table(results: Path, tmp_path: Path) -> None:
     # fold trainings are listed with their times; their histories would be in Fig. 4
     assert "| train loso/07 | 30.0 |" in text
     assert all(s_.startswith("data:") for s_ in re.findall(r'<img[^>]*\ssrc="([^"]*)"', html.read_text()))
+    assert "against the planar truth" not in lo  # no planar metric in these summaries: no table for it
+
+
+def test_loso_planar_metric_table_beside_the_devkit_one(tmp_path: Path) -> None:
+    """Rows that carry the errors against the planar truth get a second table, the planar-truth row is a row
+    of both (its own rounding shows as 0.00) and the devkit table is unchanged."""
+    lo = _write_loso(tmp_path / "run")
+    for path in [lo / f / "summary.json" for f in LOSO] + [lo / "summary.json"]:
+        s = json.loads(path.read_text())
+        for rows in ([s["rows"]] if "rows" in s else [s["mean_rows"]] + [fs["rows"] for fs in s["fold_summaries"]]):
+            for r in rows:
+                r["t_err_planar_pct"], r["r_err_planar_deg_per_100m"] = r["t_err_pct"] / 2, r["r_err_deg_per_100m"] / 4
+            rows.append({"method": "planar_truth", "t_err_pct": 1.5, "r_err_deg_per_100m": 6.0, "ate_m": 0.1,
+                         "turn_acc": None, "frames": 50, "t_err_planar_pct": 3e-15, "r_err_planar_deg_per_100m": 2e-6})
+        path.write_text(json.dumps(s))
+    text = build_report(lo, tmp_path / "rep")[0].read_text()
+    sec = _section(text, "Leave one sequence out")
+    devkit, planar = sec.split("against the planar truth")
+    pt = "| planar ground truth (the exact planar steps: the lowest error of a planar trajectory) |"
+    assert next(ln for ln in devkit.splitlines() if ln.startswith(pt))[len(pt):] == " 1.50 | 6.00 |" * 4
+    assert next(ln for ln in planar.splitlines() if ln.startswith(pt))[len(pt):] == " 0.00 | 0.00 |" * 4
+    corr = next(ln for ln in planar.splitlines() if ln.startswith("| ORB-100 + model corrector |"))
+    assert [c.strip() for c in corr.split("|")[2:-1]] == ["10.00", "15.00", "12.50", "17.50", "6.00", "11.25",
+                                                          "9.50", "14.58"]
+    corr = next(ln for ln in devkit.splitlines() if ln.startswith("| ORB-100 + model corrector |"))
+    assert corr.split("|")[2].strip() == "20.00"
 
 
 def test_loso_folder_as_a_run_of_its_own(tmp_path: Path) -> None:

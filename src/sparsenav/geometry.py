@@ -323,6 +323,22 @@ def planar_ground_truth(poses: np.ndarray | None, attitudes: np.ndarray | None =
     return integrate_motions(m)
 
 
+def planar_projection(poses: np.ndarray) -> np.ndarray:
+    """The poses ``(N,4,4)`` reduced to the planar trajectory: each step's (dx, dz, yaw) in the previous
+    camera's axes (``motions_from_poses``) integrated by eq. 21-22 from the first pose, its pitch, roll and
+    vertical steps dropped. It is what a planar odometry outputs when every step is exact, so the KITTI
+    errors of this trajectory against the poses are the lowest any planar estimate can score (the road's
+    slope, the car's pitching and rolling), and the errors of an estimate against it measure only what a
+    planar trajectory can represent (``experiments.protocols``: the ``planar_truth`` row and the planar
+    metric). A missing (NaN) pose leaves the poses as they are."""
+    P = np.asarray(poses, float)
+    if len(P) < 2 or not np.all(np.isfinite(P)):
+        return P.copy()
+    m = motions_from_poses(P)
+    m[0] = 0.0
+    return integrate_motions(m, start=P[0])
+
+
 def level_from_normal(normal: np.ndarray) -> np.ndarray:
     """Rotations ``(...,3,3)`` that take measured ground normals ``(...,3)`` (camera axes, towards the ground)
     onto the level frame's down axis (0, 1, 0) by the smallest rotation (about ``n x (0,1,0)``): the level

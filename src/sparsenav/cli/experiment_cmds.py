@@ -99,10 +99,12 @@ def _mean_table(s: dict) -> str:
     def f(x):  # noqa: ANN001, ANN202
         return "n/a" if x is None else f"{x:.2f}"
 
-    lines = ["| mean over the folds | t_err % | r_err deg/100 m | ATE m | turn acc |", "| --- | --- | --- | --- | --- |"]
+    lines = ["| mean over the folds | t_err % | r_err deg/100 m | planar truth: t_err % | r_err | ATE m | turn acc |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in s["mean_rows"]:
         acc = "n/a" if r.get("turn_acc") is None else f"{r['turn_acc']:.3f}"
-        lines.append(f"| {r['method']} | {f(r['t_err_pct'])} | {f(r['r_err_deg_per_100m'])} | {f(r['ate_m'])} | {acc} |")
+        lines.append(f"| {r['method']} | {f(r['t_err_pct'])} | {f(r['r_err_deg_per_100m'])} | {f(r.get('t_err_planar_pct'))} | "
+                     f"{f(r.get('r_err_planar_deg_per_100m'))} | {f(r['ate_m'])} | {acc} |")
     return "\n".join(lines)
 
 

@@ -13,7 +13,18 @@ Methods (rows): ``model`` (standalone), ``corrector`` (corrector with the ORB-10
 the paper's Fig. 1), ``corrector_flow`` (corrector with the flow-odometry partner),
 ``orb100`` (GT step scale), ``orb100_const`` and ``flow_const`` (each partner's unit motion
 at the constant mean training speed, rotation outliers held: exactly what the corrector
-sees, so a corrector against its ``_const`` row is what the correction learned), ``floor``.
+sees, so a corrector against its ``_const`` row is what the correction learned), ``floor``,
+``planar_truth`` (the ground truth's own planar steps integrated, ``geometry.planar_projection``).
+
+**The planar metric.** The trajectory is planar (dx, dz, yaw, the paper's eq. 21-22), and KITTI's
+ground truth is not: the road climbs and the car pitches and rolls, so even the exact planar
+steps score a t_err and an r_err on the devkit metric (the ``planar_truth`` row: about 1.6 % and
+6.4 deg/100 m on the 10-50 m segments of the loso folds). Every row therefore also carries the
+errors against the planar truth (``t_err_planar_pct``, ``r_err_planar_deg_per_100m``, and
+``planar`` in its ``metrics.json``): what the estimate got wrong of what a planar trajectory can
+represent. The devkit metric stays the headline; the planar one says how much of it is the
+representation. A source with the body's attitude (a drone) is judged against its planar
+level-frame truth already (``geometry.planar_ground_truth``), where both metrics are the same.
 
 ``run_loso`` is the headline protocol ``loso``: each of 00[0:200], 03[0:400], 07[0:160] held
 out in turn and trained on the other two, lengths 10-50 m; per fold a ``run_protocol``
@@ -168,7 +179,7 @@ def run_protocol(
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.sources import open_sequences
     from sparsenav.evaluation.metrics import evaluate_trajectory
-    from sparsenav.geometry import integrate_motions
+    from sparsenav.geometry import integrate_motions, planar_projection
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.models.labels import turn_labels
     from sparsenav.training.frontends import motion_track
@@ -221,6 +232,9 @@ def run_protocol(
     prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
     gt = _rebase(np.asarray(seq.poses, float))
     write_kitti_poses(out / "gt_poses_kitti.txt", gt)
+    # the truth a planar trajectory can represent (module docstring, "planar metric"); a source with the
+    # body's attitude has its planar level-frame truth as ``gt`` already
+    planar = planar_projection(gt) if getattr(seq, "attitudes", None) is None else gt
     n = len(gt)
     orb = run_orb(seq, cfg.baseline, progress=progress)
     lab = cfg.labels
@@ -233,6 +247,11 @@ def run_protocol(
             met = evaluate_trajectory(gt, poses, lengths=lengths, step=cfg.evaluation.step, align=cfg.evaluation.align)
         except DataError as e:
             met = {"error": str(e), "t_err_pct": None, "r_err_deg_per_100m": None, "ate_m": None}
+        try:
+            pm = evaluate_trajectory(planar, poses, lengths=lengths, step=cfg.evaluation.step, align=cfg.evaluation.align)
+            met["planar"] = {k: pm[k] for k in ("t_err_pct", "r_err_deg_per_100m", "per_length")}
+        except DataError:
+            pm = {}
         acc = None
         if turns is not None:
             valid = np.arange(k1 - 1, max(k1 - 1, n - lab.lookahead))
@@ -243,9 +262,11 @@ def run_protocol(
         write_kitti_poses(d / "poses_kitti.txt", poses)
         atomic_write_json(d / "metrics.json", {**met, "turn_acc": acc, **extra})
         rows.append({"method": method, "t_err_pct": met.get("t_err_pct"), "r_err_deg_per_100m": met.get("r_err_deg_per_100m"),
-                     "ate_m": met.get("ate_m"), "turn_acc": acc, "frames": n, **extra,
+                     "ate_m": met.get("ate_m"), "turn_acc": acc, "frames": n,
+                     "t_err_planar_pct": pm.get("t_err_pct"), "r_err_planar_deg_per_100m": pm.get("r_err_deg_per_100m"), **extra,
                      "per_length": met.get("per_length"), "path_length_m": met.get("path_length_m")})
-        trajs[method] = poses
+        if method != "planar_truth":  # drawn, it would hide the ground truth's dotted line
+            trajs[method] = poses
 
     for m, model in trained.items():
         g = orb.unit_motions() if model.partner == "orb" else None
@@ -280,6 +301,9 @@ def run_protocol(
     add("floor", integrate_motions(fm), np.full(n, majority),
         {"motion": floor_motion.tolist(), "n_train_frames": 0,
          "turn": f"majority training class {majority} for every frame"})
+    add("planar_truth", planar, None,
+        {"n_train_frames": 0, "what": "the ground truth's own planar motion (dx, dz, yaw of every step) integrated: "
+                                      "the lowest error a planar trajectory can have against the 6-DoF truth"})
 
     try:
         from sparsenav.plots import plot_trajectory_panels
@@ -318,7 +342,7 @@ def mean_rows(fold_summaries: list[dict]) -> list[dict]:
         if any(r is None for r in rs):
             continue
         row: dict[str, Any] = {"method": m}
-        for key in ("t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc"):
+        for key in ("t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc", "t_err_planar_pct", "r_err_planar_deg_per_100m"):
             vals = [r.get(key) for r in rs]
             row[key] = None if any(v is None for v in vals) else float(np.mean(vals))
         row["frames"] = int(sum(r.get("frames") or 0 for r in rs))
@@ -379,11 +403,13 @@ def results_markdown(summaries: list[dict]) -> str:
     for s in summaries:
         lens = ", ".join(f"{x:g}" for x in (s.get("lengths_m") or []))
         parts.append(f"#### {s['protocol']}: train {' + '.join(s['train'])} -> eval {s['eval']} (lengths {lens} m)\n")
-        parts.append("| method | t_err % | r_err deg/100 m | ATE m | turn acc | frames | train frames |")
-        parts.append("| --- | --- | --- | --- | --- | --- | --- |")
+        parts.append("| method | t_err % | r_err deg/100 m | planar truth: t_err % | r_err | ATE m | turn acc | frames | "
+                     "train frames |")
+        parts.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for r in s["rows"]:
             acc = "n/a" if r.get("turn_acc") is None else f"{100 * r['turn_acc']:.1f} %"
             parts.append(f"| {r['method']} | {_fmt(r['t_err_pct'])} | {_fmt(r['r_err_deg_per_100m'])} | "
+                         f"{_fmt(r.get('t_err_planar_pct'))} | {_fmt(r.get('r_err_planar_deg_per_100m'))} | "
                          f"{_fmt(r['ate_m'])} | {acc} | {r['frames']} | {r.get('n_train_frames') or 0} |")
         for n in s.get("notes", []):
             parts.append(f"\n- {n}")

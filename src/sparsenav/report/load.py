@@ -40,7 +40,7 @@ __all__ = ["Protocol", "Loso", "Stream", "Sweep", "Run", "load_run", "load_runs"
            "LOSO_METRICS"]
 
 #: the row keys averaged over the folds when a loso summary has no ``mean_rows``
-LOSO_METRICS = ("t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc")
+LOSO_METRICS = ("t_err_pct", "r_err_deg_per_100m", "ate_m", "turn_acc", "t_err_planar_pct", "r_err_planar_deg_per_100m")
 _SKIP_DIRS = {"report", "figures", "cells", "__pycache__"}
 
 

@@ -51,12 +51,14 @@ METHOD_NAMES = {
     "corrector": "ORB-100 + model corrector",
     "corrector_flow": "optical flow + model corrector",
     "floor": "constant-motion floor",
+    "planar_truth": "planar ground truth (the exact planar steps: the lowest error of a planar trajectory)",
 }
-METHOD_ORDER = ["orb100", "orb100_const", "flow_const", "model", "corrector", "corrector_flow", "floor"]
+METHOD_ORDER = ["orb100", "orb100_const", "flow_const", "model", "corrector", "corrector_flow", "floor", "planar_truth"]
 #: the learned rows of a protocol
 LEARNED = ["model", "corrector", "corrector_flow"]
 #: each corrector's own geometric input (the row its gain is measured against)
 PARTNER_INPUT = {"corrector": "orb100_const", "corrector_flow": "flow_const"}
 #: short column titles for the summary and the per-fold tables
 SHORT_NAMES = {"orb100": "ORB-100", "orb100_const": "ORB-100 const", "flow_const": "flow const", "model": "model",
-               "corrector": "corrector", "corrector_flow": "flow corrector", "floor": "floor"}
+               "corrector": "corrector", "corrector_flow": "flow corrector", "floor": "floor",
+               "planar_truth": "planar truth"}

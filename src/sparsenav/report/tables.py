@@ -45,6 +45,17 @@ def _tr(r: dict[str, Any] | None) -> str:
     return f"{fmt(r.get('t_err_pct'))} / {fmt(r.get('r_err_deg_per_100m'))}"
 
 
+def _err(v: Any) -> str:
+    """An error (% or deg/100 m) to two decimals; below 1e-4 it is the float rounding of an exact
+    trajectory (the planar truth against itself: 1e-15 %, an arccos of 1e-6 deg/100 m) and shows as 0.00."""
+    try:
+        if v is not None and abs(float(v)) < 1e-4:
+            return fmt(0.0)
+    except (TypeError, ValueError):
+        pass
+    return fmt(v)
+
+
 def _ordered(methods: list[str] | set[str]) -> list[str]:
     return [m for m in METHOD_ORDER if m in methods] + sorted(m for m in methods if m not in METHOD_ORDER)
 
@@ -130,6 +141,21 @@ def loso_tables(doc: Doc, lo: Loso) -> None:
     doc.table(header, rows, groups=[(f"held out {f}:", 2) for f in folds] + [("mean:", 2)],
               caption=f"{lo.display}: each fold trains on the other sequences and evaluates on the held-out one; "
                       f"segment lengths {lengths(lo.summary.get('lengths_m'))}")
+    if any((lo.fold_rows(f).get(m) or {}).get("t_err_planar_pct") is not None for f in folds for m in methods):
+        prow = []
+        for m in methods:
+            r = [METHOD_NAMES.get(m, m)]
+            for f in folds:
+                fr = lo.fold_rows(f).get(m) or {}
+                r += [_err(fr.get("t_err_planar_pct")), _err(fr.get("r_err_planar_deg_per_100m"))]
+            mr = lo.mean_rows.get(m) or {}
+            r += [_err(mr.get("t_err_planar_pct")), _err(mr.get("r_err_planar_deg_per_100m"))]
+            prow.append(r)
+        doc.table(header, prow, groups=[(f"held out {f}:", 2) for f in folds] + [("mean:", 2)],
+                  caption="The same trajectories against the planar truth (the ground truth's own planar steps "
+                          "integrated: what a planar trajectory can represent). The trajectory is planar (dx, dz, "
+                          "yaw) and KITTI's road is not, so on the devkit metric above even the exact planar steps "
+                          "score the planar-truth row; here that row is zero")
     plan = []
     for f in folds:
         p = lo.fold_protocols.get(f)
