@@ -90,20 +90,21 @@ def test_the_ground_prior_takes_the_carried_translation_where_the_ground_is_not_
 
     nm = NavigationModel(tiny_config())
     nm.mean_motion_h_ = np.array([0.0, 0.3, 0.0])
-    n = 5
+    n = 6
     t = np.tile([0.0, 0.0, 0.3], (n, 1))
     t[0] = np.nan
     carried = np.full((n, 3), np.nan)
-    # frame 2: the ground weak; 3: lost; 4: confident but contradicted by the scene's depths (an ambiguous fit)
+    # frame 2: the ground weak; 3: lost; 4: confident but contradicted by the scene's depths (an ambiguous fit);
+    # 5: weak, nothing carried (no depths kept)
     carried[2:5] = [0.0, 0.0, 0.1]
     t[3] = np.nan
     g = SimpleNamespace(t_over_h=t, rotation=np.zeros((n, 3)), normal=np.tile(N_LEVEL, (n, 1)), standstill=np.zeros(n, bool),
-                        confidence=np.array([0.0, 0.9, 0.1, 0.0, 0.9]), carried=carried)
-    # outside the read-out's domain: the carried translation where the ground is lost or contradicted; a weak frame
-    # holds the last speed (validated on the flights: docs/decisions.md)
+                        confidence=np.array([0.0, 0.9, 0.1, 0.0, 0.9, 0.1]), carried=carried)
+    # outside the read-out's domain: the carried translation wherever the ground is lost, weak or contradicted; a
+    # weak frame with nothing carried holds the last speed (validated on the flights: docs/decisions.md)
     out = nm.ground_input(g, hold_weak=True)
-    np.testing.assert_allclose(out[1:, 1], [0.3, 0.3, 0.1, 0.1])
+    np.testing.assert_allclose(out[1:, 1], [0.3, 0.1, 0.1, 0.1, 0.1])
     inside = nm.ground_input(g)  # in the domain: only where the ground is not measured at all
-    np.testing.assert_allclose(inside[1:, 1], [0.3, 0.3, 0.1, 0.3])
+    np.testing.assert_allclose(inside[1:, 1], [0.3, 0.3, 0.1, 0.3, 0.3])
     g.carried = None  # without it, the old rules: weak frames held outside the domain, lost frames held
-    np.testing.assert_allclose(nm.ground_input(g, hold_weak=True)[1:, 1], [0.3, 0.3, 0.3, 0.3])
+    np.testing.assert_allclose(nm.ground_input(g, hold_weak=True)[1:, 1], [0.3, 0.3, 0.3, 0.3, 0.3])

@@ -241,9 +241,9 @@ class NavigationModel:
         ``ground_motion_h`` gives for these rows, when the caller has them already (a stream computes them once
         a frame). Where the track has ``carried`` translations (``motion.carry``: the scale carried through the
         scene's depths where the ground is not trusted) a frame whose ground is not measured takes it instead of
-        holding, and with ``hold_weak`` so does a confident frame the scene's depths contradict (a wall ahead);
-        weak frames still hold there (validated on the flights: docs/decisions.md, "The ground prior and its
-        gated read-out"). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
+        holding, and with ``hold_weak`` so do a weak frame and a confident frame the scene's depths contradict
+        (a wall ahead); a weak frame without a carried translation holds (validated on the flights:
+        docs/decisions.md, "Scale carried through the scene"). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
         that of ``prev``): a held translation keeps its speed in metres, not in units of height (a drone that
         climbs from 12 to 14 m while its ground is lost does not speed up by a sixth); None: the same height
         throughout."""
@@ -262,12 +262,13 @@ class NavigationModel:
             weak = ~missing & (np.asarray(conf, float).reshape(-1) < thr) & ~still
         own_yaw = m[:, 2].copy()
         # the translation carried through the scene (``motion.carry``) where the ground is not trusted: outside the
-        # domain on every such frame, in it where the ground is not measured at all (the read-out corrects the rest)
+        # domain on every such frame (weak ones included), in it where the ground is not measured at all (the
+        # read-out corrects the rest)
         carried = getattr(ground, "carried", None)
         sub = np.zeros(len(m), bool)
         if carried is not None:
             c = np.asarray(carried, float).reshape(-1, 3)
-            want = np.all(np.isfinite(c), axis=1) & ~still & (missing | (hold_weak & ~weak))
+            want = np.all(np.isfinite(c), axis=1) & ~still & (missing | hold_weak)
             if np.any(want):  # (levelled only when some row takes it: a stream calls this twice a frame)
                 rot = np.asarray(ground.rotation, float).reshape(-1, 3)
                 nrm = np.asarray(ground.normal, float).reshape(-1, 3)
