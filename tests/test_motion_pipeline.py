@@ -83,6 +83,10 @@ def test_motion_model_summary_and_round_trip(tmp_path):
     from sparsenav.training.modelfile import MODEL_FORMAT, MODEL_VERSION, load_container, save_container
 
     arrays, meta = load_container(path, MODEL_FORMAT, MODEL_VERSION)
+    # a file written before ``motion.resize`` existed was trained on one-step area shrinks, the default, and is read so
+    before = {**meta, "config": {**meta["config"], "motion": {k: v for k, v in meta["config"]["motion"].items() if k != "resize"}}}
+    save_container(tmp_path / "before.npz", arrays, before, MODEL_FORMAT, MODEL_VERSION)
+    assert NavigationModel.load(tmp_path / "before.npz").config.motion.resize == "area" == m.config.motion.resize
     old = tmp_path / "v2.npz"
     save_container(old, arrays, meta, MODEL_FORMAT, 2)
     with pytest.raises(ModelFileError, match="format version 2"):

@@ -428,3 +428,72 @@ def test_area_resize_falls_back_to_opencv_when_they_differ(monkeypatch):
     assert r.applies and not r.verified
     img = np.random.default_rng(2).integers(1, 256, (479, 641), dtype=np.uint8)
     assert not np.any(r(img))
+
+
+# -- resize: halve_area (the motion front-end's shrink) ------------------------------------------------
+def _pinhole(w, h):
+    return CameraModel(K=np.array([[w * 0.8, 0, (w - 1) / 2], [0, w * 0.8, (h - 1) / 2], [0, 0, 1.0]]), dist=np.zeros(5),
+                       width=w, height=h, model="pinhole")
+
+
+@pytest.mark.parametrize("src, dst, k", [((1226, 370), (320, 97), 1), ((1280, 720), (320, 180), 2), ((1241, 376), (320, 97), 0),
+                                         ((640, 480), (320, 240), 1), ((600, 480), (320, 240), 0), ((752, 480), (320, 204), 1)])
+def test_halve_area_halves_while_the_sides_are_even_and_twice_the_output(src, dst, k):
+    """Halvings: while both sides are even and at least twice the output's; then one area shrink. The result is
+    OpenCV's 2x2 mean (rounded) followed by INTER_AREA, the same with the compiled area kernel; ``area`` is the one
+    INTER_AREA step."""
+    cfg = PreprocessConfig(width=dst[0], height=dst[1], resize="halve_area")
+    pre = Preprocessor(cfg, _pinhole(*src), resize_kernel=False)
+    assert pre.halvings(*src) == k
+    assert Preprocessor(PreprocessConfig(width=dst[0], height=dst[1]), _pinhole(*src)).halvings(*src) == 0
+    img = np.random.default_rng(1).integers(0, 256, (src[1], src[0]), dtype=np.uint8)
+    want = img
+    for _ in range(k):
+        means = want.reshape(want.shape[0] // 2, 2, want.shape[1] // 2, 2).astype(float).mean(axis=(1, 3))
+        half = cv2.resize(want, (want.shape[1] // 2, want.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        assert np.abs(half - means).max() <= 0.5  # the exact 2x2 mean, rounded
+        want = half
+    want = want if want.shape[::-1] == dst else cv2.resize(want, dst, interpolation=cv2.INTER_AREA)
+    got = pre(img)
+    assert got.shape == (dst[1], dst[0])
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(Preprocessor(cfg, _pinhole(*src), resize_kernel=True)(img), want)
+
+
+def test_halve_area_keeps_the_pixel_grid_of_the_one_step_shrink():
+    """On a linear ramp an area shrink returns the ramp's value at each output pixel's centre (``CameraModel.scaled``'s
+    grid); halving first returns the same within a grey level, so the intrinsics of the output stay those of the
+    one-step shrink. On an edge it blurs by up to a quarter of an output pixel more (a partly covered pair of pixels
+    counts with both)."""
+    src, dst = (1226, 370), (320, 97)
+    x, y = np.meshgrid(np.arange(src[0], dtype=float), np.arange(src[1], dtype=float))
+    ramp = np.rint(20 + 0.12 * x + 0.1 * y).astype(np.uint8)
+    one = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1]), _pinhole(*src), resize_kernel=False)(ramp)
+    two = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1], resize="halve_area"), _pinhole(*src), resize_kernel=False)(ramp)
+    sx, sy = src[0] / dst[0], src[1] / dst[1]
+    u, v = np.meshgrid((np.arange(dst[0]) + 0.5) * sx - 0.5, (np.arange(dst[1]) + 0.5) * sy - 0.5)
+    centre = 20 + 0.12 * u + 0.1 * v
+    assert np.abs(one - centre).max() <= 1.0 and np.abs(two.astype(float) - centre).max() <= 1.0
+    edge = np.where(x < 613.4 + 0.5 * y / 370, 30, 230).astype(np.uint8)  # a slanted vertical edge
+    a = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1]), _pinhole(*src), resize_kernel=False)(edge).astype(float)
+    b = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1], resize="halve_area"), _pinhole(*src),
+                     resize_kernel=False)(edge).astype(float)
+    assert np.abs(a - b).max() <= 0.25 * 200 + 1 and np.abs(a.sum(axis=1) - b.sum(axis=1)).max() <= 0.3 * 200
+
+
+def test_halve_area_has_its_own_cache_and_motion_frames_use_it(tmp_path):
+    from sparsenav.config.motion import MotionConfig
+
+    seq = SyntheticFlight(length=6, seed=2, width=256, height=192)
+    a = cache_path(seq, PreprocessConfig(width=64, height=48, cache_dir=str(tmp_path)))
+    b = cache_path(seq, PreprocessConfig(width=64, height=48, resize="halve_area", cache_dir=str(tmp_path)))
+    assert a != b
+    clear_memo()
+    m = prepare(seq, PreprocessConfig(cache_dir=str(tmp_path)), progress=False, motion=MotionConfig(width=64, resize="halve_area")).motion
+    assert m.images.shape == (6, 48, 64)
+    pre = Preprocessor(PreprocessConfig(width=64, height=48, resize="halve_area"), seq.camera, resize_kernel=False)
+    assert pre.halvings(256, 192) == 2
+    np.testing.assert_array_equal(m.images[3], pre(seq.frame(3)))
+    clear_memo()
+    old = prepare(seq, PreprocessConfig(cache_dir=str(tmp_path)), progress=False, motion=MotionConfig(width=64, resize="area")).motion
+    assert not np.array_equal(old.images, m.images)

@@ -47,7 +47,9 @@ def models(flight, tiny_config):
             "codes": _train(tiny_config, "standalone", flight, None, ["training.features=codes"]),
             "codes_corrector": _train(tiny_config, "corrector", flight, geo, ["training.features=codes", "training.partner=orb"]),
             "readout_only": _train(tiny_config, "standalone", flight, None, ["training.prior=none"]),
-            "flow_ground": _train(tiny_config, "corrector", flight, None, ["training.partner=flow", "training.partner_scale=ground"])}
+            "flow_ground": _train(tiny_config, "corrector", flight, None, ["training.partner=flow", "training.partner_scale=ground"]),
+            # 160 x 120 frames halved once to 80 x 60, then shrunk to 64 x 48
+            "halve_area": _train(tiny_config, "standalone", flight, None, ["motion.width=64", "motion.resize=halve_area"])}
 
 
 @pytest.fixture(scope="module")
@@ -63,9 +65,11 @@ def video(flight, tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("mode", ["standalone", "corrector", "corrector_flow", "codes", "codes_corrector", "readout_only",
-                                  "flow_ground"])
+                                  "flow_ground", "halve_area"])
 def test_stream_gives_the_batch_poses_on_a_video_file(models, video, mode):
     model = models[mode]
+    if mode == "halve_area":
+        assert model.config.motion.resize == "halve_area" and model.motion_size(open_source(SourceSpec("video", path=str(video))).camera) == (64, 48)
     spec = SourceSpec("video", path=str(video))
     batch = run_batch(open_source(spec), model, progress=False)
     stream_src = open_source(spec, stream=True)

@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from sparsenav.config.data import ResizeMethod
+
 
 class GroundConfig(BaseModel):
     """The ground-plane motion estimate (``sparsenav.motion.ground``) and standstill detection.
@@ -121,6 +123,10 @@ class MotionConfig(BaseModel):
 
     width: int = Field(320, ge=32, description="flow working width in pixels")
     height: int | None = Field(None, ge=16, description="flow working height in pixels; null: keep the source's aspect ratio")
+    resize: ResizeMethod = Field("area", description="how the frame is shrunk to the working size (preprocess.resize): "
+                                 "area, one INTER_AREA shrink; halve_area halves by 2x2 means first where the sides are even "
+                                 "and at least twice the working size (0.5 ms a frame instead of 1.3 on KITTI's 1226 x 370, "
+                                 "but the flow corrector's loso t_err 5.19 -> 6.72 %: docs/decisions.md, 'Motion front-end')")
     preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="OpenCV DIS preset")
     finest_scale: int | None = Field(None, ge=0, le=6, description="DIS finest pyramid level (0: full working size); null: the preset's")
     coarsest_scale: int | None = Field(None, ge=0, le=12, description="DIS coarsest pyramid level; null: OpenCV's default (automatic)")

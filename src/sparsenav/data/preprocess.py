@@ -6,7 +6,9 @@ and live streams: colour -> gray, undistortion with the source's calibration
 (``cv2.initUndistortRectifyMap`` for ``radtan``, ``cv2.fisheye.initUndistortRectifyMap``
 for ``equidistant``; the maps are built once per camera and the new camera matrix is
 the original K, so the intrinsics stay those of the calibration), then
-``cv2.INTER_AREA`` resize to ``cfg.width x cfg.height``. ``output_camera`` is the
+``cv2.INTER_AREA`` resize to ``cfg.width x cfg.height`` (with ``cfg.resize: halve_area``, an option
+of the motion front-end, ``motion.resize``, after exact 2x2 halvings while the frame is at least twice
+that size: ``Preprocessor.halvings``). ``output_camera`` is the
 pinhole model of the resized image (``CameraModel.scaled``). The resize runs in
 :class:`sparsenav.data.area_resize.AreaResize`: the same bytes as ``cv2.resize`` with
 ``INTER_AREA`` (checked against it once per frame size), about 6x faster.
@@ -127,16 +129,36 @@ class Preprocessor:
         if self.maps is not None:
             g = cv2.remap(g, self.maps[0], self.maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         if (w, h) != (self.cfg.width, self.cfg.height):
+            halvings = self.halvings(w, h)
+            for _ in range(halvings):  # OpenCV's integer-factor path: the exact 2x2 means, rounded
+                g = cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2), interpolation=cv2.INTER_AREA)
             if self._resize is None:
-                if self.resize_kernel:
+                src = (w >> halvings, h >> halvings)
+                if src == (self.cfg.width, self.cfg.height):
+                    self._resize = lambda img: img
+                elif self.resize_kernel:
                     from sparsenav.data.area_resize import AreaResize
 
-                    self._resize = AreaResize((w, h), (self.cfg.width, self.cfg.height))
+                    self._resize = AreaResize(src, (self.cfg.width, self.cfg.height))
                 else:
                     size = (self.cfg.width, self.cfg.height)
                     self._resize = lambda img: cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             g = self._resize(np.ascontiguousarray(g))
         return np.ascontiguousarray(g)
+
+    def halvings(self, width: int, height: int) -> int:
+        """How many times ``resize: halve_area`` halves a ``width`` x ``height`` frame before the area shrink: while
+        both sides are even and at least twice the output's (0 for ``resize: area``). The halving is an exact 2x2
+        mean, so the pixel grid maps as the one-step shrink's does (``CameraModel.scaled`` holds for both); the
+        area shrink after it weighs a partly covered pair of pixels as a pair, which blurs edges by up to a
+        quarter of an output pixel more than one INTER_AREA step."""
+        if self.cfg.resize != "halve_area":
+            return 0
+        k = 0
+        w, h = int(width), int(height)
+        while w % 2 == 0 and h % 2 == 0 and w >= 2 * self.cfg.width and h >= 2 * self.cfg.height:
+            w, h, k = w // 2, h // 2, k + 1
+        return k
 
 
 @dataclass
@@ -315,6 +337,7 @@ def _cache_key(seq: Sequence, cfg: PreprocessConfig) -> str:
         "width": cfg.width,
         "height": cfg.height,
         "undistort": cfg.undistort,
+        **({} if cfg.resize == "area" else {"resize": cfg.resize}),  # the one-step shrink keeps its caches' names
         "camera": {
             "K": np.asarray(cam.K, float).round(9).tolist(),
             "dist": np.asarray(cam.dist, float).round(12).tolist(),
@@ -370,7 +393,8 @@ def prepare(seq: Sequence, cfg: PreprocessConfig, progress: bool = True, motion:
     if motion is None:
         return base
     w, h = motion.working_size(seq.camera.width, seq.camera.height)
-    mcfg = PreprocessConfig(width=w, height=h, undistort=cfg.undistort, cache=cfg.cache, cache_dir=cfg.cache_dir)
+    mcfg = PreprocessConfig(width=w, height=h, undistort=cfg.undistort, resize=motion.resize, cache=cfg.cache,
+                            cache_dir=cfg.cache_dir)
     return replace(base, motion=_prepare(seq, mcfg, progress))
 
 

@@ -259,7 +259,8 @@ class Navigator:
             from sparsenav.motion.frontend import FeatureHistory, MotionFrontEnd
 
             w, h = model.motion_size(camera)
-            self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort), camera,
+            self.motion_preprocessor = Preprocessor(PreprocessConfig(width=w, height=h, undistort=pre_cfg.undistort,
+                                                                     resize=model.config.motion.resize), camera,
                                                     resize_kernel=self.spec.codes)
             K = np.asarray(camera.scaled(w, h).K, float)
             self.frontend = MotionFrontEnd(model.config.motion, K, (w, h))
