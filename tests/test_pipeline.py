@@ -206,3 +206,23 @@ def test_run_protocol_writes_results_folder(tmp_path):
     assert all(np.isfinite(rows[m]["t_err_planar_pct"]) for m in methods)
     assert rows["planar_truth"]["t_err_planar_pct"] < 1e-9
     assert "| floor |" in results_markdown([saved])
+
+
+def test_run_protocol_planar_truth_of_a_drone_is_its_level_frame_truth(tmp_path):
+    """A source with the body's attitude (a drone that climbs, pitches and rolls): the planar truth of the planar
+    metric is its planar level-frame truth (``geometry.planar_ground_truth``, what ``run`` and ``flights`` judge it
+    against), not its 3-D poses: the planar-truth row scores on the devkit metric and is exact on the planar one."""
+    from sparsenav.data.sources import open_sequences
+    from sparsenav.experiments.protocols import DataSpec, run_protocol
+    from sparsenav.geometry import planar_ground_truth
+
+    ev = DataSpec("synthetic", flight="drone", length=80, seed=5, frames=(0, 80))
+    s = run_protocol("drone", [DataSpec("synthetic", length=50, seed=4, frames=(0, 40))], ev,
+                     tiny_cfg("training.annealing.epochs_max=2"), tmp_path, lengths=[2.0, 4.0], progress=False,
+                     methods=("model",))
+    rows = {r["method"]: r for r in s["rows"]}
+    assert rows["planar_truth"]["t_err_pct"] > 1.0 and rows["planar_truth"]["t_err_planar_pct"] < 1e-9
+    (seq,) = open_sequences([ev])
+    want = planar_ground_truth(np.asarray(seq.poses, float), seq.attitudes, seq.camera_tilt)
+    got = np.loadtxt(tmp_path / "planar_truth" / "poses_kitti.txt").reshape(-1, 3, 4)
+    np.testing.assert_allclose(got, (np.linalg.inv(want[0]) @ want)[:, :3], atol=1e-6)

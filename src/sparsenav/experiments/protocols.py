@@ -23,8 +23,8 @@ steps score a t_err and an r_err on the devkit metric (the ``planar_truth`` row:
 errors against the planar truth (``t_err_planar_pct``, ``r_err_planar_deg_per_100m``, and
 ``planar`` in its ``metrics.json``): what the estimate got wrong of what a planar trajectory can
 represent. The devkit metric stays the headline; the planar one says how much of it is the
-representation. A source with the body's attitude (a drone) is judged against its planar
-level-frame truth already (``geometry.planar_ground_truth``), where both metrics are the same.
+representation. For a source with the body's attitude (a drone) the planar truth is its planar
+level-frame truth (``geometry.planar_ground_truth``), the one ``run`` and ``flights`` judge it against.
 
 ``run_loso`` is the headline protocol ``loso``: each of 00[0:200], 03[0:400], 07[0:160] held
 out in turn and trained on the other two, lengths 10-50 m; per fold a ``run_protocol``
@@ -178,8 +178,8 @@ def run_protocol(
     from sparsenav.baseline.orb import run_orb, scale_from_gt
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.sources import open_sequences
-    from sparsenav.evaluation.metrics import evaluate_trajectory
-    from sparsenav.geometry import integrate_motions, planar_projection
+    from sparsenav.evaluation.metrics import evaluate_trajectory, kitti_errors
+    from sparsenav.geometry import integrate_motions, planar_ground_truth, planar_projection
     from sparsenav.io.posefiles import write_kitti_poses
     from sparsenav.models.labels import turn_labels
     from sparsenav.training.frontends import motion_track
@@ -232,9 +232,11 @@ def run_protocol(
     prep = prepare(seq, cfg.preprocess, progress=progress, motion=cfg.motion)
     gt = _rebase(np.asarray(seq.poses, float))
     write_kitti_poses(out / "gt_poses_kitti.txt", gt)
-    # the truth a planar trajectory can represent (module docstring, "planar metric"); a source with the
-    # body's attitude has its planar level-frame truth as ``gt`` already
-    planar = planar_projection(gt) if getattr(seq, "attitudes", None) is None else gt
+    # the truth a planar trajectory can represent (module docstring, "planar metric"): with the body's attitude its
+    # planar level-frame truth (what ``run`` and ``flights`` judge a drone against), else the poses' planar steps
+    att = getattr(seq, "attitudes", None)
+    planar = (planar_projection(gt) if att is None
+              else _rebase(planar_ground_truth(np.asarray(seq.poses, float), att, float(getattr(seq, "camera_tilt", 0.0)))))
     n = len(gt)
     orb = run_orb(seq, cfg.baseline, progress=progress)
     lab = cfg.labels
@@ -247,9 +249,10 @@ def run_protocol(
             met = evaluate_trajectory(gt, poses, lengths=lengths, step=cfg.evaluation.step, align=cfg.evaluation.align)
         except DataError as e:
             met = {"error": str(e), "t_err_pct": None, "r_err_deg_per_100m": None, "ate_m": None}
-        try:
-            pm = evaluate_trajectory(planar, poses, lengths=lengths, step=cfg.evaluation.step, align=cfg.evaluation.align)
-            met["planar"] = {k: pm[k] for k in ("t_err_pct", "r_err_deg_per_100m", "per_length")}
+        try:  # the drift alone (ATE and RPE are the devkit row's)
+            ke = kitti_errors(planar, poses, lengths=lengths, step=cfg.evaluation.step)
+            pm = {"t_err_pct": ke.t_err_pct, "r_err_deg_per_100m": ke.r_err_deg_per_100m, "per_length": ke.per_length}
+            met["planar"] = pm
         except DataError:
             pm = {}
         acc = None
