@@ -356,11 +356,13 @@ def test_prepare_with_the_project_kitti_loader(kitti_root, tmp_path):
 
 # -- AreaResize: OpenCV's INTER_AREA, the same bytes ------------------------------------------
 @pytest.mark.parametrize("src,dst", [((1226, 370), (200, 200)), ((752, 480), (200, 200)), ((641, 479), (200, 200)),
-                                     ((400, 333), (200, 200)), ((97, 61), (13, 17))])
-def test_area_resize_equals_opencv_inter_area(src, dst):
+                                     ((400, 333), (200, 200)), ((97, 61), (13, 17)), ((1226, 370), (320, 97)),
+                                     ((752, 480), (320, 204))])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_area_resize_equals_opencv_inter_area(src, dst, compiled):
     from sparsenav.data.area_resize import AreaResize
 
-    r = AreaResize(src, dst)
+    r = AreaResize(src, dst, compiled=compiled)
     assert r.applies and r.verified
     rng = np.random.default_rng(sum(src))
     for img in (rng.integers(0, 256, (src[1], src[0]), dtype=np.uint8),
@@ -383,16 +385,17 @@ def test_area_resize_leaves_other_opencv_paths_to_opencv(src, dst):
     assert np.array_equal(r(img), cv2.resize(img, dst, interpolation=cv2.INTER_AREA))
 
 
-def test_area_resize_real_frames_and_threads(kitti_root):
+@pytest.mark.parametrize("compiled,dst", [(True, (200, 200)), (False, (200, 200)), (False, (320, 97))])
+def test_area_resize_real_frames_and_threads(kitti_root, compiled, dst):
     import threading
 
     from sparsenav.data.area_resize import AreaResize
 
     files = sorted((kitti_root / "sequences" / "07" / "image_0").glob("*.png"))[:24]
     imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
-    r = AreaResize((imgs[0].shape[1], imgs[0].shape[0]), (200, 200))
+    r = AreaResize((imgs[0].shape[1], imgs[0].shape[0]), dst, compiled=compiled)
     assert r.verified
-    refs = [cv2.resize(g, (200, 200), interpolation=cv2.INTER_AREA) for g in imgs]
+    refs = [cv2.resize(g, dst, interpolation=cv2.INTER_AREA) for g in imgs]
     outs: dict[int, np.ndarray] = {}
 
     def work(i0):  # one resizer shared by threads: per-thread scratch buffers
@@ -407,27 +410,56 @@ def test_area_resize_real_frames_and_threads(kitti_root):
     assert all(np.array_equal(outs[i], refs[i]) for i in range(len(imgs)))
 
 
-def test_area_resize_pickles():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_area_resize_pickles(compiled):
     import pickle
 
     from sparsenav.data.area_resize import AreaResize
 
-    r = AreaResize((641, 479), (200, 200))
+    r = AreaResize((641, 479), (200, 200), compiled=compiled)
     img = np.random.default_rng(3).integers(0, 256, (479, 641), dtype=np.uint8)
     r2 = pickle.loads(pickle.dumps(r))
     assert r2.verified and np.array_equal(r2(img), r(img))
 
 
-def test_area_resize_falls_back_to_opencv_when_they_differ(monkeypatch):
+@pytest.mark.parametrize("compiled", [True, False])
+def test_area_resize_falls_back_to_opencv_when_they_differ(monkeypatch, compiled):
     # an OpenCV that computes INTER_AREA otherwise: the check at construction fails and every
     # frame goes to OpenCV, so the preprocessed bytes never depend on the implementation
     from sparsenav.data.area_resize import AreaResize
 
     monkeypatch.setattr(AreaResize, "_opencv", lambda self, img: np.zeros((self.dst_size[1], self.dst_size[0]), np.uint8))
-    r = AreaResize((641, 479), (200, 200))
+    r = AreaResize((641, 479), (200, 200), compiled=compiled)
     assert r.applies and not r.verified
     img = np.random.default_rng(2).integers(1, 256, (479, 641), dtype=np.uint8)
     assert not np.any(r(img))
+
+
+def test_preprocessor_without_the_kernel_never_loads_numba():
+    # the stream of a motion model preprocesses with resize_kernel=False: its process must not import numba
+    # (about 70 MB resident, against the stream's memory budget), and its frames are the kernel's bytes
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import numpy as np
+from sparsenav.config.data import PreprocessConfig
+from sparsenav.data.calib import CameraModel
+from sparsenav.data.preprocess import Preprocessor
+K = np.array([[718.9, 0, 607.2], [0, 718.9, 185.2], [0, 0, 1.0]])
+cam = CameraModel(K=K, dist=np.zeros(5), width=1226, height=370)
+p = Preprocessor(PreprocessConfig(width=320, height=97), cam, resize_kernel=False)
+img = np.random.default_rng(0).integers(0, 256, (370, 1226), dtype=np.uint8)
+out = p(img)
+assert p._resize.verified and not p._resize.compiled
+assert "numba" not in sys.modules, "numba was imported"
+sys.stdout.buffer.write(out.tobytes())
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
+    assert r.returncode == 0, r.stderr.decode()[-500:]
+    img = np.random.default_rng(0).integers(0, 256, (370, 1226), dtype=np.uint8)
+    assert r.stdout == cv2.resize(img, (320, 97), interpolation=cv2.INTER_AREA).tobytes()
 
 
 # -- resize: halve_area (the motion front-end's shrink) ------------------------------------------------

@@ -27,7 +27,7 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches", "sources_stamp"]
 _PACKAGE = Path(__file__).resolve().parent
 
 #: the modules with numba kernels (``@njit``), relative to the package; a test checks the list
-KERNEL_MODULES = ("data/area_resize.py", "features/_network_kernels.py", "features/_omp_kernels.py", "features/gscng.py")
+KERNEL_MODULES = ("data/_area_kernel.py", "features/_network_kernels.py", "features/_omp_kernels.py", "features/gscng.py")
 
 _STAMP = "__pycache__/numba-sources.stamp"
 

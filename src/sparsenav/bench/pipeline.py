@@ -13,9 +13,12 @@ one at a time from the source exactly as ``sparsenav run`` does, four models:
   (``corrector_threaded_frames_per_s``);
 - ``paper``: for information, the paper's configuration (``--preset paper``: the 4-layer
   sparse-coding network), standalone;
-- the ORB baseline's per-frame time (``OrbOdometry.step``) in the same run, with the
-  models' essential-matrix estimator (``orb_ms_per_frame``) and, on the same frames, with
-  each of them (``orb_ms_per_frame_by_estimator``: classic RANSAC, USAC, MAGSAC++);
+- the ORB baseline's per-frame time (``OrbOdometry.step``) in the same process, after the
+  standalone model's passes and each in a pass of its own over the frames, with the models'
+  essential-matrix estimator (``orb_ms_per_frame``) and with each of them
+  (``orb_ms_per_frame_by_estimator``: classic RANSAC, USAC, MAGSAC++); not between the model's
+  frames, whose caches ORB's full-resolution pyramid would empty (a stream of the standalone model
+  runs no ORB);
 - every timed frame between two machine-state probes (:mod:`sparsenav.bench.machine`): the
   headline figures are the mean over the frames the probes find uncontended (another
   tenant's work on the shared core halves the speed of a development VM within seconds),
@@ -130,21 +133,13 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
     from sparsenav.bench.machine import SpeedProbe, uncontended_mask
 
     probe = SpeedProbe()
-    own = model.config.baseline.estimator
     for name, threaded in passes:
         ms, pairs = [], []
-        # the standalone pass also times ORB-100 with each essential-matrix estimator on the same
-        # frames (the model's own first); each OrbOdometry sees every frame, as in a stream
-        estimators = ([own] + [e for e in ESTIMATORS if e != own]
-                      if (args.get("time_orb") and name == "same_thread") else [])
-        orb_ms: dict[str, list[float]] = {e: [] for e in estimators}
-        orb_pairs: dict[str, list[tuple[float, float]]] = {e: [] for e in estimators}
         t_start, rounds = time.perf_counter(), 0
         # the stream runs again (a fresh Navigator) until 40 frames ran uncontended or a minute
         # has passed, so that a run sees the machine's fast state when it has one
         while True:
             nav = Navigator(model, seq.camera, RuntimeConfig(orb_thread=threaded))
-            orbs = {e: OrbOdometry(seq.camera, model.config.baseline.model_copy(update={"estimator": e})) for e in estimators}
             last = probe()
             for i in range(n):
                 frame = seq.frame(i)
@@ -156,13 +151,6 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                     ms.append(dt)
                     pairs.append((last, after))
                 last = after
-                for e, orb in orbs.items():
-                    st = orb.step(frame)
-                    after = probe()
-                    if i > 0:
-                        orb_ms[e].append(st.ms)
-                        orb_pairs[e].append((last, after))
-                    last = after
             nav.close()
             rounds += 1
             frame_probes = np.asarray(pairs, float).reshape(-1, 2)
@@ -171,13 +159,30 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
                 break
         out[f"{name}_stream_rounds"] = rounds
         out[name] = _stats(ms, frame_probes)
-        if estimators:
-            by = {e: _stats(orb_ms[e], np.asarray(orb_pairs[e], float).reshape(-1, 2)) for e in estimators}
-            out["orb_estimator"] = own
-            out["orb_ms_per_frame"] = by[own]["ms_per_frame"]
-            out["orb_ms_per_frame_all_frames"] = by[own]["ms_per_frame_all_frames"]
-            out["orb_by_estimator"] = {e: {k: by[e][k] for k in ("ms_per_frame", "ms_per_frame_all_frames",
-                                                                  "frames_uncontended")} for e in ESTIMATORS}
+    if args.get("time_orb"):
+        # ORB-100 with each essential-matrix estimator (the model's own first), each in its own pass
+        # over the frames as in a stream, after the model's passes: run between the model's frames, ORB's
+        # full-resolution pyramid evicted the model's working set from the caches and slowed the
+        # standalone frame by 30 % (10.2 -> 13.2 ms, three estimators interleaved; docs/decisions.md)
+        own = model.config.baseline.estimator
+        by = {}
+        for e in [own] + [e for e in ESTIMATORS if e != own]:
+            orb = OrbOdometry(seq.camera, model.config.baseline.model_copy(update={"estimator": e}))
+            orb_ms, orb_pairs = [], []
+            last = probe()
+            for i in range(n):
+                st = orb.step(seq.frame(i))
+                after = probe()
+                if i > 0:
+                    orb_ms.append(st.ms)
+                    orb_pairs.append((last, after))
+                last = after
+            by[e] = _stats(orb_ms, np.asarray(orb_pairs, float).reshape(-1, 2))
+        out["orb_estimator"] = own
+        out["orb_ms_per_frame"] = by[own]["ms_per_frame"]
+        out["orb_ms_per_frame_all_frames"] = by[own]["ms_per_frame_all_frames"]
+        out["orb_by_estimator"] = {e: {k: by[e][k] for k in ("ms_per_frame", "ms_per_frame_all_frames",
+                                                              "frames_uncontended")} for e in ESTIMATORS}
     out["peak_mb"] = _peak_mb()
     return out
 

@@ -10,10 +10,18 @@ The float additions into one destination pixel form a serial dependency chain, w
 what makes it slow (the figures: BENCHMARKS.md, "Kernel design").
 
 :class:`AreaResize` does the same float operations in the same order for every pixel, so
-the result is identical, but vectorised: the image is transposed (``cv2.transpose``) so
-that one pass over the column table computes the row sums of *all* source rows at once,
-each source row once (OpenCV recomputes a row shared by two destination rows), then the
-rows are accumulated as OpenCV does.
+the result is identical, but vectorised, in one of two ways:
+
+- ``compiled=True`` (the default; ``sparsenav.data._area_kernel``, numba): the image is transposed
+  (``cv2.transpose``) so that one pass over the column table computes the row sums of *all* source
+  rows at once, each source row once (OpenCV recomputes a row shared by two destination rows), then
+  the rows are accumulated as OpenCV does;
+- ``compiled=False`` (no numba: the stream of a model that reads motion alone, whose process never
+  loads numba and LLVM): the two tables as sparse matrices (scipy's CSR, float32, entries in table
+  order), ``A_y (A_x S^T)^T``: scipy's product adds ``weight * source`` into a zeroed float32
+  output one stored entry after the other, in the order of the row, which is OpenCV's per-pixel
+  order, the first row entry included (``0 + p == p``). A quarter slower than the kernel, three
+  to five times faster than OpenCV (BENCHMARKS.md, "Kernel design").
 
 Decisions:
 
@@ -34,7 +42,7 @@ import threading
 
 import cv2
 import numpy as np
-from numba import njit
+import scipy.sparse as sp
 
 __all__ = ["AreaResize", "area_table"]
 
@@ -58,59 +66,17 @@ def area_table(ssize: int, dsize: int, scale: float) -> tuple[np.ndarray, np.nda
     return np.array(di, np.int64), np.array(si, np.int64), np.array(al, np.float32)
 
 
-@njit(cache=True, nogil=True, boundscheck=False)
-def _area_kernel(srcT, xdi, xsi, xal, ydi, ysi, yal, hT, hb, dst):  # pragma: no cover
-    """``srcT``: the (W, H) transposed uint8 source; ``hT`` (w, H), ``hb`` (H, w) float32
-    scratch; ``dst`` (h, w) uint8. No fastmath: the float operations are OpenCV's."""
-    H = srcT.shape[1]
-    w = hT.shape[0]
-    for d in range(w):
-        row = hT[d]
-        for y in range(H):
-            row[y] = 0.0
-    # row sums of every source row: table entry k adds source column xsi[k] times its weight
-    # into destination column xdi[k], in table order (OpenCV's order for each pixel)
-    for k in range(len(xdi)):
-        a = xal[k]
-        o = hT[xdi[k]]
-        g = srcT[xsi[k]]
-        for y in range(H):
-            o[y] += np.float32(g[y]) * a
-    for y0 in range(0, H, 32):  # back to (H, w), in blocks of rows
-        y1 = min(H, y0 + 32)
-        for d in range(w):
-            row = hT[d]
-            for y in range(y0, y1):
-                hb[y, d] = row[y]
-    s = np.zeros(w, np.float32)
-    prev = ydi[0]
-    for j in range(len(ydi)):
-        beta = yal[j]
-        dy = ydi[j]
-        b = hb[ysi[j]]
-        if dy != prev:
-            D = dst[prev]
-            for x in range(w):
-                D[x] = min(255.0, max(0.0, np.rint(s[x])))
-                s[x] = beta * b[x]
-            prev = dy
-        else:
-            for x in range(w):
-                s[x] += beta * b[x]
-    D = dst[prev]
-    for x in range(w):
-        D[x] = min(255.0, max(0.0, np.rint(s[x])))
-
-
 class AreaResize:
     """``cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)`` for gray uint8 frames of one size.
 
-    ``AreaResize((W, H), (w, h))(img)`` returns a new (h, w) uint8 array, identical to OpenCV's.
+    ``AreaResize((W, H), (w, h))(img)`` returns a new (h, w) uint8 array, identical to OpenCV's;
+    ``compiled``: the numba kernel (True) or the sparse products (False, no numba; module docstring).
     """
 
-    def __init__(self, src_size: tuple[int, int], dst_size: tuple[int, int]) -> None:
+    def __init__(self, src_size: tuple[int, int], dst_size: tuple[int, int], compiled: bool = True) -> None:
         self.src_size = (int(src_size[0]), int(src_size[1]))
         self.dst_size = (int(dst_size[0]), int(dst_size[1]))
+        self.compiled = bool(compiled)
         (W, H), (w, h) = self.src_size, self.dst_size
         # OpenCV: inv_scale = dsize / ssize, scale = 1 / inv_scale
         sx, sy = 1.0 / (w / W), 1.0 / (h / H)
@@ -120,6 +86,9 @@ class AreaResize:
         if self.applies:
             self._x = area_table(W, w, sx)
             self._y = area_table(H, h, sy)
+            if not self.compiled:
+                self._Ax = _table_matrix(self._x, (w, W))
+                self._Ay = _table_matrix(self._y, (h, H))
             self._scratch = threading.local()  # per thread: one resizer may serve several threads
             probe = np.random.default_rng(0).integers(0, 256, (H, W), dtype=np.uint8)
             self.verified = bool(np.array_equal(self._resize(probe), self._opencv(probe)))
@@ -138,15 +107,33 @@ class AreaResize:
         return cv2.resize(img, self.dst_size, interpolation=cv2.INTER_AREA)
 
     def _resize(self, img: np.ndarray) -> np.ndarray:
+        if not self.compiled:
+            # row sums (w, H) of every source row, back to (H, w), then the rows accumulated
+            rows = np.ascontiguousarray((self._Ax @ cv2.transpose(img).astype(np.float32)).T)
+            s = self._Ay @ rows
+            np.rint(s, out=s)  # saturate_cast: round half to even, then the clamp
+            np.clip(s, 0.0, 255.0, out=s)
+            return s.astype(np.uint8)
+        from sparsenav.data._area_kernel import area_kernel
+
         (_, H), (w, h) = self.src_size, self.dst_size
         sc = self._scratch
         if not hasattr(sc, "hT"):
             sc.hT, sc.hb = np.empty((w, H), np.float32), np.empty((H, w), np.float32)
         out = np.empty((h, w), np.uint8)
-        _area_kernel(cv2.transpose(img), *self._x, *self._y, sc.hT, sc.hb, out)
+        area_kernel(cv2.transpose(img), *self._x, *self._y, sc.hT, sc.hb, out)
         return out
 
     def __call__(self, img: np.ndarray) -> np.ndarray:
         if not self.verified or img.dtype != np.uint8 or img.shape != (self.src_size[1], self.src_size[0]):
             return self._opencv(img)
         return self._resize(img)
+
+
+def _table_matrix(table: tuple[np.ndarray, np.ndarray, np.ndarray], shape: tuple[int, int]) -> sp.csr_matrix:
+    """One axis's table as a float32 CSR matrix (destination x source), its entries in table order (the
+    table is sorted by destination, and by source within one): the order scipy's product adds them in."""
+    di, si, al = table
+    m = sp.csr_matrix((al.astype(np.float32), si.astype(np.int32), np.searchsorted(di, np.arange(shape[0] + 1)).astype(np.int32)),
+                      shape=shape)
+    return m

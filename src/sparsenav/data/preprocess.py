@@ -88,9 +88,9 @@ def to_gray_uint8(frame: np.ndarray) -> np.ndarray:
 class Preprocessor:
     """Per-frame transform: gray -> undistort (once-built maps) -> INTER_AREA resize.
 
-    ``resize_kernel``: the compiled ``AreaResize`` (default), or OpenCV's own ``INTER_AREA``
-    (the same bytes, about 0.7 ms slower a frame, but no numba: the streaming loop of a model
-    that reads motion alone uses it, so that its process never loads numba and LLVM, ~70 MB).
+    ``resize_kernel``: ``AreaResize`` with its compiled kernel (default), or with its sparse products
+    (``compiled=False``: the same bytes, about 0.05 ms slower a frame, but no numba: the streaming loop
+    of a model that reads motion alone uses it, so that its process never loads numba and LLVM, ~70 MB).
     """
 
     def __init__(self, cfg: PreprocessConfig, camera: CameraModel, resize_kernel: bool = True) -> None:
@@ -136,13 +136,10 @@ class Preprocessor:
                 src = (w >> halvings, h >> halvings)
                 if src == (self.cfg.width, self.cfg.height):
                     self._resize = lambda img: img
-                elif self.resize_kernel:
+                else:
                     from sparsenav.data.area_resize import AreaResize
 
-                    self._resize = AreaResize(src, (self.cfg.width, self.cfg.height))
-                else:
-                    size = (self.cfg.width, self.cfg.height)
-                    self._resize = lambda img: cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+                    self._resize = AreaResize(src, (self.cfg.width, self.cfg.height), compiled=self.resize_kernel)
             g = self._resize(np.ascontiguousarray(g))
         return np.ascontiguousarray(g)
 
