@@ -52,18 +52,26 @@ def inv_se3(T: np.ndarray) -> np.ndarray:
 
 
 def rodrigues(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrices from rotation vectors ``(...,3)`` (Rodrigues' formula)."""
+    """Rotation matrices from rotation vectors ``(...,3)`` (Rodrigues' formula,
+    ``R = cos θ I + sin θ [k]x + (1 - cos θ) k k^T``, k the unit axis).
+
+    Written out per entry: the stream calls it on one vector a few times a frame, where numpy's
+    per-call cost, not the arithmetic, is the time (9 us against 30 for the matrix form)."""
     v = np.asarray(rotvec, float)
-    theta = np.linalg.norm(v, axis=-1, keepdims=True)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    theta = np.sqrt(x * x + y * y + z * z)
     small = theta < 1e-12
-    k = np.where(small, 0.0, v / np.where(small, 1.0, theta))
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
-    th = theta[..., None]
-    eye = np.broadcast_to(np.eye(3), K.shape)
-    return eye + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+    inv = 1.0 / np.where(small, 1.0, theta)
+    x, y, z = x * inv, y * inv, z * inv
+    c, s = np.cos(theta), np.sin(theta)
+    C = 1.0 - c
+    xs, ys, zs = x * s, y * s, z * s
+    xC, yC, zC = x * C, y * C, z * C
+    xyC, yzC, zxC = x * yC, y * zC, z * xC
+    R = np.stack([c + x * xC, xyC - zs, zxC + ys,
+                  xyC + zs, c + y * yC, yzC - xs,
+                  zxC - ys, yzC + xs, c + z * zC], axis=-1)
+    return R.reshape(v.shape[:-1] + (3, 3))
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
@@ -344,9 +352,10 @@ def level_from_normal(normal: np.ndarray) -> np.ndarray:
     onto the level frame's down axis (0, 1, 0) by the smallest rotation (about ``n x (0,1,0)``): the level
     frame of a camera whose attitude is not given, from the ground it sees (it keeps the heading)."""
     n = np.asarray(normal, float)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    axis = np.cross(n, np.array([0.0, 1.0, 0.0]))
-    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    n = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
+    # n x (0, 1, 0) = (-n_z, 0, n_x), written out (np.cross's axis handling costs more than the product)
+    axis = np.stack([-n[..., 2], np.zeros(n.shape[:-1]), n[..., 0]], axis=-1)
+    s = np.hypot(n[..., 0], n[..., 2])[..., None]
     angle = np.arctan2(s[..., 0], n[..., 1])
     k = np.where(s > 1e-12, axis / np.where(s > 1e-12, s, 1.0), 0.0)
     return rodrigues(k * angle[..., None])
