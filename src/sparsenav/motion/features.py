@@ -54,6 +54,8 @@ Everything is numpy (no OpenCV): the flow itself comes from ``sparsenav.motion.f
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from sparsenav.config.motion import MotionConfig
@@ -118,15 +120,21 @@ def _irls(AT: np.ndarray, y: np.ndarray, iters: int = _IRLS_ITERS) -> tuple[np.n
 
 def feature_names(cfg: MotionConfig) -> tuple[str, ...]:
     """The names of a flow's features under ``cfg``, in their order (they depend on nothing else)."""
-    gx, gy = (int(v) for v in cfg.grid)
+    return _feature_names(tuple(int(v) for v in cfg.grid), tuple(cfg.groups))
+
+
+@functools.lru_cache(maxsize=32)
+def _feature_names(grid: tuple[int, ...], groups: tuple[str, ...]) -> tuple[str, ...]:
+    # cached: a stream asks for them every frame (the yaw fallback's column), 30 us to build
+    gx, gy = grid
     names: list[str] = []
-    if "grid" in cfg.groups:
+    if "grid" in groups:
         for stat in ("mean", "median"):
             for comp in ("a", "b"):
                 names += [f"grid_{stat}_{comp}_{r}_{c}" for r in range(gy) for c in range(gx)]
-    if "geometric" in cfg.groups:
+    if "geometric" in groups:
         names += list(GEOMETRIC_NAMES)
-    if "ground" in cfg.groups:
+    if "ground" in groups:
         names += list(GROUND_NAMES)
     if not names:
         raise DataError("motion.groups is empty: choose grid, geometric and/or ground.")
