@@ -82,8 +82,11 @@ class GroundConfig(BaseModel):
                                             "docs/decisions.md)")
     carry: bool = Field(True, description="carry the scale through the scene where the ground is not trusted: depths "
                         "triangulated from the last trusted motion give the next translations (motion.carry)")
-    carry_min_confidence: float = Field(0.25, ge=0.0, le=1.0, description="the ground estimate is trusted for the depths "
-                                        "(and nothing is carried) from this confidence on (training.prior_min_confidence's value)")
+    carry_min_confidence: float = Field(0.35, ge=0.0, le=1.0, description="the ground estimate is trusted for the depths "
+                                        "(it renews the chain's scale, and nothing is carried) from this confidence on; below "
+                                        "it the chain goes on, and outside the read-out's domain the prior takes the carried "
+                                        "translation instead of the fit (NavigationModel.ground_input; chosen on the flights' "
+                                        "validation draw: docs/decisions.md, 'Scale carried through the scene')")
     carry_max_overlap: float = Field(0.8, ge=0.0, le=1.0, description="... and while its wall overlap stays below this (a wall "
                                      "explains its inliers as well: trusted only where the carried translation agrees, carry_agree)")
     carry_step: int = Field(6, ge=1, le=64, description="pixel step of the carried depths' sample grid (at least; grows "
