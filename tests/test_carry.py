@@ -108,3 +108,32 @@ def test_the_ground_prior_takes_the_carried_translation_where_the_ground_is_not_
     np.testing.assert_allclose(inside[1:, 1], [0.3, 0.3, 0.1, 0.3, 0.3])
     g.carried = None  # without it, the old rules: weak frames held outside the domain, lost frames held
     np.testing.assert_allclose(nm.ground_input(g, hold_weak=True)[1:, 1], [0.3, 0.3, 0.3, 0.3, 0.3])
+
+
+@pytest.mark.parametrize("confidence,trusted", [(0.30, False), (0.34, False), (0.35, True), (0.6, True)])
+def test_only_a_fit_from_the_carry_confidence_on_renews_the_chain(monkeypatch, confidence, trusted):
+    """The front-end hands the carrier a fit as trusted (it renews the chain's scale) only from
+    ``carry_min_confidence`` (0.35) on: a fit of confidence 0.36-0.46 that read 2.4 times the truth renewed it
+    at 0.25 (docs/decisions.md, "Scale carried through the scene"); below it the chain goes on."""
+    import dataclasses
+
+    from sparsenav.config.motion import MotionConfig
+    from sparsenav.motion.frontend import MotionFrontEnd
+    from sparsenav.motion.ground import GroundMotion
+
+    cfg = MotionConfig()
+    assert cfg.ground.carry_min_confidence == 0.35
+    w, h = 160, 64
+    K = np.array([[120.0, 0.0, (w - 1) / 2], [0.0, 120.0, 20.0], [0.0, 0.0, 1.0]])
+    fe = MotionFrontEnd(cfg, K, (w, h))
+    fit = GroundMotion(measured=True, t_over_h=np.array([0.0, 0.0, 0.3]), normal=N_LEVEL.copy(), rotation=np.zeros(3),
+                       inlier_share=0.5, residual=0.3, n_points=400, n_inliers=200, confidence=confidence)
+    monkeypatch.setattr(fe.ground, "estimate", lambda *a, **k: dataclasses.replace(fit))
+    seen = []
+    monkeypatch.setattr(fe.carrier, "step", lambda flow, rot, t, confident, *a, **k: seen.append((confident, t)))
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (h, w), dtype=np.uint8)
+    fe.step(frame)
+    fe.step(np.roll(frame, 2, axis=0))  # a moving camera (no standstill)
+    assert seen and seen[-1][0] is trusted
+    np.testing.assert_allclose(seen[-1][1], fit.t_over_h)
