@@ -104,8 +104,8 @@ def test_the_ground_prior_takes_the_carried_translation_where_the_ground_is_not_
     # weak frame with nothing carried holds the last speed (validated on the flights: docs/decisions.md)
     out = nm.ground_input(g, hold_weak=True)
     np.testing.assert_allclose(out[1:, 1], [0.3, 0.1, 0.1, 0.1, 0.1])
-    inside = nm.ground_input(g)  # in the domain: only where the ground is not measured at all
-    np.testing.assert_allclose(inside[1:, 1], [0.3, 0.3, 0.1, 0.3, 0.3])
+    inside = nm.ground_input(g)  # in the domain a lost frame holds too (the loso folds at 2x and 3x their speed)
+    np.testing.assert_allclose(inside[1:, 1], [0.3, 0.3, 0.3, 0.3, 0.3])
     g.carried = None  # without it, the old rules: weak frames held outside the domain, lost frames held
     np.testing.assert_allclose(nm.ground_input(g, hold_weak=True)[1:, 1], [0.3, 0.3, 0.3, 0.3, 0.3])
 

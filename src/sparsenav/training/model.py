@@ -240,10 +240,11 @@ class NavigationModel:
         docs/decisions.md, "The ground prior and its gated read-out"). ``levelled``: the planar motions
         ``ground_motion_h`` gives for these rows, when the caller has them already (a stream computes them once
         a frame). Where the track has ``carried`` translations (``motion.carry``: the scale carried through the
-        scene's depths where the ground is not trusted) a frame whose ground is not measured takes it instead of
-        holding, and with ``hold_weak`` so do a weak frame and a confident frame the scene's depths contradict
-        (a wall ahead); a weak frame without a carried translation holds (validated on the flights:
-        docs/decisions.md, "Scale carried through the scene"). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
+        scene's depths where the ground is not trusted), with ``hold_weak`` (outside the domain) a frame whose
+        ground is not measured, a weak frame and a confident frame the scene's depths contradict (a wall ahead)
+        take it instead of holding; a weak frame without a carried translation holds (validated on the flights:
+        docs/decisions.md, "Scale carried through the scene"). In the domain a lost frame holds (the carried
+        translation was worse there at two and three times the training speed, the same). ``heights`` ``(n,)``: the height each row's motion is scaled by (``step_heights``; ``prev_height``
         that of ``prev``): a held translation keeps its speed in metres, not in units of height (a drone that
         climbs from 12 to 14 m while its ground is lost does not speed up by a sixth); None: the same height
         throughout."""
@@ -261,14 +262,14 @@ class NavigationModel:
         if hold_weak and thr > 0 and conf is not None:
             weak = ~missing & (np.asarray(conf, float).reshape(-1) < thr) & ~still
         own_yaw = m[:, 2].copy()
-        # the translation carried through the scene (``motion.carry``) where the ground is not trusted: outside the
-        # domain on every such frame (weak ones included), in it where the ground is not measured at all (the
-        # read-out corrects the rest)
+        # the translation carried through the scene (``motion.carry``) where the ground is not trusted, outside the
+        # domain only (weak frames included); in it a lost frame holds: carried there, the loso folds run at twice
+        # and three times their speed lost 1.7 and 2.7 points of t_err (docs/decisions.md)
         carried = getattr(ground, "carried", None)
         sub = np.zeros(len(m), bool)
         if carried is not None:
             c = np.asarray(carried, float).reshape(-1, 3)
-            want = np.all(np.isfinite(c), axis=1) & ~still & (missing | hold_weak)
+            want = np.all(np.isfinite(c), axis=1) & ~still & hold_weak
             if np.any(want):  # (levelled only when some row takes it: a stream calls this twice a frame)
                 rot = np.asarray(ground.rotation, float).reshape(-1, 3)
                 nrm = np.asarray(ground.normal, float).reshape(-1, 3)
