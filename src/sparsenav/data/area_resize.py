@@ -20,8 +20,8 @@ the result is identical, but vectorised, in one of two ways:
   loads numba and LLVM): the two tables as sparse matrices (scipy's CSR, float32, entries in table
   order), ``A_y (A_x S^T)^T``: scipy's product adds ``weight * source`` into a zeroed float32
   output one stored entry after the other, in the order of the row, which is OpenCV's per-pixel
-  order, the first row entry included (``0 + p == p``). A quarter slower than the kernel, three
-  to five times faster than OpenCV (BENCHMARKS.md, "Kernel design").
+  order, the first row entry included (``0 + p == p``). A quarter slower than the kernel,
+  2.8 to 5.6 times faster than OpenCV on KITTI's and EuRoC's frames (BENCHMARKS.md, "Kernel design").
 
 Decisions:
 
@@ -134,6 +134,5 @@ def _table_matrix(table: tuple[np.ndarray, np.ndarray, np.ndarray], shape: tuple
     """One axis's table as a float32 CSR matrix (destination x source), its entries in table order (the
     table is sorted by destination, and by source within one): the order scipy's product adds them in."""
     di, si, al = table
-    m = sp.csr_matrix((al.astype(np.float32), si.astype(np.int32), np.searchsorted(di, np.arange(shape[0] + 1)).astype(np.int32)),
-                      shape=shape)
-    return m
+    indptr = np.searchsorted(di, np.arange(shape[0] + 1)).astype(np.int32)  # di is sorted: each row's run
+    return sp.csr_matrix((al.astype(np.float32), si.astype(np.int32), indptr), shape=shape)
