@@ -163,7 +163,9 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
         # ORB-100 with each essential-matrix estimator (the model's own first), each in its own pass
         # over the frames as in a stream, after the model's passes: run between the model's frames, ORB's
         # full-resolution pyramid evicted the model's working set from the caches and slowed the
-        # standalone frame by 30 % (10.2 -> 13.2 ms, three estimators interleaved; docs/decisions.md)
+        # standalone frame by up to 30 % (10.2 -> 13.2 ms, three estimators interleaved; BENCHMARKS.md,
+        # "Method"). The price: ORB-100, the yardstick, now runs a minute after the model's frames, not
+        # between them, so on a VM whose speed swings their ratio compares two moments
         own = model.config.baseline.estimator
         by = {}
         for e in [own] + [e for e in ESTIMATORS if e != own]:
