@@ -551,10 +551,12 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
             if proc.poll() is not None or time.monotonic() > deadline:
                 pytest.fail("MAVProxy did not start: " + (tmp_path / "mavproxy.out").read_text()[-500:])
             time.sleep(0.1)
-        results = [_frame(i) for i in range(20)]
+        # 10 warm-up frames, then the 20 the test checks: MAVProxy logs a link's messages only some time after it
+        # has seen its heartbeat; under load the first frames sent right after "Waiting for heartbeat" were lost
+        # (17 of 20 logged), and once, on a loaded CI machine, the first three after "Detected vehicle" too
+        warm = 10
+        results = [_frame(i) for i in range(warm + 20)]
         with MavlinkOutput(f"udpout:127.0.0.1:{port}", heartbeat_period=0.2) as out:
-            # MAVProxy logs a link's messages once it has seen its heartbeat: under load the first frames sent
-            # right after "Waiting for heartbeat" were lost before (17 of 20 logged)
             deadline = time.monotonic() + 30.0
             while "Detected vehicle" not in (tmp_path / "mavproxy.out").read_text():
                 if proc.poll() is not None or time.monotonic() > deadline:
@@ -578,10 +580,13 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
     while (m := logged.recv_match()) is not None:
         if m.get_srcSystem() == 1 and m.get_srcComponent() == 197:
             msgs.append(m)
-    vpe = _of(msgs, "VISION_POSITION_ESTIMATE")
-    assert len(vpe) == 20 and len(_of(msgs, "VISION_SPEED_ESTIMATE")) == 19 and len(_of(msgs, "NAMED_VALUE_INT")) == 20
-    assert [round(m.x, 5) for m in vpe] == [round(0.1 * i, 5) for i in range(20)]
-    assert [m.usec for m in vpe] == [round(r.t * 1e6) for r in results]
+    first = round(results[warm].t * 1e6)  # the checked frames: every message of each, in order, exact
+    vpe = [m for m in _of(msgs, "VISION_POSITION_ESTIMATE") if m.usec >= first]
+    speed = [m for m in _of(msgs, "VISION_SPEED_ESTIMATE") if m.usec >= first]
+    turns = [m for m in _of(msgs, "NAMED_VALUE_INT") if m.time_boot_ms >= first // 1000]
+    assert len(vpe) == 20 and len(speed) == 20 and len(turns) == 20
+    assert [round(m.x, 5) for m in vpe] == [round(0.1 * i, 5) for i in range(warm, warm + 20)]
+    assert [m.usec for m in vpe] == [round(r.t * 1e6) for r in results[warm:]]
     assert _of(msgs, "HEARTBEAT")
 
 
