@@ -267,9 +267,9 @@ class NavigationModel:
         # and three times their speed lost 1.7 and 2.7 points of t_err (docs/decisions.md)
         carried = getattr(ground, "carried", None)
         sub = np.zeros(len(m), bool)
-        if carried is not None:
+        if carried is not None and hold_weak:
             c = np.asarray(carried, float).reshape(-1, 3)
-            want = np.all(np.isfinite(c), axis=1) & ~still & hold_weak
+            want = np.all(np.isfinite(c), axis=1) & ~still
             if np.any(want):  # (levelled only when some row takes it: a stream calls this twice a frame)
                 rot = np.asarray(ground.rotation, float).reshape(-1, 3)
                 nrm = np.asarray(ground.normal, float).reshape(-1, 3)
