@@ -56,7 +56,7 @@ def rodrigues(rotvec: np.ndarray) -> np.ndarray:
     ``R = cos θ I + sin θ [k]x + (1 - cos θ) k k^T``, k the unit axis).
 
     Written out per entry: the stream calls it on one vector a few times a frame, where numpy's
-    per-call cost, not the arithmetic, is the time (9 us against 30 for the matrix form)."""
+    per-call cost, not the arithmetic, is the time (20 us a call against 30 for the matrix form)."""
     v = np.asarray(rotvec, float)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     theta = np.sqrt(x * x + y * y + z * z)
