@@ -14,6 +14,12 @@ pitching and rolling camera (``sparsenav.evaluation.ground.attitude_flight``), w
 gravity direction as the prior, with the previous frame's normal instead (no attitude) and with the
 level reference normal (no attitude, not tracked). Also the front-end's whole step (DIS included) in
 milliseconds, to place the timing on a machine whose speed swings.
+
+``--truth-compensation`` (a diagnostic, KITTI only): the same estimate when the flow of each frame is
+compensated by the truth's own ground homography (the recorded motion, the 1.65 m height, the previous
+frame's fitted normal) instead of the previous frame's estimate. DIS then measures a residual near zero
+wherever the road is 1.65 m below the camera, so what the median still differs from 1 is the scene's
+ground (or its height), not the compensation's lag or the flow's pull towards its prior.
 """
 
 from __future__ import annotations
@@ -31,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--synthetic-length", type=int, default=300, help="frames of each synthetic flight")
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--skip-kitti", action="store_true")
+    ap.add_argument("--truth-compensation", action="store_true",
+                    help="KITTI only: compensate each flow by the truth's ground homography (a diagnostic)")
     args = ap.parse_args(argv)
+    if args.truth_compensation:
+        return truth_compensated(args.kitti)
 
     from sparsenav.bench.machine import one_thread
     from sparsenav.config.data import PreprocessConfig
@@ -87,6 +97,44 @@ def main(argv: list[str] | None = None) -> int:
     steps = [w for *_, w in rows]
     print(f"\nground estimate: {np.mean(ms):.2f} ms a frame on average; the front-end's whole step (DIS, compensation, "
           f"features, ground, standstill): {np.mean(steps):.1f} ms")
+    return 0
+
+
+def truth_compensated(kitti: str) -> int:
+    """The KITTI rows with the truth's ground homography as each flow's compensation (module docstring)."""
+    from sparsenav.bench.machine import one_thread
+    from sparsenav.config.data import PreprocessConfig
+    from sparsenav.config.motion import MotionConfig
+    from sparsenav.data.kitti import KittiSequence
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.evaluation.ground import ground_bias, truth_t_over_h
+    from sparsenav.geometry import relative_poses
+    from sparsenav.motion.frontend import MotionFrontEnd
+
+    one_thread()
+    cfg = MotionConfig(ground={"compensate": "ground"})
+    print("| sequence | frames | median ratio, own compensation | within +-15 % | median ratio, the truth's compensation | within +-15 % |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for sid, n in (("00", 200), ("03", 400), ("07", 160)):
+        seq = KittiSequence(kitti, sid).select(0, n)
+        p = prepare(seq, PreprocessConfig(), progress=False, motion=cfg)
+        truth = truth_t_over_h(p.poses, seq.heights)
+        rel = relative_poses(p.poses)  # x_prev = R x_cur + t
+        imgs, K = p.motion.images, p.motion.camera.K
+        out = []
+        for oracle in (False, True):
+            fe = MotionFrontEnd(cfg, K, (imgs.shape[2], imgs.shape[1]))
+            est = np.full((len(imgs), 3), np.nan)
+            for i in range(len(imgs)):
+                if oracle and i >= 2:  # from the third frame on: the second has no rotation prior above the horizon
+                    R, t = rel[i - 1, :3, :3], rel[i - 1, :3, 3] / float(seq.heights[i])
+                    fe._ground_prior = R + np.outer(t, fe._ground_prev.normal)  # ground points: x_prev ~ (R + t n^T / h) x_cur
+                st = fe.step(imgs[i])
+                if st is not None and st.ground.measured:
+                    est[i] = st.ground.t_over_h
+            out.append(ground_bias(est, truth))
+        print(f"| KITTI {sid}[0:{n}] | {n} | {out[0]['median_ratio']:.3f} | {out[0]['within']:.2f} | "
+              f"{out[1]['median_ratio']:.3f} | {out[1]['within']:.2f} |", flush=True)
     return 0
 
 
