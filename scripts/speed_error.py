@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         ratio = se[ok] / sg[ok]
         turn = yaw[ok] > np.deg2rad(1.0)
 
-        def t_err(rel):
+        def t_err(rel, gt=gt):
             return kitti_errors(gt, integrate_relative(rel), lengths=lengths).t_err_pct
 
         cells = {"as is": t_err(re_), "true global scale": t_err(_scaled(re_, se * sg.sum() / se.sum())),
