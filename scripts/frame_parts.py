@@ -4,7 +4,7 @@ over KITTI frames with the ``Navigator``, one thread, each part of the frame tim
     .venv/bin/python scripts/frame_parts.py --model MODEL [--kitti ../shared/data/kitti] [--sequence 07]
         [--frames 0:160] [--rounds 4]
 
-MODEL: a model file of the default configuration (``sparsenav train``, or a fold's ``model.npz`` of
+MODEL: a model file (``sparsenav train``, or a fold's ``model.npz`` / ``corrector_flow_model.npz`` of
 ``sparsenav loso --out``). Prints, for the round with the lowest mean frame time, the milliseconds a frame of
 each part (nested parts are indented under the part that calls them) and of the whole ``Navigator.process``.
 The wrappers cost about 1 us a call, so the parts add up to a little more than a frame streamed without them.
@@ -29,6 +29,7 @@ PARTS = (
     ("geometric fits", "sparsenav.motion.features", "FlowFeatures", "_geometric", 2),
     ("standstill check", "sparsenav.motion.ground", "StandstillDetector", "check", 1),
     ("depth carrier", "sparsenav.motion.carry", "SceneDepthCarrier", "step", 1),
+    ("flow-odometry partner (corrector models)", "sparsenav.baseline.flow_odometry", "FlowOdometry", "step", 0),
     ("ground prior (twice a frame)", "sparsenav.training.model", "NavigationModel", "ground_input", 0),
     ("read-out and classifier", "sparsenav.training.model", "NavigationModel", "decide", 0),
 )
@@ -36,7 +37,7 @@ PARTS = (
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", required=True, help="a model file of the default configuration")
+    ap.add_argument("--model", required=True, help="a model file (standalone or corrector)")
     ap.add_argument("--kitti", default="../shared/data/kitti", help="KITTI odometry root")
     ap.add_argument("--sequence", default="07")
     ap.add_argument("--frames", default="0:160", help="A:B, the frames streamed")

@@ -171,3 +171,80 @@ def test_rotation_gate_marks_implausible_frames_failed():
     odo.step(render(np.eye(4)))
     st = odo.step(render(_pose(4.0, 1.0)))
     assert not st.ok and odo.n_failed == 1
+
+
+def _scene_pairs(seed: int, n: int = 300, noise_px: float = 0.5, outliers: float = 0.2):
+    """Correspondences of a random scene seen from two poses (pixels of CAM): points at 2-80 baselines, some
+    behind the second camera, a share of outliers, with noise; the essential matrices and mask of
+    ``findEssentialMat`` (RANSAC, so several candidates are possible)."""
+    rng = np.random.default_rng(seed)
+    yaw, pitch = rng.uniform(-0.1, 0.1, 2)
+    R = g.yaw_rotation(yaw) @ cv2.Rodrigues(np.array([pitch, 0.0, 0.0]))[0]
+    t = rng.normal(size=3) * [0.3, 0.1, 1.0]
+    t /= np.linalg.norm(t)
+    X = np.stack([rng.uniform(-20, 20, n), rng.uniform(-5, 5, n), rng.uniform(2, 80, n)])  # camera 1
+    X2 = R @ X + t[:, None]
+    K = CAM.K
+    p1 = (K @ (X / X[2]))[:2].T + rng.normal(0, noise_px, (n, 2))
+    p2 = (K @ (X2 / X2[2]))[:2].T + rng.normal(0, noise_px, (n, 2))
+    bad = rng.random(n) < outliers
+    p2[bad] = rng.uniform([0, 0], [W, H], (int(bad.sum()), 2))
+    E, mask = cv2.findEssentialMat(p1, p2, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+    return p1, p2, K, E, mask
+
+
+def test_recover_pose_equals_opencv_on_synthetic_scenes():
+    """``recover_pose`` gives cv2.recoverPose's count, R and t exactly, for every candidate E, with the mask
+    and without it, also for points at the distance limit (a scene 30-80 baselines deep) and an empty mask."""
+    from sparsenav.baseline.orb import recover_pose
+
+    checked = 0
+    for seed in range(25):
+        p1, p2, K, E, mask = _scene_pairs(seed, noise_px=0.3 + 0.1 * (seed % 5), outliers=0.05 * (seed % 6))
+        assert E is not None
+        for k in range(E.shape[0] // 3):
+            Ek = E[3 * k : 3 * k + 3]
+            for m in (mask, None):
+                n_cv, R_cv, t_cv, _ = cv2.recoverPose(Ek, p1, p2, K, mask=None if m is None else m.copy())
+                n, R, t = recover_pose(Ek, p1, p2, K, m)
+                assert n == n_cv and np.array_equal(R, R_cv) and np.array_equal(t, t_cv), (seed, k)
+                checked += 1
+    assert checked >= 50
+    p1, p2, K, E, mask = _scene_pairs(3)
+    n_cv, R_cv, t_cv, _ = cv2.recoverPose(E[:3], p1, p2, K, mask=np.zeros_like(mask))
+    n, R, t = recover_pose(E[:3], p1, p2, K, np.zeros_like(mask))
+    assert n == n_cv == 0 and np.array_equal(R, R_cv) and np.array_equal(t, t_cv)
+
+
+def test_recover_pose_equals_opencv_on_real_flow_correspondences(kitti_root):
+    """On the flow odometry's own correspondences (KITTI 07, the motion front-end's flow): the same count,
+    R and t as cv2.recoverPose on every candidate."""
+    from sparsenav.baseline.flow_odometry import FlowOdometry
+    from sparsenav.baseline.orb import recover_pose
+    from sparsenav.config.data import PreprocessConfig
+    from sparsenav.config.motion import MotionConfig
+    from sparsenav.data.kitti import KittiSequence
+    from sparsenav.data.preprocess import prepare
+    from sparsenav.motion.frontend import MotionFrontEnd
+
+    seq = KittiSequence(kitti_root, "07").select(0, 25)
+    p = prepare(seq, PreprocessConfig(), progress=False, motion=MotionConfig())
+    imgs, K = p.motion.images, p.motion.camera.K
+    fe = MotionFrontEnd(MotionConfig(), K, (imgs.shape[2], imgs.shape[1]))
+    fo = FlowOdometry(K, (imgs.shape[2], imgs.shape[1]))
+    checked, counts = 0, []
+    for img in imgs:
+        st = fe.step(img)
+        if st is None:
+            continue
+        prev = fo._cur - st.flow[fo._v, fo._u].astype(np.float64)
+        E, mask = cv2.findEssentialMat(prev, fo._cur, K, method=cv2.USAC_DEFAULT, prob=0.999, threshold=0.5)
+        for k in range(E.shape[0] // 3):
+            n_cv, R_cv, t_cv, _ = cv2.recoverPose(E[3 * k : 3 * k + 3], prev, fo._cur, K, mask=mask.copy())
+            n, R, t = recover_pose(E[3 * k : 3 * k + 3], prev, fo._cur, K, mask)
+            assert n == n_cv and np.array_equal(R, R_cv) and np.array_equal(t, t_cv)
+            counts.append(n)
+            checked += 1
+    assert checked >= 20
+    # the car starts from rest (0.07 m a frame: most points lie beyond 50 baselines), then most points pass
+    assert min(counts) < 50 and max(counts) > 200

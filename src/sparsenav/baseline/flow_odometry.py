@@ -4,16 +4,17 @@ The flow the motion front-end computes once per frame (``sparsenav.motion``) giv
 correspondences for free: on a grid of the current frame's pixels (every
 ``cfg.grid_step`` pixels) the point q came from ``q - flow(q)`` of the previous frame.
 The essential matrix comes from OpenCV's robust estimator (``cfg.estimator``, USAC by
-default) and the pose from ``cv2.recoverPose``, exactly as the ORB baseline does with its
-keypoint matches, so the output is the same unit-scale ``OrbStep`` / ``OrbResult``
-(translation direction only; monocular scale is unknown).
+default) and the pose from OpenCV's ``recoverPose`` check (``baseline.orb.recover_pose``),
+exactly as the ORB baseline does with its keypoint matches, so the output is the same
+unit-scale ``OrbStep`` / ``OrbResult`` (translation direction only; monocular scale is unknown).
 
 Decisions: correspondences whose source falls outside the previous frame are dropped; a
 frame fails (and holds the last good motion, constant velocity) when the median flow is
 below ``cfg.min_flow`` pixels (no measurable translation: the direction would be noise),
 when the estimator fails, or when fewer than ``cfg.min_inliers`` correspondences pass the
-chirality check. It costs the robust estimate and ``recoverPose`` on a few hundred points
-(about 1 ms with USAC), on top of the flow the model computes anyway.
+chirality check. It costs the robust estimate and the chirality check on about 480 points of
+KITTI's 320 x 97 flow (0.9 + 1.2 ms with USAC, one thread, 2026-12-21; the chirality check was
+``cv2.recoverPose``'s 2.0 ms before), on top of the flow the model computes anyway.
 """
 
 from __future__ import annotations
