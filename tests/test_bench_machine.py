@@ -90,12 +90,13 @@ def test_pipeline_summary_names_both_figures_and_the_state():
          "modes": {"standalone": "default model", "corrector": "ORB partner", "paper": "the paper's"},
          "targets": {"standalone_frames_per_s": 60.0, "corrector_frames_per_s": 40.0, "peak_mb": 300.0,
                      "mavlink_ms_per_frame": 0.3}, "mavlink_ms_per_frame": 0.061,
-         "paper_frames_per_s": 55.0, "paper_ms_per_frame": 18.2, "paper_frames_uncontended": 5, "peak_mb_paper": 290.0,
+         "paper_frames_per_s": 55.0, "paper_ms_per_frame": 18.2, "paper_frames_uncontended": 15, "peak_mb_paper": 290.0,
+         "paper_frames_timed": 20,  # a pass that streamed the frames twice; the others fall back to frames_timed
          "meets_targets": {"standalone_frames_per_s": True, "corrector_frames_per_s": False, "peak_mb": True,
                            "mavlink_ms_per_frame": True}}
     text = format_results(r)
     assert "62.5 frames/s (target >= 60: met)" in text and "33.3 frames/s (target >= 40: NOT met)" in text
     assert "55.0 frames/s (for information)" in text
-    assert "standalone 50.0, corrector –" in text and "standalone 7, corrector 3, paper 5 of 10" in text
+    assert "standalone 50.0, corrector –" in text and "standalone 7 of 10, corrector 3 of 10, paper 15 of 20" in text
     assert "uncontended frames" in text and "the paper's configuration 290.0 MB" in text
     assert "(target < 300: met)" in text and "0.061 ms/frame median to a local receiver (target < 0.3: met)" in text

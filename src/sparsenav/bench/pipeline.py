@@ -296,6 +296,7 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
     sa = runs["standalone"]
     keys = ("frames_per_s", "ms_per_frame", "p50_ms", "p95_ms", "frames_per_s_all_frames", "frames_uncontended")
     res.update({f"{mode}_{key}": w["same_thread"][key] for mode, w in runs.items() for key in keys})
+    res.update({f"{mode}_frames_timed": w["same_thread"]["n"] for mode, w in runs.items()})  # every round of its pass
     co = runs.get("corrector", {})
     res.update({
         "corrector_threaded_frames_per_s": co.get("threaded", {}).get("frames_per_s"),
@@ -363,7 +364,9 @@ def format_results(r: dict[str, Any]) -> str:
         + ", ".join(f"{e} {f(v, 2)}" for e, v in (r.get("orb_ms_per_frame_by_estimator") or {}).items()) + " ms/frame",
         "all frames (contended ones included): " + ", ".join(
             f"{m} {f(r.get(f'{m}_frames_per_s_all_frames'))}" for m in r.get("modes", {})) + " frames/s; uncontended frames: "
-        + ", ".join(f"{m} {r.get(f'{m}_frames_uncontended')}" for m in r.get("modes", {})) + f" of {r.get('frames_timed')}",
+        # each pass counts its own frames: it streams the frames again until enough ran uncontended
+        + ", ".join(f"{m} {r.get(f'{m}_frames_uncontended')} of {r.get(f'{m}_frames_timed', r.get('frames_timed'))}"
+                    for m in r.get("modes", {})),
         f"headline figures from: {r.get('machine_state')}",
         f"peak memory {f(r['peak_mb'])} MB while streaming the default model and the correctors (target < "
         f"{r['targets'].get('peak_mb', float('nan')):g}: {'met' if ok.get('peak_mb') else 'NOT met'}); the paper's "
