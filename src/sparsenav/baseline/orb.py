@@ -55,7 +55,8 @@ __all__ = ["ESTIMATORS", "OrbStep", "OrbOdometry", "OrbResult", "run_orb", "scal
 
 def recover_pose(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None,
                  distance: float = 50.0) -> tuple[int, np.ndarray, np.ndarray]:
-    """``cv2.recoverPose(E, p1, p2, K, mask=mask)``'s ``(n_good, R, t)``, in 60 % of its time.
+    """``cv2.recoverPose(E, p1, p2, K, mask=mask)``'s ``(n_good, R, t)``, in 55-60 % of its time (from a
+    hundred points on; 0.30 against 0.36 ms on 60).
 
     OpenCV decomposes E into R1, R2 and +-t, triangulates every point for each of the four poses (a 4x4
     SVD a point, ``cv2.triangulatePoints``) and keeps the pose with the most points of the mask in front
