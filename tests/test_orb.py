@@ -174,9 +174,9 @@ def test_rotation_gate_marks_implausible_frames_failed():
 
 
 def _scene_pairs(seed: int, n: int = 300, noise_px: float = 0.5, outliers: float = 0.2):
-    """Correspondences of a random scene seen from two poses (pixels of CAM): points at 2-80 baselines, some
-    behind the second camera, a share of outliers, with noise; the essential matrices and mask of
-    ``findEssentialMat`` (RANSAC, so several candidates are possible)."""
+    """Correspondences of a random scene seen from two poses (pixels of CAM): points 2-80 baselines deep (on
+    both sides of recoverPose's 50-baseline limit), a share of outliers, with noise; the essential matrices and
+    mask of ``findEssentialMat`` (RANSAC, so several candidates are possible)."""
     rng = np.random.default_rng(seed)
     yaw, pitch = rng.uniform(-0.1, 0.1, 2)
     R = g.yaw_rotation(yaw) @ cv2.Rodrigues(np.array([pitch, 0.0, 0.0]))[0]
@@ -195,10 +195,11 @@ def _scene_pairs(seed: int, n: int = 300, noise_px: float = 0.5, outliers: float
 
 def test_recover_pose_equals_opencv_on_synthetic_scenes():
     """``recover_pose`` gives cv2.recoverPose's count, R and t exactly, for every candidate E, with the mask
-    and without it, also for points at the distance limit (a scene 30-80 baselines deep) and an empty mask."""
+    and without it, with points on both sides of the distance limit, and for an empty mask; across the scenes
+    each of the four poses of the decomposition is the one chosen at least once."""
     from sparsenav.baseline.orb import recover_pose
 
-    checked = 0
+    checked, chosen = 0, set()
     for seed in range(25):
         p1, p2, K, E, mask = _scene_pairs(seed, noise_px=0.3 + 0.1 * (seed % 5), outliers=0.05 * (seed % 6))
         assert E is not None
@@ -208,8 +209,10 @@ def test_recover_pose_equals_opencv_on_synthetic_scenes():
                 n_cv, R_cv, t_cv, _ = cv2.recoverPose(Ek, p1, p2, K, mask=None if m is None else m.copy())
                 n, R, t = recover_pose(Ek, p1, p2, K, m)
                 assert n == n_cv and np.array_equal(R, R_cv) and np.array_equal(t, t_cv), (seed, k)
+                R1, _, t1 = cv2.decomposeEssentialMat(Ek)
+                chosen.add((bool(np.array_equal(R, R1)), bool(np.array_equal(t, t1))))
                 checked += 1
-    assert checked >= 50
+    assert checked >= 50 and len(chosen) == 4
     p1, p2, K, E, mask = _scene_pairs(3)
     n_cv, R_cv, t_cv, _ = cv2.recoverPose(E[:3], p1, p2, K, mask=np.zeros_like(mask))
     n, R, t = recover_pose(E[:3], p1, p2, K, np.zeros_like(mask))
