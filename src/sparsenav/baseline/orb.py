@@ -83,25 +83,22 @@ def recover_pose(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K: np.ndarray, m
     x2 = np.stack([(b[m, 0] - cx) / fx, (b[m, 1] - cy) / fy])
     P0 = np.eye(3, 4)
     d = float(distance)
-    good = []
-    for R in (R1, R2):
+    counts = {}  # (rotation index, sign of t) -> points of the mask in front of both cameras, nearer than d
+    for j, R in enumerate((R1, R2)):
         P = np.hstack([R, t])
         Q = cv2.triangulatePoints(P0, P, x1, x2)  # (4, n) homogeneous, each of unit norm and arbitrary sign
         s = Q[2] * Q[3]
+        rz = P[2, 0] * Q[0] + P[2, 1] * Q[1] + P[2, 2] * Q[2]  # (R X)_z, X unnormalised
         with np.errstate(divide="ignore", invalid="ignore"):
             z1 = Q[2] / Q[3]  # depth in the first camera
-            z2 = (P[2, 0] * Q[0] + P[2, 1] * Q[1] + P[2, 2] * Q[2]) / Q[3] + P[2, 3]  # in the second
-            z2m = (P[2, 0] * Q[0] + P[2, 1] * Q[1] + P[2, 2] * Q[2]) / -Q[3] - P[2, 3]  # in the second, for -t
-        good.append((int(np.count_nonzero((s > 0) & (z1 < d) & (z2 > 0) & (z2 < d))),
-                     int(np.count_nonzero((s < 0) & (-z1 < d) & (z2m > 0) & (z2m < d)))))
-    g1, g2, g3, g4 = good[0][0], good[1][0], good[0][1], good[1][1]
-    if g1 >= g2 and g1 >= g3 and g1 >= g4:
-        return g1, R1, t
-    if g2 >= g1 and g2 >= g3 and g2 >= g4:
-        return g2, R2, t
-    if g3 >= g1 and g3 >= g2 and g3 >= g4:
-        return g3, R1, -t
-    return g4, R2, -t
+            z2 = rz / Q[3] + P[2, 3]  # in the second
+            z2m = rz / -Q[3] - P[2, 3]  # in the second, for -t
+        counts[j, 1] = int(np.count_nonzero((s > 0) & (z1 < d) & (z2 > 0) & (z2 < d)))
+        counts[j, -1] = int(np.count_nonzero((s < 0) & (-z1 < d) & (z2m > 0) & (z2m < d)))
+    # OpenCV's order on ties: (R1, t), (R2, t), (R1, -t), (R2, -t); argmax takes the first of the largest
+    order = ((0, 1), (1, 1), (0, -1), (1, -1))
+    j, sign = order[int(np.argmax([counts[k] for k in order]))]
+    return counts[j, sign], (R1, R2)[j], t if sign > 0 else -t
 
 
 def essential_pose(p1: np.ndarray, p2: np.ndarray, K: np.ndarray, method: int, prob: float, threshold: float
