@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sparsenav.bench.machine import one_thread
     from sparsenav.config.runtime import RuntimeConfig
+    from sparsenav.data.base import parse_frame_range
     from sparsenav.data.sources import SourceSpec, open_source
     from sparsenav.errors import SparsenavError
     from sparsenav.runtime.stream import Navigator
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
     one_thread()
     try:
-        i0, i1 = (int(v) for v in a.frames.split(":"))
+        i0, i1 = parse_frame_range(a.frames)
         model = NavigationModel.load(a.model)
         seq = open_source(SourceSpec("kitti", path=a.kitti, sequence=a.sequence, frames=(i0, i1)))
     except (ValueError, SparsenavError) as e:

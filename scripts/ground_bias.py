@@ -30,6 +30,9 @@ import time
 
 import numpy as np
 
+#: the KITTI frames of the table: every frame ../shared/data holds of each sequence
+KITTI_RANGES = (("00", 200), ("03", 400), ("07", 160))
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -66,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
               f"ms {r['ms']:.2f} (whole step {wall:.1f})", file=sys.stderr, flush=True)
 
     if not args.skip_kitti:
-        for sid, n in (("00", 200), ("03", 400), ("07", 160)):
+        for sid, n in KITTI_RANGES:
             seq = KittiSequence(args.kitti, sid).select(0, n)
             p = prepare(seq, PreprocessConfig(), progress=False, motion=new)
             add(f"KITTI {sid}[0:{n}]", p.motion.images, p.motion.camera.K, truth_t_over_h(p.poses, seq.heights))
@@ -115,7 +118,7 @@ def truth_compensated(kitti: str) -> int:
     cfg = MotionConfig(ground={"compensate": "ground"})
     print("| sequence | frames | median ratio, own compensation | within +-15 % | median ratio, the truth's compensation | within +-15 % |")
     print("| --- | --- | --- | --- | --- | --- |")
-    for sid, n in (("00", 200), ("03", 400), ("07", 160)):
+    for sid, n in KITTI_RANGES:
         seq = KittiSequence(kitti, sid).select(0, n)
         p = prepare(seq, PreprocessConfig(), progress=False, motion=cfg)
         truth = truth_t_over_h(p.poses, seq.heights)

@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sparsenav.config.data import PreprocessConfig
     from sparsenav.config.motion import MotionConfig
+    from sparsenav.data.base import parse_frame_range, split_bracket_range
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.data.preprocess import prepare
     from sparsenav.evaluation.ground import ground_bias_run, truth_t_over_h
@@ -88,9 +89,8 @@ def main(argv: list[str] | None = None) -> int:
             cells[f"smoothed, weight {w:g}"] = t_err(_scaled(re_, s))
         if blend:
             # the fold's frames: the same KITTI sequence and range the run evaluated (its "eval" field)
-            name = fs["eval"].split("/", 1)[1]
-            sid, rng = name.split("[")
-            i0, i1 = (int(v) for v in rng.rstrip("]").split(":"))
+            sid, rng = split_bracket_range(fs["eval"].split("/", 1)[1])
+            i0, i1 = parse_frame_range(rng)
             seq = KittiSequence(a.kitti, sid).select(i0, i1)
             p = prepare(seq, PreprocessConfig(), progress=False, motion=cfg)
             tr = ground_bias_run(p.motion.images, p.motion.camera.K, truth_t_over_h(p.poses, seq.heights), cfg)["track"]
