@@ -195,3 +195,37 @@ def test_relative_camera_rotations_are_the_flights_own(tilt_deg):
     assert np.isnan(R[0]).all()
     R1 = g.relative_camera_rotations(A[1:], float(f.camera_tilt), prev=A[0])
     np.testing.assert_allclose(R1, R[1:], atol=1e-12)
+
+
+def _one_vector_cases() -> np.ndarray:
+    rng = np.random.default_rng(7)
+    v = np.concatenate([rng.normal(size=(400, 3)) * rng.choice([1e-9, 1e-4, 0.01, 0.3, 2.0, 3.1], size=(400, 1)),
+                        [[0.0, 0.0, 0.0], [1e-13, 0.0, 0.0], [0.0, np.pi, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0],
+                         [np.nan, 0.0, 0.0], [0.0, 1e-13, 1.0], [-2.0, 0.5, 1e-14]]])
+    return v
+
+
+def test_rodrigues_of_one_vector_is_the_batch_result_to_the_bit():
+    """The one-vector path (the stream's) does the batch path's operations in its order: identical bits."""
+    v = _one_vector_cases()
+    batch = g.rodrigues(v)
+    for i, w in enumerate(v):
+        for shaped in (w, w[None]):
+            one = g.rodrigues(shaped)
+            assert one.shape == shaped.shape[:-1] + (3, 3)
+            assert np.array_equal(one.reshape(3, 3), batch[i], equal_nan=True), (i, w)
+
+
+def test_level_from_normal_of_one_normal_is_the_batch_result_to_the_bit():
+    n = _one_vector_cases()
+    n[:, 1] = np.abs(n[:, 1]) + 0.5 * (np.arange(len(n)) % 2)  # mostly towards the ground, some level with it
+    with np.errstate(invalid="ignore"):  # the zero normal: NaN both ways
+        batch = g.level_from_normal(n)
+    for i, w in enumerate(n):
+        for shaped in (w, w[None]):
+            with np.errstate(invalid="ignore"):
+                one = g.level_from_normal(shaped)
+            assert one.shape == shaped.shape[:-1] + (3, 3)
+            assert np.array_equal(one.reshape(3, 3), batch[i], equal_nan=True), (i, w)
+    up = g.level_from_normal(np.array([0.0, 1.0, 0.0]))
+    assert np.array_equal(up, np.eye(3))  # a level camera's frame is its own

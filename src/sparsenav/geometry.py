@@ -29,6 +29,7 @@ the vertical step (positive down, as y) is returned beside it.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 
 def se3(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -56,8 +57,12 @@ def rodrigues(rotvec: np.ndarray) -> np.ndarray:
     ``R = cos θ I + sin θ [k]x + (1 - cos θ) k k^T``, k the unit axis).
 
     Written out per entry: the stream calls it on one vector a few times a frame, where numpy's
-    per-call cost, not the arithmetic, is the time (20 us a call against 30 for the matrix form)."""
+    per-call cost, not the arithmetic, is the time (20 us a call against 30 for the matrix form). One
+    vector (shape ``(3,)`` or ``(1, 3)``) takes the same operations on Python floats, in the same order and
+    with numpy's own ``sqrt``, ``cos`` and ``sin``: the same bits in a fifth of the time."""
     v = np.asarray(rotvec, float)
+    if v.size == 3 and v.ndim <= 2:
+        return _rodrigues_one(float(v.flat[0]), float(v.flat[1]), float(v.flat[2])).reshape(v.shape[:-1] + (3, 3))
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     theta = np.sqrt(x * x + y * y + z * z)
     small = theta < 1e-12
@@ -72,6 +77,21 @@ def rodrigues(rotvec: np.ndarray) -> np.ndarray:
                   xyC + zs, c + y * yC, yzC - xs,
                   zxC - ys, yzC + xs, c + z * zC], axis=-1)
     return R.reshape(v.shape[:-1] + (3, 3))
+
+
+def _rodrigues_one(x: float, y: float, z: float) -> np.ndarray:
+    """``rodrigues`` of one vector, operation for operation (tests/test_geometry.py checks the bits)."""
+    theta = float(np.sqrt(x * x + y * y + z * z))
+    inv = 1.0 / (1.0 if theta < 1e-12 else theta)
+    x, y, z = x * inv, y * inv, z * inv
+    c, s = float(np.cos(theta)), float(np.sin(theta))
+    C = 1.0 - c
+    xs, ys, zs = x * s, y * s, z * s
+    xC, yC, zC = x * C, y * C, z * C
+    xyC, yzC, zxC = x * yC, y * zC, z * xC
+    return np.array([[c + x * xC, xyC - zs, zxC + ys],
+                     [xyC + zs, c + y * yC, yzC - xs],
+                     [zxC - ys, yzC + xs, c + z * zC]])
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
@@ -350,8 +370,14 @@ def planar_projection(poses: np.ndarray) -> np.ndarray:
 def level_from_normal(normal: np.ndarray) -> np.ndarray:
     """Rotations ``(...,3,3)`` that take measured ground normals ``(...,3)`` (camera axes, towards the ground)
     onto the level frame's down axis (0, 1, 0) by the smallest rotation (about ``n x (0,1,0)``): the level
-    frame of a camera whose attitude is not given, from the ground it sees (it keeps the heading)."""
+    frame of a camera whose attitude is not given, from the ground it sees (it keeps the heading). One normal
+    (shape ``(3,)`` or ``(1, 3)``: the stream's, twice a frame) takes the same operations on Python floats, in
+    the same order: the same bits in a fifth of the time."""
     n = np.asarray(normal, float)
+    if n.size == 3 and n.ndim <= 2:
+        one = _level_from_normal_one(float(n.flat[0]), float(n.flat[1]), float(n.flat[2]))
+        if one is not None:
+            return one.reshape(n.shape[:-1] + (3, 3))
     n = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
     # n x (0, 1, 0) = (-n_z, 0, n_x), written out (np.cross's axis handling costs more than the product)
     axis = np.stack([-n[..., 2], np.zeros(n.shape[:-1]), n[..., 0]], axis=-1)
@@ -360,3 +386,30 @@ def level_from_normal(normal: np.ndarray) -> np.ndarray:
     k = np.where(s > 1e-12, axis / np.where(s > 1e-12, s, 1.0), 0.0)
     return rodrigues(k * angle[..., None])
 
+
+
+def solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """``np.linalg.solve(A, b)`` for one small square system, or None where ``A`` is singular.
+
+    LAPACK's ``dgesv`` (partial-pivoting LU, the routine ``np.linalg.solve`` calls) through scipy, without numpy's
+    per-call wrapper: 2.7 against 8.7 us for an 8 x 8 system on the development VM, and the stream solves about
+    fifteen such systems a frame (the ground fit, the flow features' IRLS, the depth carrier). The LU is scipy's
+    LAPACK build, not numpy's, so a result can differ from ``np.linalg.solve``'s in the last bits."""
+    _, _, x, info = _dgesv(A, b)
+    return x if info == 0 else None
+
+
+def _level_from_normal_one(a: float, b: float, c: float) -> np.ndarray | None:
+    """``level_from_normal`` of one normal, operation for operation (tests/test_geometry.py checks the bits); None
+    for a zero normal (numpy's division gives NaN where Python's raises)."""
+    r = float(np.sqrt(a * a + b * b + c * c))
+    if r == 0.0:
+        return None
+    a, b, c = a / r, b / r, c / r
+    s = float(np.hypot(a, c))
+    angle = float(np.arctan2(s, b))
+    if s > 1e-12:
+        k0, k2 = -c / s, a / s
+    else:
+        k0 = k2 = 0.0
+    return _rodrigues_one(k0 * angle, 0.0 * angle, k2 * angle)
