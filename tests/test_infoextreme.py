@@ -124,6 +124,22 @@ def test_compiled_paths_of_all_trees_equal_the_numpy_walk():
     np.testing.assert_array_equal(clf.encode(X[3:4].astype(np.float64)), ref[3:4])
 
 
+def test_few_samples_walk_the_trees_in_python_with_the_vectorised_walks_bits():
+    """A stream's single sample takes the Python walk (``_WALK_PAIRS``): every sample alone, and samples whose
+    features sit on a threshold (float32 against float64, as numpy compares them), give the batch's bits."""
+    X, y = _blobs(200, 5)
+    clf = BoostedInformationExtremeClassifier(n_estimators=6, max_depth=4, random_state=1).fit(X, y)
+    feat, thr, left, _, _ = clf._flat_trees()
+    inner = left >= 0
+    on = np.repeat(X[:1], inner.sum(), axis=0).astype(np.float32)
+    on[np.arange(len(on)), feat[inner]] = thr[inner]  # rounded to float32: just above or below, or on it
+    Xall = np.concatenate([X.astype(np.float32), on])
+    batch = clf.encode(Xall)
+    assert len(Xall) * len(clf._trees) > 64  # the batch walks the arrays
+    for i in range(len(Xall)):
+        np.testing.assert_array_equal(clf.encode(Xall[i:i + 1]), batch[i:i + 1])
+
+
 def test_boosting_beats_single_round_on_interleaved_classes():
     rng = np.random.default_rng(0)
     X = rng.uniform(0, 1, (800, 2))

@@ -79,14 +79,33 @@ def information_criterion(alpha: Any, beta: Any, zeta: float = 1e-2) -> np.ndarr
     return (1.0 - s) / norm * np.log2((2.0 - s + zeta) / (s + zeta))
 
 
+#: at most this many (sample, tree) pairs walk the trees in Python (``_decision_paths``)
+_WALK_PAIRS = 64
+
+
 def _decision_paths(X32: np.ndarray, feat: np.ndarray, thr: np.ndarray, left: np.ndarray, right: np.ndarray,
                     offs: np.ndarray, bits: np.ndarray) -> None:
     """bits[i, offs[t] + node] = True for every node on sample i's root-to-leaf path in tree t
     (trees concatenated; child indices local to their tree, -1 at leaves). All samples and trees
     step down together, one tree level per pass (numpy; no compiler, so loading a model for
-    inference pulls in neither numba nor LLVM)."""
+    inference pulls in neither numba nor LLVM). A few samples (the stream's one a frame) walk the trees in
+    Python instead: the same comparisons (a float32 feature against a float64 threshold, exactly as numpy
+    promotes it) without a dozen array operations per tree level, 6 against 130 us for one sample and three
+    trees."""
     n, n_trees = X32.shape[0], offs.shape[0] - 1
     if n == 0 or n_trees == 0:
+        return
+    if n * n_trees <= _WALK_PAIRS:
+        fl, tl, ll, rl = feat.tolist(), thr.tolist(), left.tolist(), right.tolist()
+        for i, row in enumerate(X32.tolist()):
+            for base in offs[:-1].tolist():
+                g = base
+                while True:
+                    bits[i, g] = True
+                    child = ll[g]
+                    if child < 0:
+                        break
+                    g = base + (child if row[fl[g]] <= tl[g] else rl[g])
         return
     base = np.broadcast_to(offs[:-1], (n, n_trees)).ravel()  # global index of each pair's tree root
     rows = np.repeat(np.arange(n), n_trees)
