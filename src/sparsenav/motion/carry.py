@@ -58,6 +58,7 @@ import numpy as np
 
 from sparsenav.config.motion import GroundConfig
 from sparsenav.errors import DataError
+from sparsenav.geometry import solve_small
 from sparsenav.motion.ground import check_intrinsics, exp_so3, grid_step
 
 __all__ = ["CarriedMotion", "SceneDepthCarrier"]
@@ -77,7 +78,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ``np.cross``'s axis handling (several times faster on short arrays)."""
     a0, a1, a2 = (a[0], a[1], a[2])
     b0, b1, b2 = (b[0], b[1], b[2])
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
@@ -135,7 +136,7 @@ class SceneDepthCarrier:
         good = np.isfinite(d) & (d > 0)
         idx = np.flatnonzero(ok)[good]
         d = d[good]
-        xp = np.stack([(pu[idx] - self._cx) / self._fx, (pv[idx] - self._cy) / self._fy, np.ones(len(idx))])
+        xp = np.array([(pu[idx] - self._cx) / self._fx, (pv[idx] - self._cy) / self._fy, np.ones(len(idx))])
         have = np.zeros(len(pu), bool)
         have[idx] = True
         return xp / d, have
@@ -147,7 +148,7 @@ class SceneDepthCarrier:
         error to first order), Tukey weights shrinking from 8 to ``carry_tukey_px`` (no start needed)."""
         cfg = self.cfg
         f = 0.5 * (self._fx + self._fy)
-        xq = np.stack([(q[0] - self._cx) / self._fx, (q[1] - self._cy) / self._fy, np.ones(q.shape[1])])
+        xq = np.array([(q[0] - self._cx) / self._fx, (q[1] - self._cy) / self._fy, np.ones(q.shape[1])])
         a = R @ xq
         a /= _norm(a)
         c_lo = float(cfg.carry_tukey_px)
@@ -159,11 +160,8 @@ class SceneDepthCarrier:
             aw = a * w
             A = np.eye(3) * w.sum() - aw @ a.T
             b = X @ w - aw @ (a[0] * X[0] + a[1] * X[1] + a[2] * X[2])
-            try:
-                t = np.linalg.solve(A + 1e-12 * np.eye(3), b)
-            except np.linalg.LinAlgError:
-                return None
-            if not np.all(np.isfinite(t)):
+            t = solve_small(A + 1e-12 * np.eye(3), b)
+            if t is None or not np.isfinite(t).all():
                 return None
             d = X - t[:, None]
             dn = _norm(d)
@@ -215,7 +213,7 @@ class SceneDepthCarrier:
         f = np.asarray(flow)
         if f.shape != (h, w, 2):
             raise DataError(f"A flow of shape {f.shape} does not match the depth carrier's {w}x{h} working size.")
-        if rotation is None or not np.all(np.isfinite(rotation)):
+        if rotation is None or not np.isfinite(rotation).all():
             self._depth = None
             return None
         R = exp_so3(np.asarray(rotation, float))
@@ -223,7 +221,7 @@ class SceneDepthCarrier:
         pu, pv = self._u - fl[:, 0], self._v - fl[:, 1]
         carried = None
         g = None if ground_t_over_h is None else np.asarray(ground_t_over_h, float)
-        confident = bool(confident and g is not None and np.all(np.isfinite(g)))
+        confident = bool(confident and g is not None and np.isfinite(g).all())
         if not (confident and not ambiguous) and self._depth is not None:
             X, have = self._points(pu, pv)
             if int(have.sum()) >= self.cfg.carry_min_points:
@@ -231,7 +229,7 @@ class SceneDepthCarrier:
                 if len(idx) > self.cfg.carry_max_points:  # evenly thinned: the solve's cost, not its accuracy
                     keep = np.linspace(0, len(idx) - 1, int(self.cfg.carry_max_points)).astype(np.intp)
                     idx, X = idx[keep], X[:, keep]
-                sol = self._translation(X, np.stack([self._u[idx], self._v[idx]]), R)
+                sol = self._translation(X, np.array([self._u[idx], self._v[idx]]), R)
                 if sol is not None:
                     carried = CarriedMotion(t_over_h=sol[0], n_points=sol[2], residual=sol[1])
         # the translation the depths are triangulated from: the carried one wherever there is one (an ambiguous fit
@@ -242,7 +240,7 @@ class SceneDepthCarrier:
             t = carried.t_over_h
             if confident and float(np.linalg.norm(g - t)) <= self.cfg.carry_agree * float(np.linalg.norm(t)):
                 carried = None
-        if t is None or not np.all(np.isfinite(t)) or float(np.linalg.norm(t)) < 1e-6:
+        if t is None or not np.isfinite(t).all() or float(np.linalg.norm(t)) < 1e-6:
             self._depth = None  # the chain breaks (no motion of known length, or none at all: no parallax)
             return carried
         if climb is not None and math.isfinite(float(climb)) and climb > -1.0:
@@ -253,6 +251,6 @@ class SceneDepthCarrier:
         if not (ratio > 0.2):
             self._depth = None
             return carried
-        xp = np.stack([(pu - self._cx) / self._fx, (pv - self._cy) / self._fy, np.ones(len(pu))])
+        xp = np.array([(pu - self._cx) / self._fx, (pv - self._cy) / self._fy, np.ones(len(pu))])
         self._depth = self._triangulate(xp, R, t, 1.0 / ratio)
         return carried

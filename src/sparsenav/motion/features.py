@@ -60,7 +60,7 @@ import numpy as np
 
 from sparsenav.config.motion import MotionConfig
 from sparsenav.errors import DataError
-from sparsenav.geometry import rodrigues
+from sparsenav.geometry import rodrigues, solve_small
 
 __all__ = ["FlowFeatures", "GEOMETRIC_NAMES", "GROUND_NAMES", "feature_names"]
 
@@ -104,9 +104,8 @@ def _irls(AT: np.ndarray, y: np.ndarray, iters: int = _IRLS_ITERS) -> tuple[np.n
     Aw = np.empty_like(AT)
     for it in range(iters):
         A1 = AT if it == 0 else np.multiply(AT, w, out=Aw)  # unit weights at first: A^T itself
-        try:
-            theta = np.linalg.solve(A1 @ AT.T + ridge, A1 @ y)
-        except np.linalg.LinAlgError:
+        theta = solve_small(A1 @ AT.T + ridge, A1 @ y)
+        if theta is None:
             return np.zeros(p), 0.0, 0.0
         r = y - theta @ AT
         np.abs(r, out=r)
@@ -162,6 +161,20 @@ def _median(v: np.ndarray) -> float:
     h = n // 2
     part = np.partition(v, [h - 1, h] if n % 2 == 0 else h)
     return float(part[h]) if n % 2 else 0.5 * float(part[h - 1] + part[h])
+
+
+def _row_medians(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=1)`` of a 2-D array, the same numbers (NaN for a row with a NaN) at half its cost: one
+    partition of every row at the middle element(s) and the last (numpy's own NaN check), without the generic
+    reduction's wrappers."""
+    n = a.shape[1]
+    h = n // 2
+    p = np.partition(a, [h - 1, h, n - 1] if n % 2 == 0 else [h, n - 1], axis=1)
+    m = p[:, h] if n % 2 else (p[:, h - 1] + p[:, h]) / 2.0
+    nan = np.isnan(p[:, -1])
+    if nan.any():
+        m[nan] = np.nan
+    return m
 
 
 def _median_finite(v: np.ndarray, ok: np.ndarray) -> float:
@@ -258,7 +271,7 @@ class FlowFeatures:
         parts = []
         if "grid" in self.cfg.groups:
             ca, cb = a[self._cells], b[self._cells]
-            parts += [ca.mean(axis=1), cb.mean(axis=1), np.median(ca, axis=1), np.median(cb, axis=1)]
+            parts += [ca.mean(axis=1), cb.mean(axis=1), _row_medians(ca), _row_medians(cb)]
         if "geometric" in self.cfg.groups:
             parts.append(self._geometric(a, b))
         if "ground" in self.cfg.groups:

@@ -125,7 +125,7 @@ import numpy as np
 
 from sparsenav.config.motion import GroundConfig
 from sparsenav.errors import DataError
-from sparsenav.geometry import log_so3
+from sparsenav.geometry import log_so3, solve_small
 
 __all__ = ["GroundMotion", "GroundPlaneEstimator", "StandstillDetector", "GroundRecorder", "GroundTrack",
            "plane_homography", "not_measured", "check_intrinsics", "grid_step", "exp_so3"]
@@ -350,6 +350,7 @@ class GroundPlaneEstimator:
         self._inside_cur = (self._u >= b) & (self._u <= w - 1 - b) & (self._v >= b) & (self._v <= h - 1 - b)
         # a fixed table of draws: the estimate is a pure function of its inputs (no random state)
         self._draws = np.random.default_rng(20261218).random((int(self.cfg.hypotheses), 4))
+        self._subsets: dict[int, np.ndarray] = {}
         ref = np.asarray(self.cfg.reference_normal, float)
         self.reference_normal = _unit_normal(ref, ref)
         self._cos_cone = float(np.cos(np.deg2rad(self.cfg.normal_cone_deg)))
@@ -375,6 +376,16 @@ class GroundPlaneEstimator:
         return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
     # -- helpers ----------------------------------------------------------------------------
+    def _score_subset(self, m: int) -> np.ndarray:
+        """The indices of the ``score_points`` evenly spread candidates of ``m`` (cached: a frame's candidate count
+        takes few values, and ``np.linspace`` costs more than the scoring's arithmetic on a slow core)."""
+        sub = self._subsets.get(m)
+        if sub is None:
+            sub = np.linspace(0, m - 1, min(int(self.cfg.score_points), m)).astype(np.intp)
+            if len(self._subsets) < 4096:
+                self._subsets[m] = sub
+        return sub
+
     def _transfer_e2(self, H: np.ndarray, x, y, px, py) -> tuple[np.ndarray, np.ndarray]:
         """Squared transfer errors in pixels ``(N, m)`` of homographies ``(N, 3, 3)`` at the given samples, and
         where they are valid (finite, the point in front of the camera)."""
@@ -398,7 +409,7 @@ class GroundPlaneEstimator:
         samples below each plane (they fall short of its parallax along the parallax direction)."""
         T = float(self.cfg.msac_threshold_px)
         s = n[0] * x + n[1] * y + n[2]
-        g = R @ np.stack([x, y, np.ones_like(x)])  # the rotation alone: points at infinity
+        g = R @ np.array([x, y, np.ones_like(x)])  # the rotation alone: points at infinity
         Rv = R @ v
         fx, fy = self._fx, self._fy
         ginf0, ginf1 = g[0] / g[2], g[1] / g[2]
@@ -433,11 +444,14 @@ class GroundPlaneEstimator:
         cfg = self.cfg
         fx, fy = self._fx, self._fy
         m = len(x)
-        X = np.stack([x, y, np.ones(m)])  # (3, m) homogeneous current points
-        J = np.empty((8, 2 * m))
-        Jx, Jy = J[:, :m], J[:, m:]
-        r = np.empty(2 * m)
-        w2 = np.empty(2 * m)
+        X = np.array([x, y, np.ones(m)])  # (3, m) homogeneous current points
+        PQ = np.array([px, py])  # (2, m) the measured previous points
+        F = np.array([[fx], [fy]])
+        # the Jacobian (8, 2, m): its x rows then its y rows, so J.reshape(8, 2 m) is [Jx | Jy]; each block of
+        # rows is written as the two image axes at once (half the numpy calls, the same arithmetic)
+        J = np.empty((8, 2, m))
+        J2 = J.reshape(8, 2 * m)
+        r = np.empty((2, m))
         iters = int(cfg.irls_iterations)
         c_hi, c_lo = float(cfg.msac_threshold_px), float(cfg.tukey_px)
         if start_lo:  # a second pass from a converged fit: the final cut-off throughout, fewer iterations
@@ -448,39 +462,34 @@ class GroundPlaneEstimator:
         for it in range(iters):
             c = c_lo if iters == 1 else max(c_lo, c_hi * (c_lo / c_hi) ** (it / max(1, iters - 2)))
             s = n @ X
-            g = (R + np.outer(R @ v, n)) @ X  # H x, H = R (I + v n^T)
+            Rv = R @ v
+            g = (R + Rv[:, None] * n) @ X  # H x, H = R (I + v n^T)
             iz = 1.0 / g[2]
-            p0, p1 = g[0] * iz, g[1] * iz
-            r[:m] = px - p0
-            r[m:] = py - p1
-            r[:m] *= fx
-            r[m:] *= fy
-            e2 = r[:m] * r[:m] + r[m:] * r[m:]
+            P = g[:2] * iz  # (2, m) the predicted previous points p
+            p0, p1 = P
+            np.subtract(PQ, P, out=r)
+            r *= F  # the transfer error in pixels
+            e2 = r[0] * r[0] + r[1] * r[1]
             w = 1.0 - e2 * (1.0 / (c * c))
             np.maximum(w, 0.0, out=w)
             w *= w
             B = _tangent_basis(n)
             # rotation (left update, Exp(dw) R): the rotational flow of the predicted point p
             p01 = p0 * p1
-            np.multiply(p01, -fx, out=Jx[0])
-            np.multiply(p1 * p1 + 1.0, -fy, out=Jy[0])
-            np.multiply(p0 * p0 + 1.0, fx, out=Jx[1])
-            np.multiply(p01, fy, out=Jy[1])
-            np.multiply(p1, -fx, out=Jx[2])
-            np.multiply(p0, fy, out=Jy[2])
+            np.multiply(p01, -fx, out=J[0, 0])
+            np.multiply(p1 * p1 + 1.0, -fy, out=J[0, 1])
+            np.multiply(p0 * p0 + 1.0, fx, out=J[1, 0])
+            np.multiply(p01, fy, out=J[1, 1])
+            np.multiply(p1, -fx, out=J[2, 0])
+            np.multiply(p0, fy, out=J[2, 1])
             # v and the normal: dg = R[:, k] s and (R v) (b_j . x), through the projection's Jacobian
-            sx, sy = s * (fx * iz), s * (fy * iz)
-            np.multiply(R[0][:, None] - R[2][:, None] * p0, sx, out=Jx[3:6])
-            np.multiply(R[1][:, None] - R[2][:, None] * p1, sy, out=Jy[3:6])
-            Rv = R @ v
+            FI = F * iz  # (fx, fy) / z
+            np.multiply(R[:2].T[:, :, None] - R[2][:, None, None] * P, FI * s, out=J[3:6])
             BX = B.T @ X
-            np.multiply(BX, (Rv[0] - p0 * Rv[2]) * (fx * iz), out=Jx[6:8])
-            np.multiply(BX, (Rv[1] - p1 * Rv[2]) * (fy * iz), out=Jy[6:8])
-            w2[:m] = w
-            w2[m:] = w
-            Jw = J * w2
-            A = Jw @ J.T
-            gr = Jw @ r
+            np.multiply(BX[:, None, :], (Rv[:2, None] - P * Rv[2]) * FI, out=J[6:8])
+            Jw = J2 * np.tile(w, 2)
+            A = Jw @ J2.T
+            gr = Jw @ r.ravel()
             A[6, 6] += lam
             A[7, 7] += lam
             gr[6:] += lam * (B.T @ n0)
@@ -488,7 +497,7 @@ class GroundPlaneEstimator:
                 jh = np.zeros(8)  # d(n.v): the prior on the height change
                 jh[3:6] = n
                 jh[6:] = B.T @ v
-                A += lam_h * np.outer(jh, jh)
+                A += lam_h * (jh[:, None] * jh)
                 gr -= lam_h * (float(n @ v) - (climb or 0.0)) * jh
             if R0 is not None:  # the attitude's rotation: the left update dw towards Log(R0 R^T)
                 A[0, 0] += lam_r
@@ -496,11 +505,8 @@ class GroundPlaneEstimator:
                 A[2, 2] += lam_r
                 gr[:3] += lam_r * _log_so3(R0 @ R.T)
             A.flat[::9] += 1e-9
-            try:
-                d = np.linalg.solve(A, gr)
-            except np.linalg.LinAlgError:
-                return None
-            if not math.isfinite(float(d.sum())):
+            d = solve_small(A, gr)
+            if d is None or not math.isfinite(float(d.sum())):
                 return None
             R = exp_so3(d[:3]) @ R
             v = v + d[3:6]
@@ -569,7 +575,7 @@ class GroundPlaneEstimator:
         x, y, sc = self._x[cand], self._y[cand], s0[cand]
         px = (pu[cand] - self._cx) / self._fx
         py = (pv[cand] - self._cy) / self._fy
-        sub = np.linspace(0, m - 1, min(int(cfg.score_points), m)).astype(np.intp)
+        sub = self._score_subset(m)
         xs, ys, pxs, pys = x[sub], y[sub], px[sub], py[sub]
 
         # hypotheses with known parameters: the previous estimate and no motion
@@ -651,7 +657,7 @@ class GroundPlaneEstimator:
         den = 1.0 + float(n @ v)
         t = R @ v / den if den > _DEGENERATE else None
         reason = ""
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(v)) and np.all(np.isfinite(n))):
+        if not (np.isfinite(R).all() and np.isfinite(v).all() and np.isfinite(n).all()):
             reason = "the ground-plane fit did not converge (non-finite parameters)."
         elif float(n @ n0) < self._cos_cone:
             reason = f"the fitted plane's normal is more than {cfg.normal_cone_deg:g} degrees from the prior normal (not the ground)."
