@@ -69,7 +69,8 @@ def ground_motion_h(t_over_h: np.ndarray, rotation: np.ndarray, normal: np.ndarr
     from sparsenav.geometry import level_from_normal, rodrigues
 
     t = np.asarray(t_over_h, float).reshape(-1, 3)
-    R = rodrigues(np.nan_to_num(np.asarray(rotation, float).reshape(-1, 3)))
+    w = np.asarray(rotation, float).reshape(-1, 3)
+    R = rodrigues(w if np.isfinite(w).all() else np.nan_to_num(w))  # (nan_to_num costs 13 us even when it has nothing to do)
     n_cur = np.asarray(normal, float).reshape(-1, 3)
     n_cur = np.where(np.all(np.isfinite(n_cur), axis=1, keepdims=True), n_cur, [0.0, 1.0, 0.0])
     if level is not None:

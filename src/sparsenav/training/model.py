@@ -338,9 +338,11 @@ class NavigationModel:
         from sparsenav.geometry import gravity_in_camera
 
         n = gravity_in_camera(np.asarray(level, float)) if level is not None else np.asarray(ground.normal, float)
-        ny = np.nan_to_num(np.asarray(n, float).reshape(-1, 3)[:, 1], nan=1.0)
+        ny = np.asarray(n, float).reshape(-1, 3)[:, 1]
+        ny = ny if np.isfinite(ny).all() else np.nan_to_num(ny, nan=1.0)  # (nan_to_num's cost when there is nothing to do)
         tilt = np.arccos(np.clip(ny, -1.0, 1.0))
-        w = np.nan_to_num(np.asarray(ground.rotation, float).reshape(-1, 3))
+        w = np.asarray(ground.rotation, float).reshape(-1, 3)
+        w = w if np.isfinite(w).all() else np.nan_to_num(w)
         return np.stack([tilt, np.hypot(w[:, 0], w[:, 2])], axis=1)
 
     def partner_input(self, unit_motions: np.ndarray, speed_h: np.ndarray, prev_unit: np.ndarray | None = None
