@@ -90,8 +90,8 @@ def _decision_paths(X32: np.ndarray, feat: np.ndarray, thr: np.ndarray, left: np
     step down together, one tree level per pass (numpy; no compiler, so loading a model for
     inference pulls in neither numba nor LLVM). A few samples (the stream's one a frame) walk the trees in
     Python instead: the same comparisons (a float32 feature against a float64 threshold, exactly as numpy
-    promotes it) without a dozen array operations per tree level, 6 against 130 us for one sample and three
-    trees."""
+    promotes it) without a dozen array operations per tree level: the encoding of one sample through three
+    trees 12 against 134 us."""
     n, n_trees = X32.shape[0], offs.shape[0] - 1
     if n == 0 or n_trees == 0:
         return

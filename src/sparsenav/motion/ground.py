@@ -382,7 +382,7 @@ class GroundPlaneEstimator:
         sub = self._subsets.get(m)
         if sub is None:
             sub = np.linspace(0, m - 1, min(int(self.cfg.score_points), m)).astype(np.intp)
-            if len(self._subsets) < 4096:
+            if len(self._subsets) < 256:
                 self._subsets[m] = sub
         return sub
 
