@@ -551,17 +551,23 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
             if proc.poll() is not None or time.monotonic() > deadline:
                 pytest.fail("MAVProxy did not start: " + (tmp_path / "mavproxy.out").read_text()[-500:])
             time.sleep(0.1)
-        # 10 warm-up frames, then the 20 the test checks: MAVProxy logs a link's messages only some time after it
-        # has seen its heartbeat; under load the first frames sent right after "Waiting for heartbeat" were lost
-        # (17 of 20 logged), and once, on a loaded CI machine, the first three after "Detected vehicle" too
-        warm = 10
-        results = [_frame(i) for i in range(warm + 20)]
+        # warm-up frames for 1.5 s after MAVProxy saw our heartbeat, then the 20 the test checks: MAVProxy logs a
+        # link's messages only some time after it has seen its heartbeat; under load the first frames sent right
+        # after "Waiting for heartbeat" were lost (17 of 20 logged), on a loaded CI machine the first three after
+        # "Detected vehicle" too, and once, with the suite's two workers busy, the first 23 (10 counted warm-up
+        # frames were not enough): the warm-up is by time, not by count
         with MavlinkOutput(f"udpout:127.0.0.1:{port}", heartbeat_period=0.2) as out:
             deadline = time.monotonic() + 30.0
             while "Detected vehicle" not in (tmp_path / "mavproxy.out").read_text():
                 if proc.poll() is not None or time.monotonic() > deadline:
                     pytest.fail("MAVProxy never saw our heartbeat: " + (tmp_path / "mavproxy.out").read_text()[-500:])
                 time.sleep(0.05)
+            warm, warm_end = 0, time.monotonic() + 1.5
+            while warm < 10 or time.monotonic() < warm_end:
+                out.send_frame(_frame(warm))
+                warm += 1
+                time.sleep(0.01)
+            results = [_frame(i) for i in range(warm, warm + 20)]
             for r in results:
                 out.send_frame(r)
                 time.sleep(0.01)
@@ -580,13 +586,13 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
     while (m := logged.recv_match()) is not None:
         if m.get_srcSystem() == 1 and m.get_srcComponent() == 197:
             msgs.append(m)
-    first = round(results[warm].t * 1e6)  # the checked frames: every message of each, in order, exact
+    first = round(results[0].t * 1e6)  # the checked frames: every message of each, in order, exact
     vpe = [m for m in _of(msgs, "VISION_POSITION_ESTIMATE") if m.usec >= first]
     speed = [m for m in _of(msgs, "VISION_SPEED_ESTIMATE") if m.usec >= first]
     turns = [m for m in _of(msgs, "NAMED_VALUE_INT") if m.time_boot_ms >= first // 1000]
     assert len(vpe) == 20 and len(speed) == 20 and len(turns) == 20
     assert [round(m.x, 5) for m in vpe] == [round(0.1 * i, 5) for i in range(warm, warm + 20)]
-    assert [m.usec for m in vpe] == [round(r.t * 1e6) for r in results[warm:]]
+    assert [m.usec for m in vpe] == [round(r.t * 1e6) for r in results]
     assert _of(msgs, "HEARTBEAT")
 
 
