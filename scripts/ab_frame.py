@@ -1,4 +1,4 @@
-"""Paired A/B of the standalone frame: an earlier revision of sparsenav against the working tree, in one process.
+"""Paired A/B of the streamed frame: an earlier revision of sparsenav against the working tree, in one process.
 
     .venv/bin/python scripts/ab_frame.py --base REV --model MODEL [--kitti ../shared/data/kitti] [--sequence 07]
         [--frames 0:160] [--rounds 8]
