@@ -68,6 +68,27 @@ def test_configured_dis_settings_are_accepted():
     assert f.shape == (H, W, 2) and np.median(_interior(f)[..., 0]) == pytest.approx(1.0, abs=0.3)
 
 
+def test_patch_size_and_stride_reach_dis_and_change_the_flow():
+    prev, cur = _pair(1, 0)
+    cfg = MotionConfig(finest_scale=0, patch_size=12, patch_stride=8, descent_iterations=16, refinement_iterations=0)
+    df = DenseFlow(cfg)
+    assert (df._dis.getPatchSize(), df._dis.getPatchStride(), df._dis.getFinestScale()) == (12, 8, 0)
+    f = df(prev, cur)
+    assert np.median(_interior(f)[..., 0]) == pytest.approx(1.0, abs=0.3)
+    assert not np.array_equal(f, DenseFlow(MotionConfig(finest_scale=0))(prev, cur))
+    # the preset's values where none is given
+    plain = DenseFlow(MotionConfig())._dis
+    assert (plain.getPatchSize(), plain.getPatchStride()) == (8, 3)
+
+
+def test_a_patch_stride_beyond_the_patch_is_refused():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="patch_stride 12 is larger than the patch size 8"):
+        MotionConfig(patch_stride=12)
+    assert MotionConfig(patch_size=16, patch_stride=12).patch_stride == 12
+
+
 @pytest.mark.parametrize("a,b,msg", [
     (np.zeros((8, 8), np.uint8), np.zeros((8, 9), np.uint8), "two gray frames of one size"),
     (np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), "two gray frames of one size"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from sparsenav.config.data import ResizeMethod
 
@@ -133,6 +133,8 @@ class MotionConfig(BaseModel):
     preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="OpenCV DIS preset")
     finest_scale: int | None = Field(None, ge=0, le=6, description="DIS finest pyramid level (0: full working size); null: the preset's")
     coarsest_scale: int | None = Field(None, ge=0, le=12, description="DIS coarsest pyramid level; null: OpenCV's default (automatic)")
+    patch_size: int | None = Field(None, ge=4, le=32, description="DIS patch size, pixels of the level searched; null: the preset's (medium: 8)")
+    patch_stride: int | None = Field(None, ge=1, le=32, description="DIS patch stride, pixels of the level searched; null: the preset's (medium: 3)")
     descent_iterations: int | None = Field(None, ge=1, le=200, description="DIS gradient-descent iterations per patch; null: the preset's (medium: 25)")
     refinement_iterations: int | None = Field(None, ge=0, le=50, description="DIS variational-refinement iterations; null: the preset's (medium: 5)")
     compensate: bool = Field(True, description="motion-compensated flow: before DIS the previous frame is warped by the ground-plane and "
@@ -152,6 +154,14 @@ class MotionConfig(BaseModel):
     classifier_inputs: Literal["yaw", "all"] = Field(
         "yaw", description="which motion features of those flows feed the turn classifier: the three yaw estimates "
         "(the turn in progress is what predicts the coming one, and transfers) or every feature")
+
+    @model_validator(mode="after")
+    def _patches_cover_the_frame(self) -> "MotionConfig":
+        size = 8 if self.patch_size is None else self.patch_size  # every DIS preset's patch is 8 pixels
+        if self.patch_stride is not None and self.patch_stride > size:
+            raise ValueError(f"patch_stride {self.patch_stride} is larger than the patch size {size}: DIS would leave pixels "
+                             "between the patches unmatched")
+        return self
 
     def working_size(self, width: int, height: int) -> tuple[int, int]:
         """``(w, h)`` of the flow for a ``width`` x ``height`` source: ``width`` and ``height`` of this

@@ -39,6 +39,10 @@ class DenseFlow:
             self._dis.setFinestScale(int(self.cfg.finest_scale))
         if self.cfg.coarsest_scale is not None and hasattr(self._dis, "setCoarsestScale"):
             self._dis.setCoarsestScale(int(self.cfg.coarsest_scale))
+        if self.cfg.patch_size is not None:
+            self._dis.setPatchSize(int(self.cfg.patch_size))
+        if self.cfg.patch_stride is not None:
+            self._dis.setPatchStride(int(self.cfg.patch_stride))
         if self.cfg.descent_iterations is not None:
             self._dis.setGradientDescentIterations(int(self.cfg.descent_iterations))
         if self.cfg.refinement_iterations is not None:
