@@ -17,9 +17,15 @@ milliseconds, to place the timing on a machine whose speed swings.
 
 ``--truth-compensation`` (a diagnostic, KITTI only): the same estimate when the flow of each frame is
 compensated by the truth's own ground homography (the recorded motion, the 1.65 m height, the previous
-frame's fitted normal) instead of the previous frame's estimate. DIS then measures a residual near zero
-wherever the road is 1.65 m below the camera, so what the median still differs from 1 is the scene's
-ground (or its height), not the compensation's lag or the flow's pull towards its prior.
+frame's fitted normal) instead of the previous frame's estimate, its translation times each of
+``--prior-scale`` (default 1). DIS then measures a residual near zero wherever the road is 1.65 m below the
+camera. The slope of the median ratio over the scale is the flow's **pull**: how far the measured ground
+follows the compensation prior (0: DIS reads the residual in full; 1: it reads nothing but the prior).
+Where the pull is large, the truth's compensation drags the estimate towards the truth, so its median is
+not the scene's ground; the own compensation's fixed point (the estimate equals its prior) is.
+
+``--set motion.KEY=VALUE`` (repeatable): the front-end's configuration for every row (e.g. the DIS
+settings), as ``sparsenav --set`` takes it; ``motion.ground.compensate`` is then set per row as above.
 """
 
 from __future__ import annotations
@@ -42,21 +48,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-kitti", action="store_true")
     ap.add_argument("--truth-compensation", action="store_true",
                     help="KITTI only: compensate each flow by the truth's ground homography (a diagnostic)")
+    ap.add_argument("--prior-scale", default="1", help="with --truth-compensation: comma-separated factors of the "
+                    "truth's translation in the compensation (e.g. 0.8,1,1.2: the slope is the flow's pull)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="motion.KEY=VALUE",
+                    help="front-end configuration for every row (repeatable)")
     args = ap.parse_args(argv)
+    base = motion_config(args.overrides)
     if args.truth_compensation:
-        return truth_compensated(args.kitti)
+        scales = [float(v) for v in args.prior_scale.split(",") if v.strip()]
+        return truth_compensated(args.kitti, base, scales)
 
     from sparsenav.bench.machine import one_thread
     from sparsenav.config.data import PreprocessConfig
-    from sparsenav.config.motion import MotionConfig
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.evaluation.ground import attitude_flight, ground_bias_run, truth_t_over_h
 
     one_thread()
-    new = MotionConfig(ground={"compensate": "ground"})
-    old = MotionConfig(ground={"compensate": "none"})
+    new = with_compensation(base, "ground")
+    old = with_compensation(base, "none")
     rows = []
 
     def add(name: str, images, K, truth, cfg=new, prior=None, with_old=True):
@@ -82,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         f = attitude_flight(SyntheticFlight(length=L))
         truth = truth_t_over_h(f.poses, f.heights)
         add("synthetic, pitch -6+-2 roll +-3 deg, attitude prior", f.images, f.K, truth, prior=f.gravity)
-        add("the same, no attitude: previous normal (track_normal)", f.images, f.K, truth,
-            MotionConfig(ground={"compensate": "ground", "track_normal": True}), with_old=False)
+        tracked = new.model_copy(update={"ground": new.ground.model_copy(update={"track_normal": True})})
+        add("the same, no attitude: previous normal (track_normal)", f.images, f.K, truth, tracked, with_old=False)
         add("the same, no attitude: level reference normal", f.images, f.K, truth, with_old=False)
 
     print("| sequence | frames | median ratio | within +-15 % | measured | ms/frame (ground) | today's flow: median / within | "
@@ -103,11 +114,25 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def truth_compensated(kitti: str) -> int:
+def motion_config(overrides: list[str]):
+    """The front-end configuration of the rows: the defaults with ``--set motion.KEY=VALUE`` applied."""
+    from sparsenav.config import load_config
+
+    for o in overrides:
+        if not o.startswith("motion."):
+            raise SystemExit(f"ground_bias.py: --set takes motion.KEY=VALUE, got {o!r}.")
+    return load_config(overrides=overrides).motion
+
+
+def with_compensation(cfg, mode: str):
+    """``cfg`` with ``ground.compensate`` set to ``mode``."""
+    return cfg.model_copy(update={"ground": cfg.ground.model_copy(update={"compensate": mode})})
+
+
+def truth_compensated(kitti: str, base, scales: list[float]) -> int:
     """The KITTI rows with the truth's ground homography as each flow's compensation (module docstring)."""
     from sparsenav.bench.machine import one_thread
     from sparsenav.config.data import PreprocessConfig
-    from sparsenav.config.motion import MotionConfig
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.data.preprocess import prepare
     from sparsenav.evaluation.ground import ground_bias, truth_t_over_h
@@ -115,9 +140,11 @@ def truth_compensated(kitti: str) -> int:
     from sparsenav.motion.frontend import MotionFrontEnd
 
     one_thread()
-    cfg = MotionConfig(ground={"compensate": "ground"})
-    print("| sequence | frames | median ratio, own compensation | within +-15 % | median ratio, the truth's compensation | within +-15 % |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    cfg = with_compensation(base, "ground")
+    heads = "".join(f" median ratio, the truth's compensation x {s:g} | within +-15 % |" for s in scales)
+    pull = len(scales) > 1
+    print("| sequence | frames | median ratio, own compensation | within +-15 % |" + heads + (" pull |" if pull else ""))
+    print("| --- | --- | --- | --- |" + " --- | --- |" * len(scales) + (" --- |" if pull else ""))
     for sid, n in KITTI_RANGES:
         seq = KittiSequence(kitti, sid).select(0, n)
         p = prepare(seq, PreprocessConfig(), progress=False, motion=cfg)
@@ -125,19 +152,22 @@ def truth_compensated(kitti: str) -> int:
         rel = relative_poses(p.poses)  # x_prev = R x_cur + t
         imgs, K = p.motion.images, p.motion.camera.K
         out = []
-        for oracle in (False, True):
+        for scale in [None] + scales:
             fe = MotionFrontEnd(cfg, K, (imgs.shape[2], imgs.shape[1]))
             est = np.full((len(imgs), 3), np.nan)
             for i in range(len(imgs)):
-                if oracle and i >= 2:  # from the third frame on: the second has no rotation prior above the horizon
-                    R, t = rel[i - 1, :3, :3], rel[i - 1, :3, 3] / float(seq.heights[i])
+                if scale is not None and i >= 2:  # from the third frame on: the second has no rotation prior above the horizon
+                    R, t = rel[i - 1, :3, :3], scale * rel[i - 1, :3, 3] / float(seq.heights[i])
                     fe._ground_prior = R + np.outer(t, fe._ground_prev.normal)  # ground points: x_prev ~ (R + t n^T / h) x_cur
                 st = fe.step(imgs[i])
                 if st is not None and st.ground.measured:
                     est[i] = st.ground.t_over_h
             out.append(ground_bias(est, truth))
-        print(f"| KITTI {sid}[0:{n}] | {n} | {out[0]['median_ratio']:.3f} | {out[0]['within']:.2f} | "
-              f"{out[1]['median_ratio']:.3f} | {out[1]['within']:.2f} |", flush=True)
+        cells = "".join(f" {o['median_ratio']:.3f} | {o['within']:.2f} |" for o in out)
+        tail = ""
+        if pull:  # least-squares slope of the median ratio over the scale
+            tail = f" {np.polyfit(scales, [o['median_ratio'] for o in out[1:]], 1)[0]:.2f} |"
+        print(f"| KITTI {sid}[0:{n}] | {n} |{cells}{tail}", flush=True)
     return 0
 
 
