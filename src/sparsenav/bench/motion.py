@@ -36,6 +36,9 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "480 px, medium, compensated": {"width": 480},
     "320 px, medium with 12 descent iterations, compensated": {"descent_iterations": 12},
     "320 px, medium with 2 refinement iterations, compensated": {"refinement_iterations": 2},
+    # the flow without the pull towards its prior (docs/decisions.md, "Flow"): full size, sparse patches
+    "320 px at finest scale 0, patch stride 8, 16 descent and no refinement iterations, compensated":
+        {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0},
 }
 _SPEED_FEATURES = ("band1_tz_h_vertical", "band2_tz_h_vertical", "band1_tz_h_expansion", "band2_tz_h_expansion")
 
