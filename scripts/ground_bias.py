@@ -117,11 +117,15 @@ def main(argv: list[str] | None = None) -> int:
 def motion_config(overrides: list[str]):
     """The front-end configuration of the rows: the defaults with ``--set motion.KEY=VALUE`` applied."""
     from sparsenav.config import load_config
+    from sparsenav.errors import UsageError
 
     for o in overrides:
         if not o.startswith("motion."):
             raise SystemExit(f"ground_bias.py: --set takes motion.KEY=VALUE, got {o!r}.")
-    return load_config(overrides=overrides).motion
+    try:
+        return load_config(overrides=overrides).motion
+    except UsageError as e:
+        raise SystemExit(f"ground_bias.py: {e}") from None
 
 
 def with_compensation(cfg, mode: str):
