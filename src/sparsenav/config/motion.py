@@ -156,7 +156,7 @@ class MotionConfig(BaseModel):
         "(the turn in progress is what predicts the coming one, and transfers) or every feature")
 
     @model_validator(mode="after")
-    def _patches_cover_the_frame(self) -> "MotionConfig":
+    def _patches_cover_the_frame(self) -> MotionConfig:
         size = 8 if self.patch_size is None else self.patch_size  # every DIS preset's patch is 8 pixels
         if self.patch_stride is not None and self.patch_stride > size:
             raise ValueError(f"patch_stride {self.patch_stride} is larger than the patch size {size}: DIS would leave pixels "
