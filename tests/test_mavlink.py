@@ -543,55 +543,79 @@ def test_mavproxy_receives_and_logs_our_messages(tmp_path):
     tlog = tmp_path / "mav.tlog"
     log = open(tmp_path / "mavproxy.out", "w")  # noqa: SIM115
     proc = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
-                             f"--logfile={tlog}", f"--state-basedir={tmp_path}", "--default-modules="],
+                             f"--logfile={tlog}", f"--state-basedir={tmp_path}", "--default-modules=",
+                             "--cmd=set flushlogs 1"],  # the log on disk as it is received: the test reads it live
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=tmp_path)
+
+    def ours() -> list:
+        """Our messages in MAVProxy's telemetry log so far (a record still being written is read next time)."""
+        if not tlog.exists():
+            return []
+        logged = mavutil.mavlink_connection(str(tlog))
+        msgs = []
+        while (m := logged.recv_match()) is not None:
+            if m.get_type() != "BAD_DATA" and m.get_srcSystem() == 1 and m.get_srcComponent() == 197:
+                msgs.append(m)
+        logged.close()
+        return msgs
+
+    def out_text() -> str:
+        return (tmp_path / "mavproxy.out").read_text()[-500:]
+
     try:
         deadline = time.monotonic() + 60.0
         while "Waiting for heartbeat" not in (tmp_path / "mavproxy.out").read_text():
             if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail("MAVProxy did not start: " + (tmp_path / "mavproxy.out").read_text()[-500:])
+                pytest.fail("MAVProxy did not start: " + out_text())
             time.sleep(0.1)
-        # warm-up frames for 1.5 s after MAVProxy saw our heartbeat, then the 20 the test checks: MAVProxy logs a
-        # link's messages only some time after it has seen its heartbeat; under load the first frames sent right
-        # after "Waiting for heartbeat" were lost (17 of 20 logged), on a loaded CI machine the first three after
-        # "Detected vehicle" too, and once, with the suite's two workers busy, the first 23 (10 counted warm-up
-        # frames were not enough): the warm-up is by time, not by count
+        # MAVProxy logs a link's messages only some time after it has seen its heartbeat, and under load it lags
+        # behind its socket (on SIGTERM what is still queued is not logged): fixed warm-up and wind-down times lost
+        # frames on loaded CI machines (the first 23 once; in a later run, after a 1.5 s warm-up and a 0.5 s wind-down,
+        # 5 of the 20 checked ones). So the test waits for the log itself: unchecked frames until one is logged, the
+        # 20 checked ones, then unchecked frames until one sent after them is logged; MAVProxy reads its socket in
+        # order, so none of the checked ones is pending then.
         with MavlinkOutput(f"udpout:127.0.0.1:{port}", heartbeat_period=0.2) as out:
-            deadline = time.monotonic() + 30.0
-            while "Detected vehicle" not in (tmp_path / "mavproxy.out").read_text():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail("MAVProxy never saw our heartbeat: " + (tmp_path / "mavproxy.out").read_text()[-500:])
-                time.sleep(0.05)
-            warm, warm_end = 0, time.monotonic() + 1.5
-            while warm < 10 or time.monotonic() < warm_end:
-                out.send_frame(_frame(warm))
-                warm += 1
-                time.sleep(0.01)
-            results = [_frame(i) for i in range(warm, warm + 20)]
+            k = 0
+
+            def send_until_logged(frame: int, what: str) -> None:
+                nonlocal k
+                usec = round(_frame(frame).t * 1e6)
+                deadline, next_read = time.monotonic() + 60.0, 0.0
+                while True:
+                    out.send_frame(_frame(k))
+                    k += 1
+                    time.sleep(0.01)
+                    if time.monotonic() >= next_read:
+                        if any(m.usec >= usec for m in _of(ours(), "VISION_POSITION_ESTIMATE")):
+                            return
+                        next_read = time.monotonic() + 0.25
+                    if proc.poll() is not None or time.monotonic() > deadline:
+                        pytest.fail(f"MAVProxy logged no {what} frame in 60 s: " + out_text())
+
+            send_until_logged(0, "warm-up")
+            checked = k
+            results = [_frame(i) for i in range(checked, checked + 20)]
             for r in results:
                 out.send_frame(r)
                 time.sleep(0.01)
-            time.sleep(0.5)
+            k += 20
+            send_until_logged(k, "trailing")
             assert out.link.up and out.link.n_lost == 0
     finally:
-        proc.send_signal(signal.SIGTERM)  # MAVProxy flushes its telemetry log on SIGTERM
+        proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
         log.close()
-    logged = mavutil.mavlink_connection(str(tlog))
-    msgs = []
-    while (m := logged.recv_match()) is not None:
-        if m.get_srcSystem() == 1 and m.get_srcComponent() == 197:
-            msgs.append(m)
-    first = round(results[0].t * 1e6)  # the checked frames: every message of each, in order, exact
-    vpe = [m for m in _of(msgs, "VISION_POSITION_ESTIMATE") if m.usec >= first]
-    speed = [m for m in _of(msgs, "VISION_SPEED_ESTIMATE") if m.usec >= first]
-    turns = [m for m in _of(msgs, "NAMED_VALUE_INT") if m.time_boot_ms >= first // 1000]
+    msgs = ours()
+    first, last = round(results[0].t * 1e6), round(results[-1].t * 1e6)  # the checked frames: every message, in order
+    vpe = [m for m in _of(msgs, "VISION_POSITION_ESTIMATE") if first <= m.usec <= last]
+    speed = [m for m in _of(msgs, "VISION_SPEED_ESTIMATE") if first <= m.usec <= last]
+    turns = [m for m in _of(msgs, "NAMED_VALUE_INT") if first // 1000 <= m.time_boot_ms <= last // 1000]
     assert len(vpe) == 20 and len(speed) == 20 and len(turns) == 20
-    assert [round(m.x, 5) for m in vpe] == [round(0.1 * i, 5) for i in range(warm, warm + 20)]
+    assert [round(m.x, 5) for m in vpe] == [round(0.1 * i, 5) for i in range(checked, checked + 20)]
     assert [m.usec for m in vpe] == [round(r.t * 1e6) for r in results]
     assert _of(msgs, "HEARTBEAT")
 
