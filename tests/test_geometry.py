@@ -229,3 +229,14 @@ def test_level_from_normal_of_one_normal_is_the_batch_result_to_the_bit():
             assert np.array_equal(one.reshape(3, 3), batch[i], equal_nan=True), (i, w)
     up = g.level_from_normal(np.array([0.0, 1.0, 0.0]))
     assert np.array_equal(up, np.eye(3))  # a level camera's frame is its own
+
+
+def test_cross_columns_is_np_cross_along_the_first_axis():
+    from sparsenav.geometry import cross_columns
+
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    np.testing.assert_allclose(cross_columns(a, b), np.cross(a, b), rtol=0, atol=1e-15)
+    A, B = rng.normal(size=(3, 7)), rng.normal(size=(3, 7))
+    np.testing.assert_allclose(cross_columns(A, B), np.cross(A.T, B.T).T, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(cross_columns(a, B), np.cross(a, B.T).T, rtol=0, atol=1e-15)  # a vector against columns

@@ -403,6 +403,13 @@ def _level_from_normal_one(a: float, b: float, c: float) -> np.ndarray | None:
     return _rodrigues_one(k0 * angle, 0.0 * angle, k2 * angle)
 
 
+def cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products along the first axis: of two 3-vectors, of (3, m) arrays column by column, or of a
+    3-vector against each column of a (3, m) array; ``np.cross`` without its axis handling (several times
+    faster on short arrays, where the stream calls it)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """``np.linalg.solve(A, b)`` for one small square system, or None where ``A`` is singular.
 

@@ -58,7 +58,7 @@ import numpy as np
 
 from sparsenav.config.motion import GroundConfig
 from sparsenav.errors import DataError
-from sparsenav.geometry import solve_small
+from sparsenav.geometry import cross_columns, solve_small
 from sparsenav.motion.ground import check_intrinsics, exp_so3, grid_step
 
 __all__ = ["CarriedMotion", "SceneDepthCarrier"]
@@ -71,14 +71,6 @@ class CarriedMotion:
     t_over_h: np.ndarray  #: (3,) t / h_{i-1} in camera axes of frame i-1, the ground estimate's unit
     n_points: int  #: 3-D points the translation was solved from
     residual: float  #: median reprojection error of the inliers, pixels
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross products of (3, m) arrays (or a (3,) vector against a (3, m) array), without
-    ``np.cross``'s axis handling (several times faster on short arrays)."""
-    a0, a1, a2 = (a[0], a[1], a[2])
-    b0, b1, b2 = (b[0], b[1], b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
@@ -165,7 +157,7 @@ class SceneDepthCarrier:
                 return None
             d = X - t[:, None]
             dn = _norm(d)
-            e = f * _norm(_cross(a, d)) / np.maximum(dn, 1e-12)
+            e = f * _norm(cross_columns(a, d)) / np.maximum(dn, 1e-12)
             e[a[0] * d[0] + a[1] * d[1] + a[2] * d[2] <= 0] = np.inf  # behind the camera
             c = c_lo if it >= iters - 1 else max(c_lo, 8.0 * (c_lo / 8.0) ** (it / max(1, iters - 1)))
             w = np.maximum(1.0 - (e / c) ** 2, 0.0) ** 2 / np.maximum(dn * dn, 1e-12)
@@ -181,13 +173,13 @@ class SceneDepthCarrier:
     def _triangulate(self, xp: np.ndarray, R: np.ndarray, t: np.ndarray, scale: float) -> np.ndarray:
         """Inverse depths ``h / Z`` ``(rows, cols)`` of the current samples, h the current height (NaN where not kept)."""
         Rx = R @ self._x
-        a = _cross(xp, Rx)  # x_p x R x
-        b = _cross(xp, t)  # x_p x t
+        a = cross_columns(xp, Rx)  # x_p x R x
+        b = cross_columns(xp, t)  # x_p x t
         aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
         nxp = _norm(xp)
         # a static point's previous ray lies in the epipolar plane of (R x, t): its distance from that plane, in
         # pixels, rejects what moved, what DIS could not match (sky, untextured ground) and wrong motions
-        nrm = _cross(t, Rx)  # the epipolar plane's normal, t x R x
+        nrm = cross_columns(t, Rx)  # the epipolar plane's normal, t x R x
         with np.errstate(divide="ignore", invalid="ignore"):
             Z = -(a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) / aa
             # the parallax in pixels: the angle between the rays (x_p, R x) times the focal length

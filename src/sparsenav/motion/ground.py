@@ -125,7 +125,7 @@ import numpy as np
 
 from sparsenav.config.motion import GroundConfig
 from sparsenav.errors import DataError
-from sparsenav.geometry import log_so3, solve_small
+from sparsenav.geometry import cross_columns, log_so3, solve_small
 
 __all__ = ["GroundMotion", "GroundPlaneEstimator", "StandstillDetector", "GroundRecorder", "GroundTrack",
            "plane_homography", "not_measured", "check_intrinsics", "grid_step", "exp_so3"]
@@ -209,11 +209,6 @@ def _tangent_basis(n: np.ndarray) -> np.ndarray:
     B[1, 1] = n[2] * b1[0] - n[0] * b1[2]
     B[2, 1] = n[0] * b1[1] - n[1] * b1[0]
     return B
-
-
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The cross product of two 3-vectors (``np.cross`` without its axis handling)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
@@ -315,8 +310,8 @@ def _rotation_and_v(Hn: np.ndarray, n: np.ndarray, x: np.ndarray, y: np.ndarray)
     e2 /= math.sqrt(e2 @ e2)
     W = np.empty((3, 3))
     E = np.empty((3, 3))
-    W[:, 0], W[:, 1], W[:, 2] = w1, w2, _cross3(w1, w2)
-    E[:, 0], E[:, 1], E[:, 2] = e1, e2, _cross3(e1, e2)
+    W[:, 0], W[:, 1], W[:, 2] = w1, w2, cross_columns(w1, w2)
+    E[:, 0], E[:, 1], E[:, 2] = e1, e2, cross_columns(e1, e2)
     R = E @ W.T
     u = (Hn - R) @ n
     return R, R.T @ u
