@@ -324,6 +324,42 @@ def test_front_end_step_record_and_features(tilted_flight):
     assert fe.step(f.images[3]) is None and fe._ground_prev is None
 
 
+def test_the_grounds_own_flow_changes_the_ground_estimate_alone(tilted_flight):
+    """``ground.flow: own``: the ground fit reads a second flow (the own DIS settings) over the rows from its topmost
+    candidate less the margin; the rows above are the shared flow's, the features (the read-out's inputs) are the
+    same numbers as with the shared flow, the ground estimates are not; the margin null measures the whole frame."""
+    from sparsenav.motion.frontend import GROUND_FLOW_SETTINGS
+
+    f = tilted_flight
+    size = (f.images.shape[2], f.images.shape[1])
+    shared = MotionFrontEnd(MotionConfig(), f.K, size)
+    own_cfg = MotionConfig(ground={"flow": "own", "flow_margin_px": 6})
+    own = MotionFrontEnd(own_cfg, f.K, size)
+    assert shared._ground_flow is None and own._ground_flow is not None
+    dis = own._ground_flow._dis
+    assert (dis.getFinestScale(), dis.getPatchStride(), dis.getGradientDescentIterations(),
+            dis.getVariationalRefinementIterations()) == tuple(GROUND_FLOW_SETTINGS[k] for k in (
+                "finest_scale", "patch_stride", "descent_iterations", "refinement_iterations"))
+    a = [shared.step(f.images[i], prior_normal=f.gravity[i]) for i in range(8)][1:]
+    b = [own.step(f.images[i], prior_normal=f.gravity[i]) for i in range(8)][1:]
+    assert all(np.array_equal(x.features, y.features) and np.array_equal(x.flow, y.flow) for x, y in zip(a, b))
+    assert all(y.ground.measured for y in b)
+    assert max(float(np.max(np.abs(x.ground.t_over_h - y.ground.t_over_h))) for x, y in zip(a, b)) > 1e-4
+    # the rows: above the topmost candidate less the margin the shared flow, below it the own one
+    row = own.ground.first_candidate_row(f.gravity[7])
+    assert row is not None and 6 < row < size[1] - 16
+    flow = shared._compensated(f.images[6], f.images[7])
+    own._own_prior = None
+    g, comp = own._own_ground_flow(f.images[6], f.images[7], flow, f.gravity[7])
+    assert comp and np.array_equal(g[: row - 6], flow[: row - 6]) and not np.allclose(g[row:], flow[row:], atol=1e-3)
+    whole = MotionFrontEnd(MotionConfig(ground={"flow": "own", "flow_margin_px": None}), f.K, size)
+    g0, _ = whole._own_ground_flow(f.images[6], f.images[7], flow, f.gravity[7])
+    assert not np.allclose(g0[: row - 6], flow[: row - 6], atol=1e-3)
+    # a camera looking straight up (the ground behind it) has no candidate row: the shared flow is the ground's
+    assert own.ground.first_candidate_row(np.array([0.0, 0.0, -1.0])) is None
+    assert own._own_ground_flow(f.images[6], f.images[7], flow, np.array([0.0, 0.0, -1.0]))[0] is flow
+
+
 def test_ground_bias_statistics():
     truth = np.array([np.nan, 0.4, 0.4, 0.4, 0.4, 0.01])
     est = np.array([np.nan, 0.41, 0.5, np.nan, 0.38, 0.3])
@@ -350,6 +386,23 @@ def test_kitti_07_median_bias_below_ten_percent(kitti_root):
     assert abs(res["median_ratio"] - 1.0) < 0.10, res
     assert res["measured"] >= 0.9 and res["within"] >= 0.7, res
     assert res["standstill_frames"] == 0
+
+
+@pytest.mark.realdata
+def test_kitti_07_own_ground_flow_on_the_default_front_end(kitti_root):
+    """KITTI 07[0:160] on the default front-end (the features' compensation prior, which drags the shared flow's
+    ground 24 % fast) with the ground's own flow: the median of |t|/h over the truth within 10 % of 1, at least 90 %
+    of the frames measured and 80 % within 15 %."""
+    from sparsenav.config.data import PreprocessConfig
+    from sparsenav.data.kitti import KittiSequence
+    from sparsenav.data.preprocess import prepare
+
+    cfg = MotionConfig(ground={"flow": "own"})
+    seq = KittiSequence(kitti_root, "07")
+    p = prepare(seq, PreprocessConfig(), progress=False, motion=cfg)
+    res = ground_bias_run(p.motion.images, p.motion.camera.K, truth_t_over_h(p.poses, seq.heights), cfg)
+    assert abs(res["median_ratio"] - 1.0) < 0.10, res
+    assert res["measured"] >= 0.9 and res["within"] >= 0.8, res
 
 
 def _kitti_frames(kitti_root, sid: str, n: int):

@@ -39,6 +39,8 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     # the flow without the pull towards its prior (docs/decisions.md, "Flow"): full size, sparse patches
     "320 px at finest scale 0, patch stride 8, 16 descent and no refinement iterations, compensated":
         {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0},
+    # the default's flow for the features, that flow a second time for the ground fit (docs/decisions.md)
+    "default, the ground fit on its own flow (ground.flow own)": {"ground": {"flow": "own"}},
 }
 _SPEED_FEATURES = ("band1_tz_h_vertical", "band2_tz_h_vertical", "band1_tz_h_expansion", "band2_tz_h_expansion")
 

@@ -26,6 +26,14 @@ a residual zoom only partly, so the flow near the bottom of the frame leans towa
 prior predicts: the features' band speed (1.7-2 times the truth on KITTI) makes the measured ground
 move too fast, the ground estimate keeps it unbiased; the learned read-out on today's features
 does worse with it (docs/decisions.md, "Ground-plane motion").
+
+**The ground's own flow** (``cfg.ground.flow`` ``own``, not the default). The ground fit reads a second flow
+of its own instead, over the rows where its candidates can lie (``GroundPlaneEstimator.first_candidate_row``,
+with ``cfg.ground.flow_margin_px`` rows above them, or the whole frame): DIS at the full working size with sparse
+patches and no variational refinement (:data:`GROUND_FLOW_SETTINGS`), whose flow of the untextured road does
+not follow its prior, the previous frame warped by the ground estimate's own homography (or, before there is
+one, by the features' prior below the horizon). The features, the standstill check and the depth carrier keep
+the shared flow, so the read-out's inputs are those of the default; only the ground estimate changes.
 """
 
 from __future__ import annotations
@@ -51,6 +59,9 @@ __all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "climbs_from_height
 MAX_PRIOR_ROTATION = 0.15
 MAX_PRIOR_SPEED = 2.0
 _GROUND_NORMAL = np.array([0.0, 1.0, 0.0])
+#: the own ground flow's DIS settings (``medium`` otherwise): finest level 0, patch stride 8, 16 descent and no
+#: refinement iterations (the flow without the pull, docs/decisions.md "Flow: DIS medium at 320 px")
+GROUND_FLOW_SETTINGS = {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0}
 
 
 @dataclass
@@ -91,6 +102,8 @@ class MotionFrontEnd:
         self._tz_idx = names.index("band1_tz_h_vertical") if geo else None
         gcfg = self.cfg.ground
         self.ground = GroundPlaneEstimator(self.K, self.size, gcfg) if gcfg.enabled else None
+        own = gcfg.enabled and gcfg.flow == "own"
+        self._ground_flow = DenseFlow(self.cfg.model_copy(update=GROUND_FLOW_SETTINGS)) if own else None
         self.standstill = StandstillDetector(self.K, self.size, gcfg)
         self.carrier = SceneDepthCarrier(self.K, self.size, gcfg) if (gcfg.enabled and gcfg.carry) else None
         self.reset()
@@ -109,6 +122,7 @@ class MotionFrontEnd:
         self._prior: tuple[np.ndarray, float] | None = None
         self._ground_prev: GroundMotion | None = None  # the last frame's ground estimate (measured or not)
         self._ground_prior: np.ndarray | None = None  # its homography, when it is the compensation prior
+        self._own_prior: np.ndarray | None = None  # its homography, when it compensates the ground's own flow
         if self.carrier is not None:
             self.carrier.reset()
 
@@ -135,6 +149,43 @@ class MotionFrontEnd:
                 Hr = self.K @ R.T @ self._Kinv
         return Hg, Hr
 
+    def _recompose(self, r: np.ndarray, H: np.ndarray, sl: slice, out: np.ndarray) -> None:
+        """The full backward flow ``out[sl]`` of the pixels ``sl`` (flat indices of the working size) from the
+        residual ``r`` measured against the previous frame warped by ``H``: the current pixel q came from
+        ``H^-1 (q - r(q))``."""
+        Hi = np.linalg.inv(H).astype(np.float32)
+        px = self._qx[sl] - r[:, 0]
+        py = self._qy[sl] - r[:, 1]
+        z = Hi[2, 0] * px + Hi[2, 1] * py + Hi[2, 2]
+        out[sl, 0] = self._qx[sl] - (Hi[0, 0] * px + Hi[0, 1] * py + Hi[0, 2]) / z
+        out[sl, 1] = self._qy[sl] - (Hi[1, 0] * px + Hi[1, 1] * py + Hi[1, 2]) / z
+
+    def _own_ground_flow(self, prev: np.ndarray, cur: np.ndarray, flow: np.ndarray, normal: np.ndarray | None
+                         ) -> tuple[np.ndarray, bool]:
+        """The flow the ground fit reads with ``ground.flow: own`` (module docstring): ``flow`` with the rows from
+        the topmost candidate row (less the margin) down replaced by the own ground flow; and whether that flow was
+        compensated. ``flow`` itself where no candidate row is left or fewer than 16 rows would be measured."""
+        w, h = self.size
+        margin = self.cfg.ground.flow_margin_px
+        row = self.ground.first_candidate_row(normal)
+        if row is None or h - row < 16:
+            return flow, False
+        r0 = 0 if margin is None else max(0, min(row - int(margin), h - 16))
+        H = self._own_prior
+        if H is not None:
+            H = self.K @ np.linalg.inv(H) @ self._Kinv  # x_prev ~ H x_cur: the warp maps previous pixels onto current
+        elif self.cfg.compensate:
+            H = self._homographies()[0]
+        out = flow.copy()
+        if H is None:
+            out[r0:] = self._ground_flow(prev[r0:], cur[r0:])
+            return out, False
+        shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(r0)], [0.0, 0.0, 1.0]])
+        warped = cv2.warpPerspective(prev, shift @ H, (w, h - r0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        r = self._ground_flow(warped, cur[r0:]).reshape(-1, 2)
+        self._recompose(r, H, slice(r0 * w, h * w), out.reshape(-1, 2))
+        return out, True
+
     def _compensated(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         Hg, Hr = self._homographies()
         w, h = self.size
@@ -153,14 +204,8 @@ class MotionFrontEnd:
         flow = np.empty((h * w, 2), np.float32)
         split = top * w
         for sl, H in ((slice(0, split), Hr), (slice(split, h * w), Hg)):
-            if sl.start == sl.stop:
-                continue
-            Hi = np.linalg.inv(H).astype(np.float32)
-            px = self._qx[sl] - r[sl, 0]
-            py = self._qy[sl] - r[sl, 1]
-            z = Hi[2, 0] * px + Hi[2, 1] * py + Hi[2, 2]
-            flow[sl, 0] = self._qx[sl] - (Hi[0, 0] * px + Hi[0, 1] * py + Hi[0, 2]) / z
-            flow[sl, 1] = self._qy[sl] - (Hi[1, 0] * px + Hi[1, 1] * py + Hi[1, 2]) / z
+            if sl.start != sl.stop:
+                self._recompose(r[sl], H, sl, flow)
         return flow.reshape(h, w, 2)
 
     def _update_prior(self, feats: np.ndarray) -> None:
@@ -203,15 +248,21 @@ class MotionFrontEnd:
         flow = self._compensated(prev, cur) if compensated else self._flow(prev, cur)
         ground = None
         if self.ground is not None:
-            ground = self.ground.estimate(flow, prior_normal=self._prior_normal(prior_normal), prior_motion=self._ground_prev,
+            normal = self._prior_normal(prior_normal)
+            gflow, own_compensated = flow, False
+            if self._ground_flow is not None:
+                gflow, own_compensated = self._own_ground_flow(prev, cur, flow, normal)
+            ground = self.ground.estimate(gflow, prior_normal=normal, prior_motion=self._ground_prev,
                                           climb=climb, prior_rotation=prior_rotation)
             self._ground_prev = ground
             # an uncompensated flow under-reads fast motion, and a plane fitted to it even more than the band
             # medians: the ground estimate becomes the prior only from a compensated flow on
-            use = (compensated and self.cfg.ground.compensate != "none" and ground.measured
-                   and float(np.linalg.norm(ground.t_over_h)) <= MAX_PRIOR_SPEED
-                   and float(np.max(np.abs(ground.rotation))) <= MAX_PRIOR_ROTATION)  # the same plausible range
+            plausible = (ground.measured and float(np.linalg.norm(ground.t_over_h)) <= MAX_PRIOR_SPEED
+                         and float(np.max(np.abs(ground.rotation))) <= MAX_PRIOR_ROTATION)  # the same plausible range
+            use = compensated and self.cfg.ground.compensate != "none" and plausible
             self._ground_prior = ground.homography() if use else None
+            if self._ground_flow is not None:
+                self._own_prior = ground.homography() if (own_compensated and plausible) else None
         still, med, _ = self.standstill.check(flow, ground, cur)
         feats = self.features(flow, ground=ground)
         carried = None

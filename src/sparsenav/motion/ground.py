@@ -370,6 +370,17 @@ class GroundPlaneEstimator:
         U, _, Vt = np.linalg.svd(M)
         return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
+    def first_candidate_row(self, prior_normal: np.ndarray | None = None) -> int | None:
+        """The topmost pixel row of a sample that can be a ground candidate under ``prior_normal`` (below its
+        horizon by ``horizon_margin``; ``estimate``'s rule before the flow is read), None where none can: the rows a
+        flow must cover for the fit (the front-end's own ground flow, ``GroundConfig.flow``)."""
+        n0 = _unit_normal(prior_normal, self.reference_normal)
+        s0 = n0[0] * self._x + n0[1] * self._y + n0[2]
+        ok = (s0 > self.cfg.horizon_margin) & self._inside_cur
+        if not ok.any():
+            return None
+        return int(self._v[ok].min())
+
     # -- helpers ----------------------------------------------------------------------------
     def _score_subset(self, m: int) -> np.ndarray:
         """The indices of the ``score_points`` evenly spread candidates of ``m`` (cached: a frame's candidate count
