@@ -337,9 +337,15 @@ def test_the_grounds_own_flow_changes_the_ground_estimate_alone(tilted_flight):
     own = MotionFrontEnd(own_cfg, f.K, size)
     assert shared._ground_flow is None and own._ground_flow is not None
     dis = own._ground_flow._dis
-    assert (dis.getFinestScale(), dis.getPatchStride(), dis.getGradientDescentIterations(),
-            dis.getVariationalRefinementIterations()) == tuple(GROUND_FLOW_SETTINGS[k] for k in (
-                "finest_scale", "patch_stride", "descent_iterations", "refinement_iterations"))
+    assert (dis.getFinestScale(), dis.getPatchSize(), dis.getPatchStride(), dis.getGradientDescentIterations(),
+            dis.getVariationalRefinementIterations()) == (0, 8, 8, 16, 0)
+    assert {k: GROUND_FLOW_SETTINGS[k] for k in ("finest_scale", "patch_stride", "descent_iterations", "refinement_iterations")} \
+        == {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0}
+    # whatever the shared flow's settings: the own flow's are these, backward
+    other = MotionFrontEnd(MotionConfig(preset="fast", patch_size=12, descent_iterations=5, ground={"flow": "own"}), f.K, size)
+    d2 = other._ground_flow._dis
+    assert (d2.getFinestScale(), d2.getPatchSize(), d2.getPatchStride(), d2.getGradientDescentIterations()) == (0, 8, 8, 16)
+    assert other._ground_flow.cfg.backward
     a = [shared.step(f.images[i], prior_normal=f.gravity[i]) for i in range(8)][1:]
     b = [own.step(f.images[i], prior_normal=f.gravity[i]) for i in range(8)][1:]
     assert all(np.array_equal(x.features, y.features) and np.array_equal(x.flow, y.flow) for x, y in zip(a, b))

@@ -59,9 +59,11 @@ __all__ = ["MotionStep", "MotionFrontEnd", "track_sequence", "climbs_from_height
 MAX_PRIOR_ROTATION = 0.15
 MAX_PRIOR_SPEED = 2.0
 _GROUND_NORMAL = np.array([0.0, 1.0, 0.0])
-#: the own ground flow's DIS settings (``medium`` otherwise): finest level 0, patch stride 8, 16 descent and no
-#: refinement iterations (the flow without the pull, docs/decisions.md "Flow: DIS medium at 320 px")
-GROUND_FLOW_SETTINGS = {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0}
+#: the own ground flow's DIS settings, whatever the shared flow's: ``medium`` at finest level 0, its patch of 8 at
+#: stride 8, 16 descent and no refinement iterations (the flow without the pull, docs/decisions.md "Flow: DIS medium
+#: at 320 px"), backward (the ground fit reads a backward flow)
+GROUND_FLOW_SETTINGS = {"preset": "medium", "finest_scale": 0, "coarsest_scale": None, "patch_size": None, "patch_stride": 8,
+                        "descent_iterations": 16, "refinement_iterations": 0, "backward": True}
 
 
 @dataclass
