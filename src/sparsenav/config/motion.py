@@ -76,7 +76,7 @@ class GroundConfig(BaseModel):
         "shared", description="the flow the ground fit reads: shared (the features' flow, one DIS pass a frame; its ground "
         "follows the compensation prior by about a third on KITTI's road) or own (a second DIS pass, of the whole frame or "
         "its rows below flow_margin_px, at the full working size with sparse patches and no refinement, compensated by "
-        "the ground's own previous estimate: no such pull, the front-end about 1.4 times as long; docs/decisions.md, \"The ground's own flow\")")
+        "the ground's own previous estimate: no such pull, the front-end 1.2-1.4 times as long; docs/decisions.md, \"The ground's own flow\")")
     flow_margin_px: int | None = Field(None, ge=0, description="with flow own: measure the own flow only from this many rows "
                                        "above the topmost candidate row down (on KITTI's view with 24 the front-end 1.1 instead "
                                        "of 1.4 times as long, but the crop's edge costs the fit's rotation); null: the whole frame")
