@@ -78,8 +78,8 @@ class GroundConfig(BaseModel):
         "its rows below flow_margin_px, at the full working size with sparse patches and no refinement, compensated by "
         "the ground's own previous estimate: no such pull, the front-end 1.2-1.4 times as long; docs/decisions.md, \"The ground's own flow\")")
     flow_margin_px: int | None = Field(None, ge=0, description="with flow own: measure the own flow only from this many rows "
-                                       "above the topmost candidate row down (on KITTI's view with 24 the front-end 1.1 instead "
-                                       "of 1.4 times as long, but the crop's edge costs the fit's rotation); null: the whole frame")
+                                       "above the topmost candidate row down (on KITTI's view with 24 the front-end 1.1-1.3 "
+                                       "instead of 1.4 times as long, but the crop's edge costs the fit's rotation); null: the whole frame")
     confidence_residual_px: float = Field(0.5, gt=0.0, description="residual scale at which the confidence is halved, pixels")
     wall_overlap_min: float = Field(0.8, ge=0.0, le=1.0, description="a wall ahead: where the best plane outside the normal cone "
                                     "explains at least this share of the ground fit's inliers (GroundMotion.wall_overlap) ...")
