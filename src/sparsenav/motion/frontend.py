@@ -151,6 +151,13 @@ class MotionFrontEnd:
                 Hr = self.K @ R.T @ self._Kinv
         return Hg, Hr
 
+    def _warp_rows(self, prev: np.ndarray, H: np.ndarray, r0: int, r1: int) -> np.ndarray:
+        """Rows ``r0:r1`` of the previous frame warped by ``H`` (previous pixels onto current ones): the destination
+        starts at row ``r0``, so ``H`` is composed with that shift."""
+        if r0:
+            H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(r0)], [0.0, 0.0, 1.0]]) @ H
+        return cv2.warpPerspective(prev, H, (self.size[0], r1 - r0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
     def _recompose(self, r: np.ndarray, H: np.ndarray, sl: slice, out: np.ndarray) -> None:
         """The full backward flow ``out[sl]`` of the pixels ``sl`` (flat indices of the working size) from the
         residual ``r`` measured against the previous frame warped by ``H``: the current pixel q came from
@@ -182,9 +189,7 @@ class MotionFrontEnd:
         if H is None:
             out[r0:] = self._ground_flow(prev[r0:], cur[r0:])
             return out, False
-        shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(r0)], [0.0, 0.0, 1.0]])
-        warped = cv2.warpPerspective(prev, shift @ H, (w, h - r0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        r = self._ground_flow(warped, cur[r0:]).reshape(-1, 2)
+        r = self._ground_flow(self._warp_rows(prev, H, r0, h), cur[r0:]).reshape(-1, 2)
         self._recompose(r, H, slice(r0 * w, h * w), out.reshape(-1, 2))
         return out, True
 
@@ -193,15 +198,11 @@ class MotionFrontEnd:
         w, h = self.size
         top = self._n_top  # rows above the horizon use the rotation, the rest the ground plane
         warped = np.empty_like(prev)
-        # each region warped on its own rows only: the destination of the lower one starts at row
-        # ``top``, so its homography is composed with that shift
+        # each region warped on its own rows only
         if top:
-            warped[:top] = cv2.warpPerspective(prev, Hr, (w, top), flags=cv2.INTER_LINEAR,
-                                               borderMode=cv2.BORDER_REPLICATE)
+            warped[:top] = self._warp_rows(prev, Hr, 0, top)
         if top < h:
-            shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(top)], [0.0, 0.0, 1.0]])
-            warped[top:] = cv2.warpPerspective(prev, shift @ Hg, (w, h - top), flags=cv2.INTER_LINEAR,
-                                               borderMode=cv2.BORDER_REPLICATE)
+            warped[top:] = self._warp_rows(prev, Hg, top, h)
         r = self._flow(warped, cur).reshape(-1, 2)  # negated backward residual: cur(q) ~ warped(q - r(q))
         flow = np.empty((h * w, 2), np.float32)
         split = top * w
