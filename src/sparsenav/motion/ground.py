@@ -374,12 +374,16 @@ class GroundPlaneEstimator:
         """The topmost pixel row of a sample that can be a ground candidate under ``prior_normal`` (below its
         horizon by ``horizon_margin``; ``estimate``'s rule before the flow is read), None where none can: the rows a
         flow must cover for the fit (the front-end's own ground flow, ``GroundConfig.flow``)."""
-        n0 = _unit_normal(prior_normal, self.reference_normal)
-        s0 = n0[0] * self._x + n0[1] * self._y + n0[2]
-        ok = (s0 > self.cfg.horizon_margin) & self._inside_cur
+        _, ok = self._below_horizon(_unit_normal(prior_normal, self.reference_normal))
         if not ok.any():
             return None
         return int(self._v[ok].min())
+
+    def _below_horizon(self, n0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``s = n0 . (x, y, 1)`` of every sample and which samples can be candidates before the flow is read:
+        below the prior plane's horizon by ``horizon_margin`` and inside the current frame's border."""
+        s0 = n0[0] * self._x + n0[1] * self._y + n0[2]
+        return s0, (s0 > self.cfg.horizon_margin) & self._inside_cur
 
     # -- helpers ----------------------------------------------------------------------------
     def _score_subset(self, m: int) -> np.ndarray:
@@ -568,9 +572,9 @@ class GroundPlaneEstimator:
         pu = self._u - fl[:, 0]
         pv = self._v - fl[:, 1]
         b = float(cfg.border_px)
-        s0 = n0[0] * self._x + n0[1] * self._y + n0[2]
+        s0, below = self._below_horizon(n0)
         with np.errstate(invalid="ignore"):
-            cand = (s0 > cfg.horizon_margin) & self._inside_cur & (pu >= b) & (pu <= w - 1 - b) & (pv >= b) & (pv <= h - 1 - b)
+            cand = below & (pu >= b) & (pu <= w - 1 - b) & (pv >= b) & (pv <= h - 1 - b)
         m = int(cand.sum())
 
         def fail(reason: str, n_pts: int = m) -> GroundMotion:
