@@ -135,26 +135,33 @@ def test_trained_on_two_sequences_beats_the_floor_on_the_third(kitti_root):
 def test_frame_skip_augmentation_works_at_twice_the_training_speed(kitti_root):
     """Trained on 00[0:100] (frame skipping on by default), run on the same sequence's other frames with
     every second frame dropped (twice the training speed): the default model (the ground prior) is far
-    better than the floor, which moves at the training speed; and a read-out alone (``training.prior=none``)
-    under-reads the speed without the augmentation. (The default's own read-out is gated: on this one
-    sequence the augmented model's gate is tighter, 21 % against 13 % without it; docs/results.md, section 3.)"""
+    better than the floor, which moves at the training speed. With every third frame kept (three times the
+    training speed) a read-out alone (``training.prior=none``) under-reads the speed without the augmentation
+    (median ratio 0.81 when written) and reads it within 10 % with it (1.05), its t_err lower. (At twice the
+    speed the read-out without augmentation extrapolates within 1 % on this sequence since the intrinsics'
+    pixel-centre fix, 0.86 before; the default's own read-out is gated: docs/results.md, section 3.)"""
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.evaluation.metrics import evaluate_trajectory
     from sparsenav.geometry import integrate_motions
 
     lengths = [10, 20, 30, 40]
 
-    def fit_and_run(*sets):
+    def fit_and_run(*sets, skip=2):
         cfg = load_config(None, ["elm.max_hidden=300", *sets])
         train = _prep(KittiSequence(kitti_root, "00").select(0, 100), cfg)
-        fast = _prep(KittiSequence(kitti_root, "00").select(100, 200), cfg).skipped(2)
+        fast = _prep(KittiSequence(kitti_root, "00").select(100, 200), cfg).skipped(skip)
         m = NavigationModel(cfg).fit([train], progress=False)
-        return m, fast, evaluate_trajectory(fast.poses, integrate_motions(m.predict_sequence(fast)[0]), lengths=lengths)
+        mot = m.predict_sequence(fast)[0]
+        steps = np.linalg.norm((np.linalg.inv(fast.poses[:-1]) @ fast.poses[1:])[:, :3, 3], axis=1)
+        ratio = float(np.median(np.hypot(mot[1:, 0], mot[1:, 1]) / steps))
+        lens = lengths if skip == 2 else lengths[:3]
+        return m, fast, evaluate_trajectory(fast.poses, integrate_motions(mot), lengths=lens), ratio
 
-    m, fast, e = fit_and_run()
+    m, fast, e, _ = fit_and_run()
     floor = np.tile(m.mean_motion_, (len(fast), 1))
     f = evaluate_trajectory(fast.poses, integrate_motions(floor), lengths=lengths)
     assert e["t_err_pct"] < 0.4 * f["t_err_pct"] and e["r_err_deg_per_100m"] < 0.5 * f["r_err_deg_per_100m"], (e, f)
-    _, _, a = fit_and_run("training.prior=none")
-    _, _, p = fit_and_run("training.prior=none", "augment.skip=[]")
+    _, _, a, ra = fit_and_run("training.prior=none", skip=3)
+    _, _, p, rp = fit_and_run("training.prior=none", "augment.skip=[]", skip=3)
+    assert rp < 0.9 and abs(ra - 1.0) < 0.1, (ra, rp)
     assert a["t_err_pct"] < p["t_err_pct"], (a, p)

@@ -70,7 +70,8 @@ def test_preprocessor_gray_colour_sizes_and_errors():
     assert pre.maps is None  # pinhole: no undistortion
     oc = pre.output_camera
     assert (oc.width, oc.height) == (64, 32)
-    np.testing.assert_allclose(oc.K, [[50.0, 0, 31.75], [0, 100.0 / 3, 47.5 / 3], [0, 0, 1]])
+    # the centred principal point stays centred ((64 - 1) / 2, (32 - 1) / 2): pixel centres, CameraModel.scaled
+    np.testing.assert_allclose(oc.K, [[50.0, 0, 31.5], [0, 100.0 / 3, 15.5], [0, 0, 1]])
     with pytest.raises(DataError, match="does not match"):
         pre(np.zeros((95, 128), np.uint8))
     with pytest.raises(DataError):
@@ -511,6 +512,36 @@ def test_halve_area_keeps_the_pixel_grid_of_the_one_step_shrink():
     b = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1], resize="halve_area"), _pinhole(*src),
                      resize_kernel=False)(edge).astype(float)
     assert np.abs(a - b).max() <= 0.25 * 200 + 1 and np.abs(a.sum(axis=1) - b.sum(axis=1)).max() <= 0.3 * 200
+
+
+@pytest.mark.parametrize("resize", ["area", "halve_area"])
+def test_scaled_intrinsics_follow_the_pixel_grid_of_the_resized_image(resize):
+    """``CameraModel.scaled`` gives each output pixel the ray through its centre: a picture of the rays (the
+    grey level a linear function of the normalised image coordinates, KITTI 07's calibration with its
+    off-centre principal point) shrunk to the working size reads the same function of the rays that the scaled
+    intrinsics give the output pixels. Scaling the principal point alone (``s cx``, 0.37 pixel off) misses
+    it by about half a grey level on average."""
+    K = np.array([[707.0912, 0.0, 601.8873], [0.0, 707.0912, 183.1104], [0.0, 0.0, 1.0]])
+    src, dst = (1226, 370), (320, 97)
+    cam = CameraModel(K=K, width=src[0], height=src[1], dist=np.zeros(0), model="pinhole")
+
+    def picture(Km, w, h):
+        u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+        return 128.0 + 80.0 * (u - Km[0, 2]) / Km[0, 0] + 200.0 * (v - Km[1, 2]) / Km[1, 1]
+
+    ramp = np.clip(np.rint(picture(K, *src)), 0, 255).astype(np.uint8)
+    assert ramp.min() > 0 and ramp.max() < 255  # no clipping: the ramp is linear everywhere
+    got = Preprocessor(PreprocessConfig(width=dst[0], height=dst[1], resize=resize), cam, resize_kernel=False)(ramp)
+    Ks = cam.scaled(*dst).K
+    bias = float(np.mean(got - picture(Ks, *dst)))
+    assert abs(bias) < 0.1, bias
+    naive = Ks.copy()
+    naive[0, 2], naive[1, 2] = K[0, 2] * dst[0] / src[0], K[1, 2] * dst[1] / src[1]
+    assert abs(float(np.mean(got - picture(naive, *dst)))) > 0.4  # the test can tell the two apart
+    # and the rays themselves: output pixel u's centre is source (u + 0.5) / s - 0.5
+    s = dst[0] / src[0]
+    u = np.arange(dst[0], dtype=float)
+    np.testing.assert_allclose((u - Ks[0, 2]) / Ks[0, 0], ((u + 0.5) / s - 0.5 - K[0, 2]) / K[0, 0], atol=1e-12)
 
 
 def test_halve_area_has_its_own_cache_and_motion_frames_use_it(tmp_path):

@@ -51,11 +51,22 @@ class CameraModel:
         return float(self.K[1, 2])
 
     def scaled(self, width: int, height: int) -> CameraModel:
-        """Intrinsics for the image resized to ``width`` x ``height`` (distortion dropped)."""
+        """Intrinsics for the image resized to ``width`` x ``height`` (distortion dropped).
+
+        Pixel centres sit at integer coordinates (OpenCV's and KITTI's convention), and OpenCV's resizes
+        (``INTER_AREA``, its exact 2x2 halving, ``INTER_LINEAR``) align the two images' pixel *edges*:
+        output pixel ``u`` covers source ``[u / s, (u + 1) / s)``, so its centre is source
+        ``(u + 0.5) / s - 0.5``. Hence ``fx' = s fx`` and ``cx' = s (cx + 0.5) - 0.5`` (the same in y).
+        Scaling the principal point alone (``s cx``) puts it ``(1 - s) / 2`` pixels off: 0.37 pixel at
+        KITTI's 1241 -> 320, which moved the ground estimate's median speed on KITTI 07 by 1 % (the rows
+        near the horizon carry the far road, whose depth is the inverse of its small height below it).
+        """
         sx, sy = width / self.width, height / self.height
         K = self.K.astype(float).copy()
         K[0, :] *= sx
         K[1, :] *= sy
+        K[0, 2] += 0.5 * (sx - 1.0)  # the pixel-centre convention (above)
+        K[1, 2] += 0.5 * (sy - 1.0)
         return CameraModel(K=K, width=width, height=height, dist=np.zeros(0), model="pinhole")
 
 
