@@ -142,6 +142,32 @@ def test_drift_shrinkage_judges_the_yaw_first_and_keeps_a_good_translation(tiny_
     np.testing.assert_array_equal(ro.shrink, [1.0, 1.0, 0.0])
 
 
+def test_the_drift_folds_are_the_recorded_frames_and_their_mirror_images_not_the_skipped_copies(tiny_config,
+                                                                                                 prepared_sequence):
+    """``_drift_folds`` (``DRIFT_COPIES``): with mirroring and frame skipping on, the validation measures the drift of
+    each training sequence's original frames and of their mirror image (its ground truth the mirrored one: the
+    turns the other way), and not of the frame-skipped copies; each fold's rows are those of its copy."""
+    from sparsenav.training.readout import DRIFT_COPIES, _drift_folds
+    from sparsenav.training.samples import assemble
+
+    assert DRIFT_COPIES == ("original", "mirror")
+    cfg = tiny_config(**{"augment.mirror": True, "augment.skip": [2], "labels.lookahead": 4})
+    ts = assemble([prepared_sequence("a", 40, speed=1.0, yaw=0.04), prepared_sequence("b", 40, speed=0.8, yaw=-0.03, seed=1)], cfg)
+    kinds = sorted({c.kind for c in ts.copies})
+    assert "skip2" in kinds and "mirror" in kinds
+    folds = _drift_folds(ts)
+    assert len(folds) == 4  # two sequences, each original and mirrored
+    spans = [(sl.start, sl.stop, c.kind) for c, sl in zip(ts.copies, ts.slices())]
+    seen = []
+    for rows, gt, lens in folds:
+        (kind,) = {k for a, b, k in spans if a <= rows[0] < b and rows[-1] < b}
+        seen.append(kind)
+        assert lens and np.allclose(gt[0], np.eye(4))
+        turn = np.arctan2(gt[-1][0, 2], gt[-1][2, 2])  # the heading at the end: a sign per copy
+        assert np.sign(turn) == np.sign(np.mean(ts.targets[rows, 2])), kind  # the rows are the copy's own motion
+    assert sorted(seen) == ["mirror", "mirror", "original", "original"]
+
+
 def test_the_gate_passes_what_agrees_and_outside_the_domain_the_prior_is_the_motion():
     """``gated_correction``: a correction beyond the translation limit (relative to g's speed) or the yaw
     limit is dropped; outside the domain (tilt, off-axis rate, heights) nothing passes. ``ReadOut.predict``

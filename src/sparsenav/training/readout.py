@@ -18,7 +18,8 @@ correction points the wrong way (``B_f <= 0``) gives ``s = 0``: g passes unchang
 
 ``drift_shrinkage`` then judges the correction where it matters, on the drift of the
 trajectory (KITTI t_err and r_err of eq. 21-22's integration): on every validation fold's
-original frames (a whole training sequence, or a contiguous block of one) the corrected
+original frames and their mirror images (each a whole training sequence, or a contiguous block of one;
+``DRIFT_COPIES``) the corrected
 motions ``g + s * oof`` are integrated, and the least-squares ``s`` is lowered until **no
 fold's t_err or r_err exceeds g's own**: first the yaw's (r_err depends on it alone: the
 largest of the least-squares value and the grid 1, 3/4, .., 0 below it that passes), then,
@@ -40,6 +41,12 @@ __all__ = ["ReadOut", "fit_readout", "fit_gated_readout", "gated_correction", "n
 
 #: the shrinkages tried per output by ``drift_shrinkage``
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: the training copies whose drift the validation measures (``_drift_folds``): the recorded frames and their mirror
+#: images, the same speeds and the turns the other way (out of fold as their original: one group). On the loso's
+#: 07 fold the originals alone left the yaw gates 0.01, 0.02 and 0.04 rad tied (no training frame between) and the
+#: tie went to the tightest; the frame-skipped copies (two and three times the speed) pick translation gates that
+#: cost the held-out folds 6-15 points (docs/decisions.md, "The ground prior and its gated read-out")
+DRIFT_COPIES = ("original", "mirror")
 #: the gates tried by ``fit_gated_readout``: relative translation limits and yaw limits (rad a frame)
 GATE_TRANSLATION = (0.1, 0.2, 0.3, 0.5)
 GATE_YAW = (0.005, 0.01, 0.02, 0.04)
@@ -253,14 +260,14 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
 
 
 def _drift_folds(ts: Any) -> list[tuple[np.ndarray, np.ndarray, list[float]]]:
-    """The validation folds whose drift can be measured: per original copy and group, the sample rows, the
-    re-based ground truth of their frames and the segment lengths that fit it."""
+    """The validation folds whose drift can be measured: per copy of a kind in ``DRIFT_COPIES`` and group, the
+    sample rows, the re-based ground truth of their frames and the segment lengths that fit it."""
     from sparsenav.evaluation.metrics import default_lengths
     from sparsenav.geometry import inv_se3, path_length
 
     folds = []
     for c, sl in zip(ts.copies, ts.slices()):
-        if c.kind != "original":
+        if c.kind not in DRIFT_COPIES:
             continue
         rows = np.arange(sl.start, sl.stop)
         for grp in np.unique(ts.groups[rows]):
