@@ -132,7 +132,7 @@ def test_trained_on_two_sequences_beats_the_floor_on_the_third(kitti_root):
 
 
 @pytest.mark.realdata
-def test_frame_skip_augmentation_works_at_twice_the_training_speed(kitti_root):
+def test_frame_skip_augmentation_works_at_two_and_three_times_the_training_speed(kitti_root):
     """Trained on 00[0:100] (frame skipping on by default), run on the same sequence's other frames with
     every second frame dropped (twice the training speed): the default model (the ground prior) is far
     better than the floor, which moves at the training speed. With every third frame kept (three times the
