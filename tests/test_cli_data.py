@@ -52,7 +52,7 @@ def test_info_image_folder_assumed_camera(tmp_path):
         cv2.imwrite(str(d / f"{i:04d}.png"), np.full((20, 40), i * 40, np.uint8))
     res = _run("info", "--images", str(d))
     assert res.exit_code == 0, res.output
-    assert "fx=36.000 fy=36.000 cx=20.000 cy=10.000 (assumed)" in res.stdout
+    assert "fx=36.000 fy=36.000 cx=19.500 cy=9.500 (assumed)" in res.stdout
     assert "ground truth  no" in res.stdout and "10.000 Hz" in res.stdout
 
 

@@ -85,7 +85,7 @@ def test_run_video_without_calib_warns_once(models, video, tmp_path):
     assert res.exit_code == 0, res.output
     w = _assumed_warnings(res.stderr)
     assert len(w) == 1, res.stderr
-    assert "fx=288" in w[0] and "cx=160" in w[0] and "--calib" in w[0]
+    assert "fx=288" in w[0] and "cx=159.5" in w[0] and "--calib" in w[0]
 
 
 def test_run_corrector_refuses_assumed_intrinsics(models, video, tmp_path, monkeypatch):

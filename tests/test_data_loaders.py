@@ -412,7 +412,7 @@ def test_image_folder_order_default_camera_and_kitti_poses(tmp_path):
     s = ImageFolderSequence(d)
     assert [f.name for f in s.files] == ["img1.png", "img2.jpg", "img3.bmp", "img10.png"]
     assert s.camera_source == "assumed" and s.poses is None and s.name == "images/frames"
-    assert (s.camera.fx, s.camera.fy, s.camera.cx, s.camera.cy) == (0.9 * 32, 0.9 * 32, 16, 12)
+    assert (s.camera.fx, s.camera.fy, s.camera.cx, s.camera.cy) == (0.9 * 32, 0.9 * 32, 15.5, 11.5)
     np.testing.assert_allclose(s.timestamps, np.arange(4) / 10.0)
     np.testing.assert_array_equal(s.frame(3), imgs[2])  # img10 is the fourth (natural order)
     P = _random_poses(6)
@@ -568,4 +568,7 @@ def test_cache_key_changes_with_files(tmp_path):
 
 def test_default_camera():
     c = default_camera(640, 480)
-    assert (c.fx, c.fy, c.cx, c.cy, c.model) == (576.0, 576.0, 320.0, 240.0, "pinhole")
+    assert (c.fx, c.fy, c.cx, c.cy, c.model) == (576.0, 576.0, 319.5, 239.5, "pinhole")  # the centre, pixel centres
+    # scaled to any size the principal point stays at the centre
+    h = c.scaled(320, 97)
+    assert (h.cx, h.cy) == (159.5, 48.0)

@@ -570,7 +570,7 @@ def test_cli_info_small_bag_and_errors(tmp_path):
     assert res.exit_code == 2 and "has no topic /nope; it holds no pose topic" in res.output
     q, _ = _small_bag(tmp_path, ros=2, info=False, name="nocal")
     res = _cli("info", "--rosbag", str(q))
-    assert res.exit_code == 0 and "fx=28.800 fy=28.800 cx=16.000 cy=12.000 (assumed)" in res.stdout, res.output
+    assert res.exit_code == 0 and "fx=28.800 fy=28.800 cx=15.500 cy=11.500 (assumed)" in res.stdout, res.output
 
 
 def test_cli_train_and_run_take_the_rosbag_options(tmp_path):

@@ -17,7 +17,8 @@ Formats read:
 
 Without calibration a **default pinhole** is assumed: focal length 0.9 x image width
 (a ~58 degree horizontal field of view, typical of webcams and KITTI-like cameras),
-principal point at the image centre (w/2, h/2), no distortion.
+principal point at the image centre ((w - 1) / 2, (h - 1) / 2: pixel centres at integer coordinates, as
+everywhere in sparsenav, ``CameraModel.scaled``), no distortion.
 
 TUM RGB-D Freiburg defaults (from the TUM RGB-D "file formats / intrinsic camera
 calibration" page), OpenCV order k1 k2 p1 p2 k3:
@@ -60,9 +61,10 @@ def _K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 
 
 def default_camera(width: int, height: int) -> CameraModel:
-    """The assumed pinhole: f = 0.9 x width, principal point at the centre."""
+    """The assumed pinhole: f = 0.9 x width, principal point at the centre, ``((w - 1) / 2, (h - 1) / 2)`` in
+    pixel-centre coordinates (``w / 2`` until 2026-12-21: half a pixel right of and below the centre)."""
     f = DEFAULT_FOCAL_FACTOR * width
-    return CameraModel(K=_K(f, f, width / 2.0, height / 2.0), width=int(width), height=int(height))
+    return CameraModel(K=_K(f, f, (width - 1) / 2.0, (height - 1) / 2.0), width=int(width), height=int(height))
 
 
 def freiburg_camera(which: str, width: int = 640, height: int = 480) -> CameraModel:
