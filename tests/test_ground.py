@@ -397,7 +397,7 @@ def test_kitti_07_median_bias_below_ten_percent(kitti_root):
 @pytest.mark.realdata
 def test_kitti_07_own_ground_flow_on_the_default_front_end(kitti_root):
     """KITTI 07[0:160] on the default front-end (the features' compensation prior, which drags the shared flow's
-    ground 24 % fast) with the ground's own flow: the median of |t|/h over the truth within 10 % of 1, at least 90 %
+    ground 21 % fast) with the ground's own flow: the median of |t|/h over the truth within 10 % of 1, at least 90 %
     of the frames measured and 80 % within 15 %."""
     from sparsenav.config.data import PreprocessConfig
     from sparsenav.data.kitti import KittiSequence

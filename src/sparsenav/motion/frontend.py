@@ -185,7 +185,8 @@ class MotionFrontEnd:
             H = self.K @ np.linalg.inv(H) @ self._Kinv  # x_prev ~ H x_cur: the warp maps previous pixels onto current
         elif self.cfg.compensate:
             H = self._homographies()[0]
-        out = flow.copy()
+        out = np.empty_like(flow)  # rows r0: are written below, whichever way
+        out[:r0] = flow[:r0]
         if H is None:
             out[r0:] = self._ground_flow(prev[r0:], cur[r0:])
             return out, False
