@@ -28,3 +28,7 @@ def test_worker_times_the_model_and_orb_with_every_estimator(tmp_path, tiny_conf
         assert v["ms_per_frame_all_frames"] > 0, e
     assert r["orb_ms_per_frame"] == pytest.approx(r["orb_by_estimator"]["magsac"]["ms_per_frame"], nan_ok=True)
     assert 0 < r["peak_mb_after_imports"] <= r["peak_mb"]
+    # the resident memory by kind: the process's own arrays and the mapped libraries, together at most the peak
+    parts = r["rss_mb_at_end"]
+    assert parts["anon"] > 0 and parts["file"] > 0
+    assert parts["anon"] + parts["file"] + parts.get("shmem", 0.0) <= r["peak_mb"] + 1.0

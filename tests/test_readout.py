@@ -192,3 +192,20 @@ def test_the_gate_passes_what_agrees_and_outside_the_domain_the_prior_is_the_mot
     g_out = np.full((4, 3), 7.0)
     np.testing.assert_allclose(ro.predict(np.zeros((4, 1)), g, tilt, h), g + out)
     np.testing.assert_allclose(ro.predict(np.zeros((4, 1)), g, tilt, h, g_out), np.vstack([(g + out)[:3], g_out[3:]]))
+
+
+def test_tied_gates_go_to_the_middle_of_the_tie_and_a_clear_winner_wins():
+    """``widest_margin_gate``: the lowest score wins; gates scoring the same (no training frame between them)
+    give the middle one, of two the looser; infinite scores never win, and with none finite the tightest."""
+    from sparsenav.training.readout import widest_margin_gate
+
+    grid = (0.005, 0.01, 0.02, 0.04)
+    assert widest_margin_gate(grid, [0.9, 0.7, 0.8, 1.0]) == 0.01
+    assert widest_margin_gate(grid, [0.9, 0.7, 0.7, 0.7]) == 0.02          # three tied: the middle
+    assert widest_margin_gate(grid, [0.9, 0.9, 0.7, 0.7]) == 0.04          # two tied: the looser
+    assert widest_margin_gate(grid, [0.7, 0.7 * (1 + 1e-12), 0.8, 0.9]) == 0.01  # equal to rounding
+    assert widest_margin_gate(grid, [0.7, 0.7 + 1e-6, 0.8, 0.9]) == 0.005  # a real difference is not a tie
+    assert widest_margin_gate(grid, [np.inf, np.inf, 0.8, np.inf]) == 0.02
+    assert widest_margin_gate(grid, [np.inf] * 4) == 0.005
+    with pytest.raises(ValueError):
+        widest_margin_gate(grid, [0.1, 0.2])

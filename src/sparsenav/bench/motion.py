@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from sparsenav.motion.frontend import GROUND_FLOW_SETTINGS
+
 __all__ = ["CANDIDATES", "bench_motion", "format_motion"]
 
 #: candidate front-end configurations: name -> MotionConfig fields
@@ -38,7 +40,7 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "320 px, medium with 2 refinement iterations, compensated": {"refinement_iterations": 2},
     # the flow without the pull towards its prior (docs/decisions.md, "Flow"): full size, sparse patches
     "320 px at finest scale 0, patch stride 8, 16 descent and no refinement iterations, compensated":
-        {"finest_scale": 0, "patch_stride": 8, "descent_iterations": 16, "refinement_iterations": 0},
+        {k: GROUND_FLOW_SETTINGS[k] for k in ("finest_scale", "patch_stride", "descent_iterations", "refinement_iterations")},
     # the default's flow for the features, that flow a second time for the ground fit (docs/decisions.md)
     "default, the ground fit on its own flow (ground.flow own)": {"ground": {"flow": "own"}},
 }

@@ -31,7 +31,9 @@ one at a time from the source exactly as ``sparsenav run`` does, four models:
   its own fresh subprocess, so training or other work never inflates the figure; a short
   run of each mode before it fills numba's on-disk cache, so that the figure is the steady
   state of an installed system, not a first run's one-off compilation), with where it
-  grows (``peak_mb_after_imports``, ``_after_load``, ``_after_warmup``).
+  grows (``peak_mb_after_imports``, ``_after_load``, ``_after_warmup``), and the resident memory by kind at
+  the end of each stream (``rss_mb_at_end``: ``anon``, the process's own; ``file``, the mapped libraries,
+  which a fresh install's page cache inflates by up to about 50 MB; ``shmem``).
 
 Decisions: frames before the first full K1 stack (no prediction yet) are not timed; a
 warm-up pass over the first K1 + 1 frames loads the compiled kernels before timing, and
@@ -81,6 +83,24 @@ def _peak_mb() -> float:
     except OSError:  # pragma: no cover - not Linux
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _rss_parts_mb() -> dict[str, float]:
+    """This process's resident memory now, by kind (``/proc/self/status``): ``anon`` (its own heap and
+    arrays), ``file`` (mapped files: the libraries' code and data, shared with other processes and
+    reclaimable) and ``shmem``; empty where the kernel does not say. The file part depends on the page
+    cache: library files written moments before (a fresh install) are cached in larger folios, and mapping
+    them counts more pages (BENCHMARKS.md, "Where the memory goes")."""
+    keys = {"RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
+    out: dict[str, float] = {}
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            k = line.split(":", 1)[0] + ":"
+            if k in keys:
+                out[keys[k]] = int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
+        return {}
+    return out
 
 
 def _open(spec: dict[str, Any]):
@@ -186,6 +206,7 @@ def _worker(args: dict[str, Any]) -> dict[str, Any]:
         out["orb_by_estimator"] = {e: {k: by[e][k] for k in ("ms_per_frame", "ms_per_frame_all_frames",
                                                               "frames_uncontended")} for e in ESTIMATORS}
     out["peak_mb"] = _peak_mb()
+    out["rss_mb_at_end"] = _rss_parts_mb()
     return out
 
 
@@ -316,6 +337,9 @@ def bench_pipeline(*, model: str | Path | None = None, corrector_model: str | Pa
         **{f"peak_mb_{mode}": w["peak_mb"] for mode, w in runs.items()},
         "peak_mb_steps": {mode: {k: w.get(k) for k in ("peak_mb_after_imports", "peak_mb_after_load",
                                                          "peak_mb_after_warmup", "peak_mb")} for mode, w in runs.items()},
+        # the resident memory by kind at the end of each stream: anon is what the process itself holds, file the
+        # mapped libraries (shared, reclaimable; larger right after an install, while the page cache holds them fresh)
+        "rss_mb_at_end": {mode: w.get("rss_mb_at_end") for mode, w in runs.items()},
         "peak_mb_after_imports": sa.get("peak_mb_after_imports"),
         "peak_mb_after_model_load": sa.get("peak_mb_after_load"),
         "frames_timed": sa["same_thread"]["n"],
@@ -371,6 +395,8 @@ def format_results(r: dict[str, Any]) -> str:
         f"peak memory {f(r['peak_mb'])} MB while streaming the default model and the correctors (target < "
         f"{r['targets'].get('peak_mb', float('nan')):g}: {'met' if ok.get('peak_mb') else 'NOT met'}); the paper's "
         f"configuration {f(r.get('peak_mb_paper'))} MB",
+        "resident at the end, own (anon) + mapped files: " + ", ".join(
+            f"{m} {f(v.get('anon'))} + {f(v.get('file'))} MB" for m, v in (r.get("rss_mb_at_end") or {}).items() if v),
         f"MAVLink out      {f(r.get('mavlink_ms_per_frame'), 3)} ms/frame median to a local receiver (target < "
         f"{r['targets'].get('mavlink_ms_per_frame', float('nan')):g}: {'met' if ok.get('mavlink_ms_per_frame') else 'NOT met'})",
         f"configuration: {r.get('config')}",

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["ReadOut", "fit_readout", "fit_gated_readout", "gated_correction", "new_elm", "validation_error", "shrinkage",
-           "drift_shrinkage", "SHRINK_GRID", "GATE_TRANSLATION", "GATE_YAW"]
+           "drift_shrinkage", "widest_margin_gate", "SHRINK_GRID", "GATE_TRANSLATION", "GATE_YAW"]
 
 #: the shrinkages tried per output by ``drift_shrinkage``
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -205,6 +205,24 @@ def _out_of_fold(X: np.ndarray, target: np.ndarray, folds: list, elm: Any, cfg: 
     return oof, rows
 
 
+def widest_margin_gate(grid: tuple[float, ...], scores: list[float], rtol: float = 1e-9) -> float:
+    """The gate of ``grid`` (ascending) with the lowest validation ``scores``; where several score the same
+    (within ``rtol``: no training frame's disagreement lies between them, so the validation cannot tell them
+    apart) the middle one of them, of two the looser. The tied gates span a gap in the training frames'
+    disagreements; the middle keeps the widest margin to the frames on both sides, where ``min`` gave every tie
+    to the tightest gate (on the loso 07 fold, before its drift was measured on the mirror images too, that
+    cost the held-out sequence two frames of its first turn: docs/decisions.md, "The ground prior and its
+    gated read-out"). Non-finite scores never win; when none is finite the tightest gate is returned."""
+    s = np.asarray(scores, float)
+    if len(s) != len(grid) or not len(s):
+        raise ValueError(f"{len(s)} scores for {len(grid)} gates")
+    if not np.isfinite(s).any():
+        return float(grid[0])
+    best = float(np.nanmin(np.where(np.isfinite(s), s, np.nan)))
+    tied = [i for i, v in enumerate(s) if np.isfinite(v) and abs(v - best) <= rtol * max(abs(best), 1e-12)]
+    return float(grid[tied[len(tied) // 2]])
+
+
 def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any, g: np.ndarray, ts: Any,
                       column_weights: np.ndarray | None = None, step: int = 10, heights: np.ndarray | None = None,
                       tilt: np.ndarray | None = None, progress: bool = False) -> ReadOut:
@@ -216,7 +234,8 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
     the drift of the folds' trajectories with the out-of-fold predictions (the yaw by the folds' mean r_err,
     the translation by their mean t_err, each relative to g's own); the domain limits are the training cameras'
     largest tilt from level plus ``TILT_MARGIN``, their largest pitch and roll rate times ``OFF_AXIS_FACTOR``
-    (``tilt`` ``(n, 2)``, 99.5th percentiles) and their heights' range widened by ``HEIGHT_FACTOR`` each way. Within the gate the prediction
+    (``tilt`` ``(n, 2)``, 99.5th percentiles) and their heights' range widened by ``HEIGHT_FACTOR`` each way. Gates the
+    validation scores the same are settled by ``widest_margin_gate`` (the middle one). Within the gate the prediction
     is taken whole (no shrinkage: the out-of-fold models see one training sequence fewer, and their weaker
     predictions would shrink a correction the gate already bounds)."""
     from sparsenav.models.validation import validation_folds
@@ -241,8 +260,10 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
             return np.inf
         return float(np.mean([x[k] / max(x0[k], 1e-9) for x, x0 in zip(d, base)]))
 
-    tau_y = min(GATE_YAW, key=lambda v: score((0.0, v), 1))
-    tau_t = min(GATE_TRANSLATION, key=lambda v: score((v, tau_y), 0))
+    scores_y = [score((0.0, v), 1) for v in GATE_YAW]
+    tau_y = widest_margin_gate(GATE_YAW, scores_y)
+    scores_t = [score((v, tau_y), 0) for v in GATE_TRANSLATION]
+    tau_t = widest_margin_gate(GATE_TRANSLATION, scores_t)
     t = np.zeros((0, 2)) if tilt is None else np.asarray(tilt, float).reshape(-1, 2)
     tau_tilt = (float(np.percentile(t[:, 0], 99.5)) if len(t) else 0.0) + TILT_MARGIN
     tau_off = (float(np.percentile(t[:, 1], 99.5)) if len(t) else 0.0) * OFF_AXIS_FACTOR
@@ -252,6 +273,7 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
     ro = ReadOut(elm=elm, shrink=np.ones(Y.shape[1]), info=info, gate=gate)
     ro.info.update(gate_translation=float(tau_t), gate_yaw_rad=float(tau_y), gate_tilt_rad=float(tau_tilt),
                    gate_off_axis_rad=float(tau_off),
+                   gate_scores_yaw=[float(v) for v in scores_y], gate_scores_translation=[float(v) for v in scores_t],
                    gate_share_translation=float(np.mean(np.hypot(c[:, 0], c[:, 1]) > 0)),
                    gate_share_yaw=float(np.mean(c[:, 2] != 0)),
                    fold_drift_geometric=[list(x) for x in base],
