@@ -33,7 +33,7 @@ one at a time from the source exactly as ``sparsenav run`` does, four models:
   state of an installed system, not a first run's one-off compilation), with where it
   grows (``peak_mb_after_imports``, ``_after_load``, ``_after_warmup``), and the resident memory by kind at
   the end of each stream (``rss_mb_at_end``: ``anon``, the process's own; ``file``, the mapped libraries,
-  which a fresh install's page cache inflates by up to about 50 MB; ``shmem``).
+  which move with the page cache's state; ``shmem``).
 
 Decisions: frames before the first full K1 stack (no prediction yet) are not timed; a
 warm-up pass over the first K1 + 1 frames loads the compiled kernels before timing, and
@@ -88,9 +88,9 @@ def _peak_mb() -> float:
 def _rss_parts_mb() -> dict[str, float]:
     """This process's resident memory now, by kind (``/proc/self/status``): ``anon`` (its own heap and
     arrays), ``file`` (mapped files: the libraries' code and data, shared with other processes and
-    reclaimable) and ``shmem``; empty where the kernel does not say. The file part depends on the page
-    cache: library files written moments before (a fresh install) are cached in larger folios, and mapping
-    them counts more pages (BENCHMARKS.md, "Where the memory goes")."""
+    reclaimable) and ``shmem``; empty where the kernel does not say. The file part moves with the page
+    cache's state: minutes after a fresh checkout's install the same imports measured 27 MB more than after the
+    cache was dropped (BENCHMARKS.md, "Where the memory goes")."""
     keys = {"RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
     out: dict[str, float] = {}
     try:

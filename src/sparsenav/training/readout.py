@@ -273,7 +273,9 @@ def fit_gated_readout(X: np.ndarray, Y: np.ndarray, groups: np.ndarray, cfg: Any
     ro = ReadOut(elm=elm, shrink=np.ones(Y.shape[1]), info=info, gate=gate)
     ro.info.update(gate_translation=float(tau_t), gate_yaw_rad=float(tau_y), gate_tilt_rad=float(tau_tilt),
                    gate_off_axis_rad=float(tau_off),
-                   gate_scores_yaw=[float(v) for v in scores_y], gate_scores_translation=[float(v) for v in scores_t],
+                   # each gate's validation score (None: not measurable), so a tie can be read off the model file
+                   gate_scores_yaw=[float(v) if np.isfinite(v) else None for v in scores_y],
+                   gate_scores_translation=[float(v) if np.isfinite(v) else None for v in scores_t],
                    gate_share_translation=float(np.mean(np.hypot(c[:, 0], c[:, 1]) > 0)),
                    gate_share_yaw=float(np.mean(c[:, 2] != 0)),
                    fold_drift_geometric=[list(x) for x in base],
