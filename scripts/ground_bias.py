@@ -5,9 +5,10 @@
 For each sequence, with the front-end as the ground estimate is meant to run
 (``motion.ground.compensate=ground``: its own estimate compensates the next flow below the horizon):
 the median ratio of the estimated |t|/h to the truth, the share of frames within +-15 %, the share
-measured, the milliseconds of the ground estimate per frame (one thread). Beside it, on today's
-front-end (the features' compensation prior, ``motion.ground.compensate=none``, the default): the
-same estimate's median ratio and share within +-15 %, and the medians of the old flow features
+measured, the milliseconds of the ground estimate per frame (one thread); with the default flow this is the
+default front-end. Beside it, with the features' compensation prior (``motion.ground.compensate=none``, the
+default until 2026-12-21's default flow): the same estimate's median ratio and share within +-15 %, and the
+medians of the old flow features
 ``ground_tz_h`` and ``band1_tz_h_vertical`` over the same truth. The
 synthetic flights are rendered here: the street flight (1.6 m), the same at 5 m, and the same with a
 pitching and rolling camera (``sparsenav.evaluation.ground.attitude_flight``), with the attitude's
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         add("the same, no attitude: previous normal (track_normal)", f.images, f.K, truth, tracked, with_old=False)
         add("the same, no attitude: level reference normal", f.images, f.K, truth, with_old=False)
 
-    print("| sequence | frames | median ratio | within +-15 % | measured | ms/frame (ground) | today's flow: median / within | "
+    print("| sequence | frames | median ratio | within +-15 % | measured | ms/frame (ground) | features' prior: median / within | "
           "old ground_tz_h | old band1_tz_h_vertical |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, n, r, o, _ in rows:

@@ -42,10 +42,14 @@ def kitti_model(kitti_root, tmp_path_factory, tiny_config) -> Path:
 def kitti_readout_model(kitti_root, tmp_path_factory, tiny_config) -> Path:
     """The same model without the ground prior (``training.prior=none``): its motion is the read-out's alone, in
     units of camera height, so twice the height is exactly twice dx and dz (with the default prior the read-out
-    is gated off outside the training heights and the ground estimate, which the attitude moves, takes over)."""
+    is gated off outside the training heights and the ground estimate, which the attitude moves, takes over). Its
+    flow is compensated by the features' own prior (``motion.ground.compensate=none``): with the default's ground
+    compensation the attitude sent moves the ground estimate, so the next frame's warp, and the read-out's inputs
+    with it (by 4 % here, where the attitude sent is 2 degrees off KITTI's level camera)."""
     p = tmp_path_factory.mktemp("model") / "m.npz"
     r = runner.invoke(app, ["train", "--kitti", str(kitti_root), "--sequence", "00[0:80]", "--out", str(p), "--no-progress",
-                            *tiny_config.cli_sets(**{"augment.skip": [], "motion.width": 160, "training.prior": "none"})])
+                            *tiny_config.cli_sets(**{"augment.skip": [], "motion.width": 160, "training.prior": "none",
+                                                     "motion.ground.compensate": "none"})])
     assert r.exit_code == 0, r.output
     return p
 

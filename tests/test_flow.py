@@ -57,7 +57,12 @@ def test_the_backward_flow_is_the_negated_flow_from_the_current_frame_back():
     cfg = MotionConfig()
     assert cfg.backward
     f = DenseFlow(cfg)(prev, cur)
-    raw = cv2.DISOpticalFlow_create(PRESETS[cfg.preset]).calc(cur, prev, None)
+    dis = cv2.DISOpticalFlow_create(PRESETS[cfg.preset])  # the preset with the default's own settings
+    dis.setFinestScale(0)
+    dis.setPatchStride(8)
+    dis.setGradientDescentIterations(16)
+    dis.setVariationalRefinementIterations(1)
+    raw = dis.calc(cur, prev, None)
     np.testing.assert_array_equal(f, -raw)
 
 
@@ -77,8 +82,13 @@ def test_patch_size_and_stride_reach_dis_and_change_the_flow():
     assert np.median(_interior(f)[..., 0]) == pytest.approx(1.0, abs=0.3)
     assert not np.array_equal(f, DenseFlow(MotionConfig(finest_scale=0))(prev, cur))
     # the preset's values where none is given
-    plain = DenseFlow(MotionConfig())._dis
-    assert (plain.getPatchSize(), plain.getPatchStride()) == (8, 3)
+    plain = DenseFlow(MotionConfig(finest_scale=None, patch_stride=None, descent_iterations=None,
+                                   refinement_iterations=None))._dis
+    assert (plain.getPatchSize(), plain.getPatchStride(), plain.getFinestScale()) == (8, 3, 1)
+    # the default's: the full working size, patches side by side, 16 descent and 1 refinement iterations
+    d = DenseFlow(MotionConfig())._dis
+    assert (d.getPatchSize(), d.getPatchStride(), d.getFinestScale(), d.getGradientDescentIterations(),
+            d.getVariationalRefinementIterations()) == (8, 8, 0, 16, 1)
 
 
 def test_a_patch_stride_beyond_the_patch_is_refused():

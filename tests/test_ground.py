@@ -22,7 +22,7 @@ K = np.array([[185.0, 0.0, 159.5], [0.0, 185.0, 48.0], [0.0, 0.0, 1.0]])
 WD, HD = 320, 240
 KD = np.array([[240.0, 0.0, 159.5], [0.0, 240.0, 119.5], [0.0, 0.0, 1.0]])
 #: the front-end as the ground estimate is meant to run: its own estimate compensates the next flow below the
-#: horizon (the default keeps the features' prior, which biases the ground flow: docs/decisions.md)
+#: horizon (the default since 2026-12-21's default flow; spelled out so that the tests keep it if that changes)
 GROUND = MotionConfig(ground={"compensate": "ground"})
 
 
@@ -166,14 +166,18 @@ def test_climbing_camera_without_the_height_prior():
 def test_a_measured_climb_centres_the_height_prior():
     """A rendered drone climbing at 0.2 m a frame (3-6 % of its height, pitching as it accelerates): with the
     rangefinder's heights (``climbs_from_heights``: h_{i-1}/h_i - 1) the vertical step over height is within
-    0.002 of the truth on every frame; with the prior centred on no climb it reads level flight on some."""
+    0.002 of the truth on every frame; with the prior centred on no climb it reads level flight on some. The flow
+    is the preset's, compensated by the features' prior, on which the fit measures every frame of this clip; the
+    default flow (full size, patches side by side, the ground's own prior) measures 6 of its 11 flows (the first,
+    uncompensated, and four whose inlier shares fall to 0-0.17; docs/decisions.md, "The default flow")."""
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
     from sparsenav.motion.frontend import climbs_from_heights, track_sequence
     from sparsenav.motion.ground import GroundRecorder
 
-    cfg = load_config()
+    cfg = load_config(None, ["motion.finest_scale=null", "motion.patch_stride=null", "motion.descent_iterations=null",
+                             "motion.refinement_iterations=null", "motion.ground.compensate=none"])
     prep = prepare(SyntheticFlight(130, seed=26, flight="drone", scene="street").select(46, 58), cfg.preprocess,
                    progress=False, motion=cfg.motion)
     mo = prep.motion
@@ -327,13 +331,15 @@ def test_front_end_step_record_and_features(tilted_flight):
 def test_the_grounds_own_flow_changes_the_ground_estimate_alone(tilted_flight):
     """``ground.flow: own``: the ground fit reads a second flow (the own DIS settings) over the rows from its topmost
     candidate less the margin; the rows above are the shared flow's, the features (the read-out's inputs) are the
-    same numbers as with the shared flow, the ground estimates are not; the margin null measures the whole frame."""
+    same numbers as with the shared flow, the ground estimates are not; the margin null measures the whole frame.
+    (With the shared flow compensated by the features' prior, ``ground.compensate: none``: with the default's ground
+    compensation the own flow's estimate is the shared flow's prior too, and the features follow it.)"""
     from sparsenav.motion.frontend import GROUND_FLOW_SETTINGS
 
     f = tilted_flight
     size = (f.images.shape[2], f.images.shape[1])
-    shared = MotionFrontEnd(MotionConfig(), f.K, size)
-    own_cfg = MotionConfig(ground={"flow": "own", "flow_margin_px": 6})
+    shared = MotionFrontEnd(MotionConfig(ground={"compensate": "none"}), f.K, size)
+    own_cfg = MotionConfig(ground={"flow": "own", "flow_margin_px": 6, "compensate": "none"})
     own = MotionFrontEnd(own_cfg, f.K, size)
     assert shared._ground_flow is None and own._ground_flow is not None
     dis = own._ground_flow._dis
@@ -358,7 +364,7 @@ def test_the_grounds_own_flow_changes_the_ground_estimate_alone(tilted_flight):
     own._own_prior = None
     g, comp = own._own_ground_flow(f.images[6], f.images[7], flow, f.gravity[7])
     assert comp and np.array_equal(g[: row - 6], flow[: row - 6]) and not np.allclose(g[row:], flow[row:], atol=1e-3)
-    whole = MotionFrontEnd(MotionConfig(ground={"flow": "own", "flow_margin_px": None}), f.K, size)
+    whole = MotionFrontEnd(MotionConfig(ground={"flow": "own", "flow_margin_px": None, "compensate": "none"}), f.K, size)
     g0, _ = whole._own_ground_flow(f.images[6], f.images[7], flow, f.gravity[7])
     assert not np.allclose(g0[: row - 6], flow[: row - 6], atol=1e-3)
     # a camera looking straight up (the ground behind it) has no candidate row: the shared flow is the ground's
@@ -396,9 +402,9 @@ def test_kitti_07_median_bias_below_ten_percent(kitti_root):
 
 @pytest.mark.realdata
 def test_kitti_07_own_ground_flow_on_the_default_front_end(kitti_root):
-    """KITTI 07[0:160] on the default front-end (the features' compensation prior, which drags the shared flow's
-    ground 21 % fast) with the ground's own flow: the median of |t|/h over the truth within 10 % of 1, at least 90 %
-    of the frames measured and 80 % within 15 %."""
+    """KITTI 07[0:160] on the default front-end with the ground's own flow as well (a second DIS pass; with the
+    preset's flow and the features' compensation prior it was what took the shared flow's 21 % fast ground to 5 %):
+    the median of |t|/h over the truth within 10 % of 1, at least 90 % of the frames measured and 80 % within 15 %."""
     from sparsenav.config.data import PreprocessConfig
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.data.preprocess import prepare

@@ -135,11 +135,13 @@ def test_trained_on_two_sequences_beats_the_floor_on_the_third(kitti_root):
 def test_frame_skip_augmentation_works_at_two_and_three_times_the_training_speed(kitti_root):
     """Trained on 00[0:100] (frame skipping on by default), run on the same sequence's other frames with
     every second frame dropped (twice the training speed): the default model (the ground prior) is far
-    better than the floor, which moves at the training speed. With every third frame kept (three times the
-    training speed) a read-out alone (``training.prior=none``) under-reads the speed without the augmentation
-    (median ratio 0.81 when written) and reads it within 10 % with it (1.05), its t_err lower. (At twice the
-    speed the read-out without augmentation extrapolates within 1 % on this sequence since the intrinsics'
-    pixel-centre fix, 0.86 before; the default's own read-out is gated: docs/results.md, section 3.)"""
+    better than the floor, which moves at the training speed; at twice and at three times the speed its
+    translation error is lower than that of the same model trained without the augmentation (when written:
+    8.5 against 9.9 % and 9.5 against 11.6 %). (A read-out alone, ``training.prior=none``, no longer under-reads
+    three times the speed without the augmentation on this sequence since the default flow has no pull towards
+    its prior: median ratio 0.94 without, 1.09 with; 0.81 and 1.05 with the preset's flow. On ``loso`` the
+    augmentation lowers the default model's t_err at 2x and 3x from 6.4 and 11.1 % to 5.3 and 8.7: docs/results.md,
+    section 3.)"""
     from sparsenav.data.kitti import KittiSequence
     from sparsenav.evaluation.metrics import evaluate_trajectory
     from sparsenav.geometry import integrate_motions
@@ -152,16 +154,15 @@ def test_frame_skip_augmentation_works_at_two_and_three_times_the_training_speed
         fast = _prep(KittiSequence(kitti_root, "00").select(100, 200), cfg).skipped(skip)
         m = NavigationModel(cfg).fit([train], progress=False)
         mot = m.predict_sequence(fast)[0]
-        steps = np.linalg.norm((np.linalg.inv(fast.poses[:-1]) @ fast.poses[1:])[:, :3, 3], axis=1)
-        ratio = float(np.median(np.hypot(mot[1:, 0], mot[1:, 1]) / steps))
         lens = lengths if skip == 2 else lengths[:3]
-        return m, fast, evaluate_trajectory(fast.poses, integrate_motions(mot), lengths=lens), ratio
+        return m, fast, evaluate_trajectory(fast.poses, integrate_motions(mot), lengths=lens)
 
-    m, fast, e, _ = fit_and_run()
+    m, fast, e = fit_and_run()
     floor = np.tile(m.mean_motion_, (len(fast), 1))
     f = evaluate_trajectory(fast.poses, integrate_motions(floor), lengths=lengths)
     assert e["t_err_pct"] < 0.4 * f["t_err_pct"] and e["r_err_deg_per_100m"] < 0.5 * f["r_err_deg_per_100m"], (e, f)
-    _, _, a, ra = fit_and_run("training.prior=none", skip=3)
-    _, _, p, rp = fit_and_run("training.prior=none", "augment.skip=[]", skip=3)
-    assert rp < 0.9 and abs(ra - 1.0) < 0.1, (ra, rp)
-    assert a["t_err_pct"] < p["t_err_pct"], (a, p)
+    _, _, e_plain = fit_and_run("augment.skip=[]")
+    assert e["t_err_pct"] < e_plain["t_err_pct"], (e, e_plain)
+    _, _, a = fit_and_run(skip=3)
+    _, _, a_plain = fit_and_run("augment.skip=[]", skip=3)
+    assert a["t_err_pct"] < a_plain["t_err_pct"], (a, a_plain)

@@ -131,6 +131,26 @@ def test_damaged_and_foreign_files_refused(trained, tmp_path):
     assert zipfile.is_zipfile(good)
 
 
+def test_a_model_file_without_a_later_key_reads_the_value_it_was_trained_with(trained, tmp_path):
+    """``LEGACY_DEFAULTS``: a model file written before ``motion.patch_size`` and ``motion.patch_stride`` existed
+    loads with the preset's (null), not today's default stride of 8; a file that has the keys keeps its own."""
+    from sparsenav.config import MotionConfig
+    from sparsenav.training.model import NavigationModel
+    from sparsenav.training.modelfile import MODEL_FORMAT, MODEL_VERSION, load_container, save_container
+
+    assert MotionConfig().patch_stride == 8 and MotionConfig().finest_scale == 0
+    good = tmp_path / "good.npz"
+    trained.save(good)
+    arrays, meta = load_container(good, MODEL_FORMAT, MODEL_VERSION)
+    assert NavigationModel.load(good).config.motion.patch_stride == trained.config.motion.patch_stride
+    for k in ("patch_size", "patch_stride"):
+        del meta["config"]["motion"][k]
+    old = tmp_path / "old.npz"
+    save_container(old, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
+    m = NavigationModel.load(old).config.motion
+    assert m.patch_size is None and m.patch_stride is None
+
+
 def test_corrector_mode(flight, raw_flight, tmp_path):
     from sparsenav.training.model import NavigationModel
 

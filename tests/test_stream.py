@@ -245,9 +245,10 @@ def test_the_motion_scales_with_the_camera_height(models, flight, mode):
     model = models[mode]
     assert model.reference_height_ == pytest.approx(1.6)  # the synthetic flight's exact heights
 
-    def run(heights):
+    def run(heights):  # with the flight's attitudes, as the batch path below reads them
         with Navigator(model, flight.camera) as nav:
-            return [nav.process(flight.frame(i), float(flight.timestamps[i]), i, height=heights[i]) for i in range(12)]
+            return [nav.process(flight.frame(i), float(flight.timestamps[i]), i, height=heights[i],
+                                attitude=flight.attitudes[i]) for i in range(12)]
 
     base = run(np.full(12, 1.6))
     up = run(np.full(12, 3.2))
@@ -261,7 +262,9 @@ def test_the_motion_scales_with_the_camera_height(models, flight, mode):
     assert [x.height_m for x in r[5:9]] == pytest.approx([1.6, 1.6, 3.2, 3.2])  # frame 6's motion starts at frame 5
     # the batch path scales by the same rule
     prep = prepare(flight, model.config.preprocess, progress=False, motion=model.config.motion)
-    m1 = model.predict_sequence(prep.select(0, 12))[0]
+    # the same heights and attitudes as the stream: they are priors of the ground fit, whose estimate compensates
+    # the next frame's flow (motion.ground.compensate: ground), so the read-out's inputs follow them
+    m1 = model.predict_sequence(prep.select(0, 12), heights=np.full(12, 1.6))[0]
     m2 = model.predict_sequence(prep.select(0, 12), heights=np.full(12, 3.2))[0]
     np.testing.assert_allclose(m2[1:, :2], 2.0 * m1[1:, :2], rtol=1e-12)
     np.testing.assert_allclose(m1[1:], np.array([x.motion for x in base[1:]]), rtol=1e-6, atol=1e-9)

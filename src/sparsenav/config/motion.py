@@ -69,14 +69,17 @@ class GroundConfig(BaseModel):
     track_normal: bool = Field(False, description="use the previous frame's fitted normal as the prior instead of reference_normal "
                                "(for an unknown mount without attitude; in cluttered streets the normal then drifts, measured)")
     compensate: Literal["none", "ground", "both"] = Field(
-        "none", description="what the motion compensation of the next frame takes from this estimate: none (the features' "
-        "band speed and upper rotation, as before), ground (its homography below the horizon, the features' rotation "
-        "above), both (its homography below and its rotation above)")
+        "ground", description="what the motion compensation of the next frame takes from this estimate: none (the "
+        "features' band speed and upper rotation: the model files written before 2026-12-21's default flow), ground (the "
+        "default: its homography below the horizon, the features' rotation above), both (its homography below and its "
+        "rotation above); docs/decisions.md, \"The default flow: no pull, the ground's own prior\"")
     flow: Literal["shared", "own"] = Field(
-        "shared", description="the flow the ground fit reads: shared (the features' flow, one DIS pass a frame; its ground "
-        "follows the compensation prior by about a third on KITTI's road) or own (a second DIS pass, of the whole frame or "
+        "shared", description="the flow the ground fit reads: shared (the features' flow, one DIS pass a frame; with the "
+        "preset's DIS settings instead of the default's its ground follows the compensation prior by about a third on "
+        "KITTI's road) or own (a second DIS pass, of the whole frame or "
         "its rows below flow_margin_px, at the full working size with sparse patches and no refinement, compensated by "
-        "the ground's own previous estimate: no such pull, the front-end 1.2-1.4 times as long; docs/decisions.md, \"The ground's own flow\")")
+        "the ground's own previous estimate: no such pull, the front-end 1.2-1.4 times as long; with compensate ground, "
+        "the default, its estimate is the shared flow's prior too; docs/decisions.md, \"The ground's own flow\")")
     flow_margin_px: int | None = Field(None, ge=0, description="with flow own: measure the own flow only from this many rows "
                                        "above the topmost candidate row down (on KITTI's view with 24 the front-end 1.1-1.3 "
                                        "instead of 1.4 times as long, but the crop's edge costs the fit's rotation); null: the whole frame")
@@ -127,7 +130,11 @@ class MotionConfig(BaseModel):
     The flow runs on the undistorted gray frame resized to ``width`` x ``height`` (height
     ``None``: the source's aspect ratio). The working size and the DIS preset were chosen by
     the bias of the speed estimate on frame-skipped KITTI frames (docs/decisions.md, "Motion
-    front-end").
+    front-end"); DIS runs at the full working size with its patches side by side (finest level 0,
+    stride 8, 16 descent iterations, 1 refinement iteration), whose flow of weakly textured ground
+    does not lean towards the compensation prior, and the ground estimate is that prior below the
+    horizon (``ground.compensate: ground``; docs/decisions.md, "The default flow: no pull, the
+    ground's own prior"). Model files written before keep their own settings.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -139,12 +146,14 @@ class MotionConfig(BaseModel):
                                  "and at least twice the working size (0.5 ms a frame instead of 1.3 on KITTI's 1226 x 370, "
                                  "but the flow corrector's loso t_err 5.19 -> 6.72 %: docs/decisions.md, 'Motion front-end')")
     preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="OpenCV DIS preset")
-    finest_scale: int | None = Field(None, ge=0, le=6, description="DIS finest pyramid level (0: full working size); null: the preset's")
+    finest_scale: int | None = Field(0, ge=0, le=6, description="DIS finest pyramid level (0, the default: the full working size, "
+                                     "whose flow of untextured ground does not lean towards the compensation prior); null: the preset's (medium: 1)")
     coarsest_scale: int | None = Field(None, ge=0, le=12, description="DIS coarsest pyramid level; null: OpenCV's default (automatic)")
     patch_size: int | None = Field(None, ge=4, le=32, description="DIS patch size, pixels of the level searched; null: the preset's (medium: 8)")
-    patch_stride: int | None = Field(None, ge=1, le=32, description="DIS patch stride, pixels of the level searched; null: the preset's (medium: 3)")
-    descent_iterations: int | None = Field(None, ge=1, le=200, description="DIS gradient-descent iterations per patch; null: the preset's (medium: 25)")
-    refinement_iterations: int | None = Field(None, ge=0, le=50, description="DIS variational-refinement iterations; null: the preset's (medium: 5)")
+    patch_stride: int | None = Field(8, ge=1, le=32, description="DIS patch stride, pixels of the level searched (8, the default: "
+                                     "patches side by side at the full working size); null: the preset's (medium: 3)")
+    descent_iterations: int | None = Field(16, ge=1, le=200, description="DIS gradient-descent iterations per patch (default 16); null: the preset's (medium: 25)")
+    refinement_iterations: int | None = Field(1, ge=0, le=50, description="DIS variational-refinement iterations (default 1); null: the preset's (medium: 5)")
     compensate: bool = Field(True, description="motion-compensated flow: before DIS the previous frame is warped by the ground-plane and "
                              "rotation homographies of the previous frame's estimate, so DIS measures only the residual "
                              "(fast forward motion zooms the ground by up to 30 % a frame, which patch matching under-reads)")

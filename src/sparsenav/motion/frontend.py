@@ -17,15 +17,18 @@ between that prediction and the current frame. The flow returned is the full one
 current pixel q came from ``H^-1 (q + r(q))`` of the previous frame, r the residual. The
 prior is the previous estimate (rotation fitted above the horizon, forward speed of the
 middle ground band); the first frame of a stream has none and is measured directly.
-With ``cfg.ground.compensate`` ``ground`` or ``both`` (not the default) the prior is the previous
+With ``cfg.ground.compensate`` ``ground`` (the default) or ``both`` the prior is the previous
 frame's ground-plane estimate whenever it was measured from a compensated flow (an uncompensated
 one under-reads fast motion, and the plane fitted to it more than the band medians: the second
 flow of a stream still uses the features' prior): its exact homography ``K H^-1 K^-1`` (eq. 1 of
-``sparsenav.motion.ground``) below the horizon and, with ``both``, its rotation above it. DIS reads
-a residual zoom only partly, so the flow near the bottom of the frame leans towards whatever the
-prior predicts: the features' band speed (1.7-2 times the truth on KITTI) makes the measured ground
-move too fast, the ground estimate keeps it unbiased; the learned read-out on today's features
-does worse with it (docs/decisions.md, "Ground-plane motion").
+``sparsenav.motion.ground``) below the horizon and, with ``both``, its rotation above it. At DIS's
+preset settings (finest level 1) DIS reads a residual zoom only partly, so the flow near the bottom
+of the frame leans towards whatever the prior predicts: the features' band speed (1.7-2 times the
+truth on KITTI) makes the measured ground move too fast. The default flow runs at the full working
+size with its patches side by side, which reads the residual in full, and takes the ground estimate
+as the prior (docs/decisions.md, "The default flow: no pull, the ground's own prior"); whatever moves
+that estimate (the attitude's prior normal, the measured climbs) therefore moves the next frame's
+flow a little, and the features with it.
 
 **The ground's own flow** (``cfg.ground.flow`` ``own``, not the default). The ground fit reads a second flow
 of its own instead, over the rows where its candidates can lie (``GroundPlaneEstimator.first_candidate_row``,
@@ -33,7 +36,9 @@ with ``cfg.ground.flow_margin_px`` rows above them, or the whole frame): DIS at 
 patches and no variational refinement (:data:`GROUND_FLOW_SETTINGS`), whose flow of the untextured road does
 not follow its prior, the previous frame warped by the ground estimate's own homography (or, before there is
 one, by the features' prior below the horizon). The features, the standstill check and the depth carrier keep
-the shared flow, so the read-out's inputs are those of the default; only the ground estimate changes.
+the shared flow; with ``ground.compensate: none`` the read-out's inputs are then those of the shared flow alone
+and only the ground estimate changes, with ``ground`` (the default) the own estimate compensates the shared flow
+too.
 """
 
 from __future__ import annotations

@@ -71,11 +71,12 @@ previous frame's normal as the prior (``track_normal``) lets that bias accumulat
 camera, as the flow features assume) or, when an autopilot reports the attitude, the gravity
 direction (``geometry.gravity_in_camera``).
 
-**Which flow.** DIS reads a residual zoom only partly, so the ground's flow leans towards whatever the
-front-end's motion compensation predicted. With the features' prior (the default, ``MotionConfig.ground.
-compensate: none``) this estimate reads 6-23 % high on KITTI; with its own previous estimate as the
-prior below the horizon (``compensate: ground``) it is within a few per cent (docs/results.md,
-"Ground-plane motion"; docs/decisions.md for why that is not the default).
+**Which flow.** At DIS's preset settings DIS reads a residual zoom only partly, so the ground's flow leans
+towards whatever the front-end's motion compensation predicted: with the features' prior
+(``MotionConfig.ground.compensate: none``) this estimate read 5-21 % high on KITTI. The default flow (the
+full working size, patches side by side, its own previous estimate as the prior below the horizon,
+``compensate: ground``) reads the KITTI sequences within 5 % (docs/results.md, "Ground-plane motion";
+docs/decisions.md, "The default flow: no pull, the ground's own prior").
 
 **Not measured** (``GroundMotion.measured`` False, ``t_over_h`` None, ``reason`` says why): fewer
 than ``min_points`` candidates (no ground in view, e.g. a camera looking up), no hypothesis within

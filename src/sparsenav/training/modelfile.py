@@ -148,6 +148,25 @@ def save_model(model: Any, path: str | Path) -> None:
     save_container(path, arrays, meta, MODEL_FORMAT, MODEL_VERSION)
 
 
+#: settings added after model files of this version were first written, with the value those files were trained
+#: with: a file without the key gets this one, not today's default (which changed: docs/decisions.md, "The default
+#: flow: no pull, the ground's own prior"). Keys that every file has keep the file's own value anyway.
+LEGACY_DEFAULTS: dict[tuple[str, ...], Any] = {("motion", "patch_size"): None, ("motion", "patch_stride"): None}
+
+
+def _with_legacy_defaults(config: Any) -> Any:
+    """``config`` (a model file's configuration) with every ``LEGACY_DEFAULTS`` key it lacks set to its value there."""
+    if not isinstance(config, dict):
+        return config
+    for path, value in LEGACY_DEFAULTS.items():
+        node = config
+        for k in path[:-1]:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict) and path[-1] not in node:
+            node[path[-1]] = value
+    return config
+
+
 def load_model(path: str | Path, cls: type | None = None) -> Any:
     """Read a model file written by ``save_model`` (``allow_pickle=False``: it runs no code); a file of
     another format or version, damaged or incomplete, raises ``ModelFileError`` with one sentence."""
@@ -162,7 +181,7 @@ def load_model(path: str | Path, cls: type | None = None) -> Any:
         from sparsenav.training.model import NavigationModel as cls
     arrays, meta = load_container(path, MODEL_FORMAT, MODEL_VERSION, what="model")
     try:
-        cfg = RootConfig.model_validate(meta["config"])
+        cfg = RootConfig.model_validate(_with_legacy_defaults(meta["config"]))
     except (ValidationError, KeyError):
         raise ModelFileError(f"The model file {path} holds an invalid configuration.") from None
 
