@@ -168,8 +168,9 @@ def test_a_measured_climb_centres_the_height_prior():
     rangefinder's heights (``climbs_from_heights``: h_{i-1}/h_i - 1) the vertical step over height is within
     0.002 of the truth on every frame; with the prior centred on no climb it reads level flight on some. The flow
     is the preset's, compensated by the features' prior, on which the fit measures every frame of this clip; the
-    default flow (full size, patches side by side, the ground's own prior) measures 6 of its 11 flows (the first,
-    uncompensated, and four whose inlier shares fall to 0-0.17; docs/decisions.md, "The default flow")."""
+    default flow (full size, patches side by side, the ground's own prior) measures 7 of its 11 flows (not the
+    first, uncompensated, inlier share 0.01, nor three whose shares fall to 0-0.17; docs/decisions.md, "The default
+    flow")."""
     from sparsenav.config import load_config
     from sparsenav.data.preprocess import prepare
     from sparsenav.data.synthetic import SyntheticFlight
