@@ -74,15 +74,25 @@ MODES = {
 }
 
 
-def _peak_mb() -> float:
-    """Peak resident memory of this process (VmHWM; ru_maxrss would carry the parent's peak across fork+exec)."""
+def _proc_status_mb() -> dict[str, float]:
+    """The memory fields of ``/proc/self/status`` (``VmHWM``, ``RssAnon``, ...) in MB; empty where the kernel
+    does not give them (not Linux)."""
+    out: dict[str, float] = {}
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:  # pragma: no cover - not Linux
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+            name, _, rest = line.partition(":")
+            parts = rest.split()
+            if len(parts) == 2 and parts[1] == "kB":
+                out[name] = int(parts[0]) / 1024.0
+    except (OSError, ValueError):  # pragma: no cover - not Linux
+        return {}
+    return out
+
+
+def _peak_mb() -> float:
+    """Peak resident memory of this process (VmHWM; ru_maxrss would carry the parent's peak across fork+exec)."""
+    peak = _proc_status_mb().get("VmHWM")
+    return peak if peak is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _rss_parts_mb() -> dict[str, float]:
@@ -91,16 +101,9 @@ def _rss_parts_mb() -> dict[str, float]:
     reclaimable) and ``shmem``; empty where the kernel does not say. The file part moves with the page
     cache's state: minutes after a fresh checkout's install the same imports measured 27 MB more than after the
     cache was dropped (BENCHMARKS.md, "Where the memory goes")."""
-    keys = {"RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
-    out: dict[str, float] = {}
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            k = line.split(":", 1)[0] + ":"
-            if k in keys:
-                out[keys[k]] = int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
-        return {}
-    return out
+    status = _proc_status_mb()
+    return {kind: status[name] for name, kind in (("RssAnon", "anon"), ("RssFile", "file"), ("RssShmem", "shmem"))
+            if name in status}
 
 
 def _open(spec: dict[str, Any]):

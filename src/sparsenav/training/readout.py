@@ -216,10 +216,11 @@ def widest_margin_gate(grid: tuple[float, ...], scores: list[float], rtol: float
     s = np.asarray(scores, float)
     if len(s) != len(grid) or not len(s):
         raise ValueError(f"{len(s)} scores for {len(grid)} gates")
-    if not np.isfinite(s).any():
+    finite = np.isfinite(s)
+    if not finite.any():
         return float(grid[0])
-    best = float(np.nanmin(np.where(np.isfinite(s), s, np.nan)))
-    tied = [i for i, v in enumerate(s) if np.isfinite(v) and abs(v - best) <= rtol * max(abs(best), 1e-12)]
+    best = float(s[finite].min())
+    tied = np.flatnonzero(finite & (np.abs(s - best) <= rtol * max(abs(best), 1e-12)))
     return float(grid[tied[len(tied) // 2]])
 
 
